@@ -1,0 +1,1 @@
+"""LiDAR odometry on learned registration: data, front end, metrics and the run loop."""

@@ -1,0 +1,181 @@
+"""Pose and trajectory types, KITTI/TUM pose files and LiDAR/camera frame changes.
+
+Convention: a pose is a 4x4 float64 matrix T_world_sensor. A relative transform
+T_a_b = inv(T_world_a) @ T_world_b maps points of frame b into frame a.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO
+
+import numpy as np
+
+from odom.errors import DatasetError
+
+
+@dataclass
+class Trajectory:
+    """A timed trajectory: poses (F, 4, 4) and timestamps (F,) in seconds."""
+
+    poses: np.ndarray
+    timestamps: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.poses = np.asarray(self.poses, dtype=np.float64)
+        self.timestamps = np.asarray(self.timestamps, dtype=np.float64)
+        if self.poses.ndim != 3 or self.poses.shape[1:] != (4, 4):
+            raise ValueError(f"poses must be (F, 4, 4), got {self.poses.shape}")
+        if len(self.timestamps) != len(self.poses):
+            raise ValueError(f"{len(self.timestamps)} timestamps for {len(self.poses)} poses")
+
+    def __len__(self) -> int:
+        return len(self.poses)
+
+    @property
+    def positions(self) -> np.ndarray:
+        """(F, 3) positions in metres."""
+        return self.poses[:, :3, 3]
+
+    def path_lengths(self) -> np.ndarray:
+        """(F,) cumulative distance travelled in metres, starting at 0."""
+        return cumulative_distance(self.poses)
+
+
+def cumulative_distance(poses: np.ndarray) -> np.ndarray:
+    """(F,) cumulative distance along the positions of (F, 4, 4) poses, in metres."""
+    steps = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)
+    return np.concatenate([[0.0], np.cumsum(steps)])
+
+
+def relative(T_a: np.ndarray, T_b: np.ndarray) -> np.ndarray:
+    """T_a_b = inv(T_a) @ T_b."""
+    return invert(T_a) @ T_b
+
+
+def invert(T: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid 4x4 transform (or a stack (..., 4, 4))."""
+    R = T[..., :3, :3]
+    t = T[..., :3, 3:]
+    out = np.zeros_like(T, dtype=np.float64)
+    Rt = np.swapaxes(R, -1, -2)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3:] = -Rt @ t
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def rotation_angle_deg(R: np.ndarray) -> np.ndarray:
+    """Angle of rotation matrices (..., 3, 3) in degrees."""
+    cos = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def camera_to_lidar(poses_cam: np.ndarray, Tr: np.ndarray) -> np.ndarray:
+    """KITTI camera-frame poses (F, 4, 4) to the LiDAR frame: inv(Tr) @ P @ Tr."""
+    return invert(Tr) @ poses_cam @ Tr
+
+
+def lidar_to_camera(poses_lidar: np.ndarray, Tr: np.ndarray) -> np.ndarray:
+    """LiDAR-frame poses back to the KITTI camera frame: Tr @ T @ inv(Tr)."""
+    return Tr @ poses_lidar @ invert(Tr)
+
+
+def read_kitti_poses(path: str | Path) -> np.ndarray:
+    """Read a KITTI poses file (one 3x4 row-major matrix per line) into (F, 4, 4)."""
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"{path}: poses file not found")
+    rows = []
+    with path.open() as fh:
+        for lineno, line in enumerate(fh, start=1):
+            if not line.strip():
+                continue
+            try:
+                values = [float(v) for v in line.split()]
+            except ValueError as exc:
+                raise DatasetError(f"{path}:{lineno}: not a number ({exc})") from exc
+            if len(values) != 12:
+                raise DatasetError(f"{path}:{lineno}: expected 12 values, got {len(values)}")
+            rows.append(values)
+    if not rows:
+        raise DatasetError(f"{path}: no poses in file")
+    poses = np.tile(np.eye(4), (len(rows), 1, 1))
+    poses[:, :3, :4] = np.asarray(rows).reshape(-1, 3, 4)
+    return poses
+
+
+def format_kitti_pose(T: np.ndarray) -> str:
+    return " ".join(f"{v:.9e}" for v in T[:3, :4].reshape(-1))
+
+
+def write_kitti_poses(path: str | Path, poses: np.ndarray) -> None:
+    with Path(path).open("w") as fh:
+        for T in poses:
+            fh.write(format_kitti_pose(T) + "\n")
+
+
+def format_tum_pose(stamp: float, T: np.ndarray) -> str:
+    """TUM line: 'stamp tx ty tz qx qy qz qw'."""
+    q = rotation_to_quaternion_xyzw(T[:3, :3])
+    t = T[:3, 3]
+    return f"{stamp:.6f} {t[0]:.9f} {t[1]:.9f} {t[2]:.9f} {q[0]:.9f} {q[1]:.9f} {q[2]:.9f} {q[3]:.9f}"
+
+
+def write_tum(path: str | Path, trajectory: Trajectory) -> None:
+    with Path(path).open("w") as fh:
+        for stamp, T in zip(trajectory.timestamps, trajectory.poses):
+            fh.write(format_tum_pose(float(stamp), T) + "\n")
+
+
+def read_tum(path: str | Path) -> Trajectory:
+    path = Path(path)
+    data = np.loadtxt(path, ndmin=2)
+    if data.shape[1] != 8:
+        raise DatasetError(f"{path}: TUM lines need 8 columns, got {data.shape[1]}")
+    poses = np.tile(np.eye(4), (len(data), 1, 1))
+    poses[:, :3, :3] = quaternion_xyzw_to_rotation(data[:, 4:8])
+    poses[:, :3, 3] = data[:, 1:4]
+    return Trajectory(poses, data[:, 0])
+
+
+def rotation_to_quaternion_xyzw(R: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(R).as_quat()
+
+
+def quaternion_xyzw_to_rotation(q: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_quat(q).as_matrix()
+
+
+class PoseWriter:
+    """Writes KITTI and TUM pose files one line per frame and flushes each line,
+    so an interrupted run keeps every pose it produced."""
+
+    def __init__(self, kitti_path: Path, tum_path: Path, Tr: np.ndarray | None) -> None:
+        self._Tr = Tr
+        self._kitti: IO[str] = Path(kitti_path).open("w")
+        self._tum: IO[str] = Path(tum_path).open("w")
+
+    def write(self, stamp: float, T_lidar: np.ndarray) -> None:
+        T_out = lidar_to_camera(T_lidar[None], self._Tr)[0] if self._Tr is not None else T_lidar
+        self._kitti.write(format_kitti_pose(T_out) + "\n")
+        self._tum.write(format_tum_pose(stamp, T_out) + "\n")
+        self._kitti.flush()
+        self._tum.flush()
+
+    def rewrite(self, stamps: np.ndarray, poses_lidar: np.ndarray) -> None:
+        """Replace the files' contents, e.g. with the optimised poses at the end of a run."""
+        for fh in (self._kitti, self._tum):
+            fh.seek(0)
+            fh.truncate()
+        for stamp, T in zip(stamps, poses_lidar):
+            self.write(float(stamp), T)
+
+    def close(self) -> None:
+        self._kitti.close()
+        self._tum.close()
