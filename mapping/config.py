@@ -1,0 +1,94 @@
+"""Config models of the mapping back end (pose graph, loop closure, global map).
+
+Defaults are sized for KITTI-scale driving: 10 Hz scans, ~1 m per frame, sequences of a
+few kilometres and a few thousand frames.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+FactorKindName = Literal["odometry", "keyframe", "loop_closure"]
+
+
+class PoseGraphConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    robust_kernel: Literal["huber", "cauchy", "none"] = "huber"
+    # Threshold on the whitened residual norm (Mahalanobis distance). A correct 6-DoF factor
+    # has an expected norm of about sqrt(6) = 2.45, so k=3 leaves inliers quadratic.
+    robust_k: float = Field(3.0, gt=0.0)
+    # Which factor kinds get the robust kernel; priors never do.
+    robust_kinds: tuple[FactorKindName, ...] = ("odometry", "keyframe", "loop_closure")
+    prior_sigma_rot: float = Field(1e-4, gt=0.0)  # rad, anchors the first pose
+    prior_sigma_trans: float = Field(1e-4, gt=0.0)  # m
+    # Clamps on the per-axis sigmas (eigenvalues of each 3x3 block) of measured covariances:
+    # registration covariances from many inliers can be over-confident, a degenerate
+    # (tunnel, highway) one can be near singular or huge.
+    min_sigma_rot: float = Field(1e-4, gt=0.0)  # rad (~0.006 deg)
+    max_sigma_rot: float = Field(0.5, gt=0.0)  # rad (~29 deg)
+    min_sigma_trans: float = Field(1e-3, gt=0.0)  # m
+    max_sigma_trans: float = Field(5.0, gt=0.0)  # m
+    isam_relinearize_threshold: float = Field(0.01, gt=0.0)
+    isam_relinearize_skip: int = Field(1, ge=1)
+    # Extra ISAM2 iterations after an update that carried a loop closure: one Gauss-Newton
+    # step does not absorb a large correction.
+    isam_extra_updates_on_loop: int = Field(2, ge=0)
+    batch_optimize: bool = True  # run Levenberg-Marquardt on the full graph at the end
+    batch_max_iterations: int = Field(100, ge=1)
+
+    @model_validator(mode="after")
+    def _check_ranges(self) -> PoseGraphConfig:
+        if self.min_sigma_rot > self.max_sigma_rot:
+            raise ValueError("min_sigma_rot must be <= max_sigma_rot")
+        if self.min_sigma_trans > self.max_sigma_trans:
+            raise ValueError("min_sigma_trans must be <= max_sigma_trans")
+        return self
+
+
+class LoopClosureConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    enabled: bool = True
+    radius_m: float = Field(10.0, gt=0.0)  # search radius in the current estimate
+    # A candidate must be both this far apart in time and in frames (10 Hz -> 300 frames).
+    min_time_gap_s: float = Field(30.0, ge=0.0)
+    min_frame_gap: int = Field(100, ge=0)
+    max_candidates: int = Field(3, ge=1)  # radius candidates per query
+    # Gates applied to the registration of a candidate pair.
+    min_inlier_ratio: float = Field(0.3, ge=0.0, le=1.0)
+    min_mean_weight: float = Field(0.3, ge=0.0, le=1.0)
+    max_rmse_m: float = Field(0.5, gt=0.0)
+    # Scan-context descriptor: finds revisits that drift has moved outside radius_m.
+    use_descriptor: bool = True
+    descriptor_rings: int = Field(20, ge=2)
+    descriptor_sectors: int = Field(60, ge=4)
+    descriptor_max_radius_m: float = Field(80.0, gt=0.0)
+    # Added to z so that ground returns are positive (KITTI velodyne is 1.73 m above ground).
+    descriptor_height_offset_m: float = Field(2.0)
+    descriptor_max_distance: float = Field(0.25, ge=0.0, le=2.0)  # cosine distance, 0..2
+    descriptor_ring_key_candidates: int = Field(10, ge=1)  # pre-selected by the ring key
+    descriptor_max_candidates: int = Field(1, ge=0)  # added on top of the radius candidates
+
+
+class MapConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    voxel_size_m: float = Field(0.5, gt=0.0)  # output map resolution
+    keyframe_voxel_m: float = Field(1.0, gt=0.0)  # stored copy of each keyframe
+    max_range_m: float = Field(80.0, gt=0.0)  # drop far, sparse returns from keyframes
+    max_points_per_keyframe: int = Field(20_000, ge=1)
+    # Bound on all stored points (float32: 12 B each -> 8e6 points = 96 MB); when exceeded
+    # every stored keyframe is thinned by half.
+    max_points: int = Field(8_000_000, ge=1)
+    seed: int = 0  # for the per-keyframe random cap
+
+
+class MappingConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    pose_graph: PoseGraphConfig = Field(default_factory=PoseGraphConfig)
+    loop_closure: LoopClosureConfig = Field(default_factory=LoopClosureConfig)
+    map: MapConfig = Field(default_factory=MapConfig)

@@ -1,0 +1,215 @@
+"""Loop closure candidates (radius in the current estimate, scan-context descriptor) and
+the acceptance gates applied to the front end's registration of a candidate pair.
+
+Registration itself (RIENet + ICP) runs in the front end; this module only proposes pairs
+and judges the result.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from mapping.config import LoopClosureConfig
+from odom.errors import MappingError
+
+PoseLookup = Mapping[int, np.ndarray] | Callable[[int], np.ndarray]
+
+
+@dataclass(frozen=True)
+class LoopCandidateCheck:
+    """Figures of a candidate's registration, as plain floats."""
+
+    inlier_ratio: float  # fraction of correspondences kept as inliers, 0..1
+    mean_weight: float  # mean inlier weight, 0..1
+    rmse_m: float  # RMSE of the inlier residuals after alignment, metres
+
+
+@dataclass(frozen=True)
+class DescriptorMatch:
+    kf_id: int
+    distance: float  # scan-context cosine distance, 0 (same) .. 1 (unrelated)
+    yaw_rad: float  # yaw of the query scan relative to the candidate: init for R of T_cand_query
+
+
+@dataclass
+class _Keyframe:
+    kf_id: int
+    frame_index: int
+    timestamp: float
+    pose: np.ndarray  # (4, 4) pose at insertion time
+    descriptor: np.ndarray | None  # (rings, sectors)
+    ring_key: np.ndarray | None  # (rings,)
+
+
+def scan_context(
+    points: np.ndarray, rings: int, sectors: int, max_radius_m: float, height_offset_m: float
+) -> np.ndarray:
+    """(rings, sectors) max height (z + offset, floored at 0) per polar bin of a sensor-frame scan."""
+    pts = np.asarray(points, dtype=np.float64)  # (N, 3)
+    r = np.hypot(pts[:, 0], pts[:, 1])
+    keep = (r > 0.0) & (r < max_radius_m) & np.all(np.isfinite(pts), axis=1)
+    pts, r = pts[keep], r[keep]
+    theta = np.mod(np.arctan2(pts[:, 1], pts[:, 0]), 2.0 * np.pi)
+    ring = np.minimum((r / max_radius_m * rings).astype(np.int64), rings - 1)
+    sector = np.minimum((theta / (2.0 * np.pi) * sectors).astype(np.int64), sectors - 1)
+    height = np.maximum(pts[:, 2] + height_offset_m, 0.0)
+    desc = np.zeros((rings, sectors))
+    np.maximum.at(desc, (ring, sector), height)
+    return desc
+
+
+def scan_context_distance(a: np.ndarray, b: np.ndarray) -> tuple[float, int]:
+    """Yaw-invariant distance of two descriptors: min over column shifts s of the mean
+    column cosine distance between a[:, k] and b[:, k + s]. Returns (distance, best s)."""
+    R, S = a.shape
+    idx = (np.arange(S)[:, None] + np.arange(S)[None, :]) % S  # (S shifts, S)
+    B = np.transpose(b[:, idx], (1, 0, 2))  # (S shifts, R, S)
+    num = np.einsum("rk,srk->sk", a, B)  # (S, S)
+    na = np.linalg.norm(a, axis=0)  # (S,)
+    nb = np.linalg.norm(B, axis=1)  # (S shifts, S)
+    valid = (na[None, :] > 0) & (nb > 0)
+    cos = np.where(valid, num / np.where(valid, na[None, :] * nb, 1.0), 0.0)
+    n_valid = valid.sum(axis=1)
+    dist = np.where(n_valid > 0, 1.0 - cos.sum(axis=1) / np.maximum(n_valid, 1), 1.0)  # (S,)
+    s = int(np.argmin(dist))
+    return float(dist[s]), s
+
+
+class LoopClosureDetector:
+    """Keeps one record per keyframe and proposes loop closure candidates."""
+
+    def __init__(self, config: LoopClosureConfig | None = None) -> None:
+        self.config = config or LoopClosureConfig()
+        self._keyframes: dict[int, _Keyframe] = {}
+
+    def __len__(self) -> int:
+        return len(self._keyframes)
+
+    def add_keyframe(
+        self,
+        kf_id: int,
+        frame_index: int,
+        timestamp: float,
+        pose: np.ndarray,
+        points_local: np.ndarray,
+    ) -> None:
+        """Register a keyframe; only its descriptor is kept, not the points."""
+        if kf_id in self._keyframes:
+            raise MappingError(f"keyframe {kf_id} was already added")
+        pose = np.asarray(pose, dtype=np.float64)
+        if pose.shape != (4, 4):
+            raise MappingError(f"keyframe pose must be (4, 4), got {pose.shape}")
+        points_local = np.asarray(points_local)
+        if points_local.ndim != 2 or points_local.shape[1] != 3:
+            raise MappingError(f"keyframe points must be (N, 3), got {points_local.shape}")
+        desc = ring_key = None
+        if self.config.use_descriptor:
+            c = self.config
+            desc = scan_context(
+                points_local, c.descriptor_rings, c.descriptor_sectors,
+                c.descriptor_max_radius_m, c.descriptor_height_offset_m,
+            )
+            ring_key = desc.mean(axis=1)  # rotation invariant, for pre-selection
+        self._keyframes[kf_id] = _Keyframe(kf_id, frame_index, float(timestamp), pose.copy(), desc, ring_key)
+
+    def candidates(self, kf_id: int, poses: PoseLookup | None = None) -> list[int]:
+        """Keyframe ids to try to register against ``kf_id``: the radius candidates,
+        nearest first, then descriptor matches not already listed.
+
+        ``poses`` gives the current estimate of a keyframe pose by id (dict or callable);
+        without it the poses given to ``add_keyframe`` are used.
+        """
+        if not self.config.enabled:
+            return []
+        out = self.radius_candidates(kf_id, poses)
+        if self.config.use_descriptor and self.config.descriptor_max_candidates > 0:
+            extra = [m.kf_id for m in self.descriptor_candidates(kf_id) if m.kf_id not in out]
+            out += extra[: self.config.descriptor_max_candidates]
+        return out
+
+    def radius_candidates(self, kf_id: int, poses: PoseLookup | None = None) -> list[int]:
+        """Keyframes within radius_m of ``kf_id`` in the current estimate and far apart in
+        time and frames, nearest first, at most max_candidates."""
+        query = self._get(kf_id)
+        others = self._eligible(query)
+        if not others:
+            return []
+        p_query = self._pose(query, poses)[:3, 3]
+        positions = np.stack([self._pose(kf, poses)[:3, 3] for kf in others])  # (K, 3)
+        dist = np.linalg.norm(positions - p_query, axis=1)
+        order = np.argsort(dist, kind="stable")
+        return [others[k].kf_id for k in order if dist[k] <= self.config.radius_m][: self.config.max_candidates]
+
+    def descriptor_candidates(self, kf_id: int) -> list[DescriptorMatch]:
+        """Keyframes whose scan context matches ``kf_id``'s under any yaw, best first,
+        within descriptor_max_distance; independent of the (possibly drifted) poses."""
+        query = self._get(kf_id)
+        if query.descriptor is None:
+            raise MappingError("descriptor candidates need loop_closure.use_descriptor=true")
+        others = self._eligible(query)
+        if not others:
+            return []
+        c = self.config
+        keys = np.stack([kf.ring_key for kf in others])  # (K, rings)
+        key_dist = np.linalg.norm(keys - query.ring_key, axis=1)
+        pre = np.argsort(key_dist, kind="stable")[: c.descriptor_ring_key_candidates]
+        matches = []
+        for k in pre:
+            d, s = scan_context_distance(query.descriptor, others[k].descriptor)
+            if d <= c.descriptor_max_distance:
+                yaw = np.angle(np.exp(1j * 2.0 * np.pi * s / c.descriptor_sectors))
+                matches.append(DescriptorMatch(others[k].kf_id, d, float(yaw)))
+        matches.sort(key=lambda m: m.distance)
+        return matches
+
+    def reject_reason(self, check: LoopCandidateCheck) -> str | None:
+        """Why a registered candidate fails the gates, or None if it passes."""
+        c = self.config
+        values = (check.inlier_ratio, check.mean_weight, check.rmse_m)
+        if not all(np.isfinite(v) for v in values):
+            return f"non-finite figures {values}"
+        if check.inlier_ratio < c.min_inlier_ratio:
+            return f"inlier ratio {check.inlier_ratio:.3f} < {c.min_inlier_ratio}"
+        if check.mean_weight < c.min_mean_weight:
+            return f"mean weight {check.mean_weight:.3f} < {c.min_mean_weight}"
+        if check.rmse_m > c.max_rmse_m:
+            return f"rmse {check.rmse_m:.3f} m > {c.max_rmse_m} m"
+        return None
+
+    def verify(self, check: LoopCandidateCheck) -> bool:
+        """True when the registration of a candidate pair passes every gate."""
+        return self.reject_reason(check) is None
+
+    # ---- internals ------------------------------------------------------------------
+
+    def _get(self, kf_id: int) -> _Keyframe:
+        if kf_id not in self._keyframes:
+            raise MappingError(f"unknown keyframe {kf_id}")
+        return self._keyframes[kf_id]
+
+    def _eligible(self, query: _Keyframe) -> list[_Keyframe]:
+        c = self.config
+        return [
+            kf
+            for kf in self._keyframes.values()
+            if kf.kf_id != query.kf_id
+            and abs(kf.timestamp - query.timestamp) >= c.min_time_gap_s
+            and abs(kf.frame_index - query.frame_index) >= c.min_frame_gap
+        ]
+
+    @staticmethod
+    def _pose(kf: _Keyframe, poses: PoseLookup | None) -> np.ndarray:
+        if poses is None:
+            return kf.pose
+        if callable(poses):
+            return np.asarray(poses(kf.kf_id))
+        if kf.kf_id not in poses:
+            raise MappingError(f"no current pose for keyframe {kf.kf_id}")
+        return np.asarray(poses[kf.kf_id])
+
+
+def get_loop_closure_detector(config: LoopClosureConfig | None = None) -> LoopClosureDetector:
+    return LoopClosureDetector(config or LoopClosureConfig())

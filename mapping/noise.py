@@ -1,0 +1,106 @@
+"""Measured 6x6 covariances to GTSAM noise models.
+
+Covariances are in GTSAM Pose3 tangent order [rx, ry, rz, tx, ty, tz] (rad^2, m^2).
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from mapping.config import PoseGraphConfig
+from odom.errors import MappingError
+
+_ROT = slice(0, 3)
+_TRANS = slice(3, 6)
+# Largest allowed |correlation| between the rotation and translation blocks; keeps the
+# clamped matrix positive definite.
+_MAX_CROSS_CORRELATION = 0.99
+
+
+def _sym_sqrt(C: np.ndarray, floor: float) -> np.ndarray:
+    """Symmetric square root of a symmetric 3x3 matrix, eigenvalues floored at ``floor``."""
+    w, V = np.linalg.eigh(C)
+    return (V * np.sqrt(np.maximum(w, floor))) @ V.T
+
+
+def _clamped_block(C: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """3x3 block with its eigenvalues (per-axis variances) clamped into [lo^2, hi^2]."""
+    w, V = np.linalg.eigh(C)
+    return (V * np.clip(w, lo * lo, hi * hi)) @ V.T
+
+
+def clamp_covariance(covariance: np.ndarray, config: PoseGraphConfig) -> np.ndarray:
+    """Symmetrise a 6x6 covariance and clamp its rotation and translation sigmas.
+
+    Each 3x3 diagonal block has its eigenvalues clamped into the configured sigma range;
+    the cross block keeps its correlation (shrunk if needed so the result is positive
+    definite).
+    """
+    C = np.asarray(covariance, dtype=np.float64)
+    if C.shape != (6, 6):
+        raise MappingError(f"covariance must be (6, 6), got {C.shape}")
+    if not np.all(np.isfinite(C)):
+        raise MappingError("covariance has non-finite entries")
+    C = 0.5 * (C + C.T)
+
+    # Normalise with the old block square roots: N = A_old^-1 C A_old^-T has identity
+    # diagonal blocks and the rotation/translation correlation K off the diagonal.
+    tiny = 1e-24
+    A_old = np.zeros((6, 6))
+    A_old[_ROT, _ROT] = _sym_sqrt(C[_ROT, _ROT], tiny)
+    A_old[_TRANS, _TRANS] = _sym_sqrt(C[_TRANS, _TRANS], tiny)
+    A_old_inv = np.linalg.inv(A_old)
+    K = (A_old_inv @ C @ A_old_inv.T)[_ROT, _TRANS]
+    k_max = np.linalg.norm(K, 2)
+    if k_max > _MAX_CROSS_CORRELATION:
+        K = K * (_MAX_CROSS_CORRELATION / k_max)
+    N = np.eye(6)
+    N[_ROT, _TRANS] = K
+    N[_TRANS, _ROT] = K.T
+
+    A_new = np.zeros((6, 6))
+    A_new[_ROT, _ROT] = _sym_sqrt(
+        _clamped_block(C[_ROT, _ROT], config.min_sigma_rot, config.max_sigma_rot), 0.0
+    )
+    A_new[_TRANS, _TRANS] = _sym_sqrt(
+        _clamped_block(C[_TRANS, _TRANS], config.min_sigma_trans, config.max_sigma_trans), 0.0
+    )
+    out = A_new @ N @ A_new.T
+    return 0.5 * (out + out.T)
+
+
+def get_robust_kernel(config: PoseGraphConfig) -> gtsam.noiseModel.mEstimator.Base | None:
+    """The configured M-estimator, or None for plain least squares."""
+    if config.robust_kernel == "huber":
+        return gtsam.noiseModel.mEstimator.Huber.Create(config.robust_k)
+    if config.robust_kernel == "cauchy":
+        return gtsam.noiseModel.mEstimator.Cauchy.Create(config.robust_k)
+    return None
+
+
+def between_noise(
+    covariance: np.ndarray,
+    config: PoseGraphConfig,
+    scale: float = 1.0,
+    robust: bool = True,
+) -> gtsam.noiseModel.Base:
+    """Noise model of a between factor.
+
+    ``scale`` multiplies the (clamped) covariance: scale > 1 down-weights a factor, e.g.
+    a fallback registration. It is applied after clamping so it always takes effect.
+    """
+    if not (np.isfinite(scale) and scale > 0.0):
+        raise MappingError(f"factor covariance scale must be > 0, got {scale}")
+    C = clamp_covariance(covariance, config) * scale
+    gaussian = gtsam.noiseModel.Gaussian.Covariance(C)
+    kernel = get_robust_kernel(config) if robust else None
+    if kernel is None:
+        return gaussian
+    return gtsam.noiseModel.Robust.Create(kernel, gaussian)
+
+
+def prior_noise(config: PoseGraphConfig) -> gtsam.noiseModel.Base:
+    """Diagonal noise model of the anchoring prior, order [rot, trans]."""
+    sigmas = np.array([config.prior_sigma_rot] * 3 + [config.prior_sigma_trans] * 3)
+    return gtsam.noiseModel.Diagonal.Sigmas(sigmas)

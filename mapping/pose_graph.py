@@ -1,0 +1,230 @@
+"""GTSAM pose graph over the scan poses: ISAM2 online, Levenberg-Marquardt in batch.
+
+Pose i is the variable X(i) holding T_world_sensor of frame i. A relative measurement
+T_i_j = inv(T_i) @ T_j is a BetweenFactorPose3(X(i), X(j)).
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import X
+
+from mapping.config import PoseGraphConfig
+from mapping.noise import between_noise, prior_noise
+from odom.errors import MappingError
+
+logger = logging.getLogger(__name__)
+
+
+class FactorKind(enum.Enum):
+    ODOMETRY = "odometry"  # frame-to-frame, T_{j-1,j}
+    KEYFRAME = "keyframe"  # frame-to-keyframe, T_{k,j}
+    LOOP_CLOSURE = "loop_closure"  # verified revisit, T_{a,b}
+
+
+@dataclass(frozen=True)
+class GraphErrors:
+    """Total graph error (0.5 * sum of whitened squared residuals, robust loss applied)."""
+
+    before: float
+    after: float
+
+
+@dataclass(frozen=True)
+class FactorCounts:
+    prior: int
+    odometry: int
+    keyframe: int
+    loop_closure: int
+
+    @property
+    def total(self) -> int:
+        return self.prior + self.odometry + self.keyframe + self.loop_closure
+
+
+def _as_pose3(T: np.ndarray, what: str) -> gtsam.Pose3:
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise MappingError(f"{what} must be a finite (4, 4) transform, got shape {T.shape}")
+    return gtsam.Pose3(T)
+
+
+class PoseGraph:
+    """Incremental pose graph. Add poses/factors, then ``update()`` once per frame."""
+
+    def __init__(self, config: PoseGraphConfig | None = None) -> None:
+        self.config = config or PoseGraphConfig()
+        params = gtsam.ISAM2Params()
+        params.setRelinearizeThreshold(self.config.isam_relinearize_threshold)
+        params.relinearizeSkip = self.config.isam_relinearize_skip
+        self._isam = gtsam.ISAM2(params)
+        self._graph = gtsam.NonlinearFactorGraph()  # every factor, for batch optimisation
+        self._new_factors = gtsam.NonlinearFactorGraph()  # since the last update()
+        self._new_values = gtsam.Values()
+        self._new_has_loop = False
+        self._estimate = gtsam.Values()  # latest optimised values of updated poses
+        self._poses: set[int] = set()  # every added pose, updated or pending
+        self._counts = {kind: 0 for kind in FactorKind}
+        self._n_priors = 0
+        self._loop_pairs: list[tuple[int, int]] = []
+
+    # ---- building -------------------------------------------------------------------
+
+    def add_pose(self, i: int, initial_pose: np.ndarray) -> None:
+        """Declare pose i with its initial guess (e.g. previous estimate @ odometry)."""
+        if i in self._poses:
+            raise MappingError(f"pose {i} was already added")
+        self._new_values.insert(X(i), _as_pose3(initial_pose, f"initial pose {i}"))
+        self._poses.add(i)
+
+    def add_prior(self, i: int, pose: np.ndarray) -> None:
+        """Anchor pose i (usually the first) with the configured prior sigmas."""
+        self._require(i)
+        factor = gtsam.PriorFactorPose3(X(i), _as_pose3(pose, f"prior {i}"), prior_noise(self.config))
+        self._push(factor)
+        self._n_priors += 1
+
+    def add_between(
+        self,
+        i: int,
+        j: int,
+        T_i_j: np.ndarray,
+        covariance: np.ndarray,
+        kind: FactorKind,
+        scale: float = 1.0,
+    ) -> None:
+        """Relative measurement T_i_j = inv(T_i) @ T_j with a 6x6 [rot, trans] covariance.
+
+        ``scale`` multiplies the covariance (> 1 down-weights, e.g. a fallback result).
+        """
+        if i == j:
+            raise MappingError(f"between factor needs two different poses, got {i} twice")
+        self._require(i)
+        self._require(j)
+        robust = kind.value in self.config.robust_kinds
+        noise = between_noise(covariance, self.config, scale=scale, robust=robust)
+        self._push(gtsam.BetweenFactorPose3(X(i), X(j), _as_pose3(T_i_j, f"T_{i}_{j}"), noise))
+        self._counts[kind] += 1
+        if kind is FactorKind.LOOP_CLOSURE:
+            self._loop_pairs.append((i, j))
+            self._new_has_loop = True
+
+    # ---- solving --------------------------------------------------------------------
+
+    def update(self) -> None:
+        """Run ISAM2 with only the factors and values added since the last update."""
+        if self._new_factors.size() == 0 and self._new_values.size() == 0:
+            return
+        if self._n_priors == 0:
+            raise MappingError("add_prior() on the first pose before the first update()")
+        try:
+            self._isam.update(self._new_factors, self._new_values)
+            if self._new_has_loop:
+                for _ in range(self.config.isam_extra_updates_on_loop):
+                    self._isam.update()
+            self._estimate = self._isam.calculateEstimate()
+        except RuntimeError as exc:  # gtsam raises e.g. IndeterminantLinearSystemException
+            raise MappingError(f"ISAM2 update failed: {exc}") from exc
+        self._new_factors = gtsam.NonlinearFactorGraph()
+        self._new_values = gtsam.Values()
+        self._new_has_loop = False
+
+    def optimize_batch(self) -> GraphErrors:
+        """Levenberg-Marquardt on the full graph from the current estimate.
+
+        ISAM2 is re-seeded with the result so later updates continue from it.
+        """
+        self.update()
+        if self._graph.size() == 0:
+            return GraphErrors(0.0, 0.0)
+        before = self._graph.error(self._estimate)
+        params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(self.config.batch_max_iterations)
+        try:
+            result = gtsam.LevenbergMarquardtOptimizer(self._graph, self._estimate, params).optimize()
+        except RuntimeError as exc:
+            raise MappingError(f"batch optimisation failed: {exc}") from exc
+        after = self._graph.error(result)
+        logger.info(
+            "batch optimisation of %d poses, %d factors: error %.6g -> %.6g",
+            len(self._poses), self._graph.size(), before, after,
+        )
+        if after > before:  # LM never accepts a worse step; keep the estimate if it did
+            logger.warning("batch optimisation increased the error; keeping the ISAM2 estimate")
+            return GraphErrors(before, before)
+        params_isam = gtsam.ISAM2Params()
+        params_isam.setRelinearizeThreshold(self.config.isam_relinearize_threshold)
+        params_isam.relinearizeSkip = self.config.isam_relinearize_skip
+        self._isam = gtsam.ISAM2(params_isam)
+        self._isam.update(self._graph, result)
+        self._estimate = result
+        return GraphErrors(float(before), float(after))
+
+    # ---- reading --------------------------------------------------------------------
+
+    def estimate(self, i: int) -> np.ndarray:
+        """(4, 4) current estimate of pose i (its initial guess until the next update)."""
+        self._require(i)
+        if self._estimate.exists(X(i)):
+            return self._estimate.atPose3(X(i)).matrix()
+        return self._new_values.atPose3(X(i)).matrix()
+
+    def estimates(self) -> np.ndarray:
+        """(F, 4, 4) current estimates of all poses in increasing index order."""
+        return np.stack([self.estimate(i) for i in sorted(self._poses)]) if self._poses else np.zeros((0, 4, 4))
+
+    def indices(self) -> list[int]:
+        return sorted(self._poses)
+
+    def marginal_covariance(self, i: int) -> np.ndarray:
+        """(6, 6) marginal covariance of pose i, [rot, trans], from ISAM2 (after update)."""
+        self._require(i)
+        if not self._estimate.exists(X(i)):
+            raise MappingError(f"pose {i} has not been through update() yet")
+        return np.asarray(self._isam.marginalCovariance(X(i)))
+
+    def error(self) -> float:
+        """Total error of the full graph at the current estimate (pending poses excluded)."""
+        self.update()
+        return float(self._graph.error(self._estimate))
+
+    def factor_counts(self) -> FactorCounts:
+        return FactorCounts(
+            prior=self._n_priors,
+            odometry=self._counts[FactorKind.ODOMETRY],
+            keyframe=self._counts[FactorKind.KEYFRAME],
+            loop_closure=self._counts[FactorKind.LOOP_CLOSURE],
+        )
+
+    def loop_closure_pairs(self) -> list[tuple[int, int]]:
+        return list(self._loop_pairs)
+
+    def __contains__(self, i: int) -> bool:
+        return i in self._poses
+
+    def __len__(self) -> int:
+        return len(self._poses)
+
+    @property
+    def isam(self) -> gtsam.ISAM2:
+        """The underlying ISAM2 instance (for diagnostics)."""
+        return self._isam
+
+    # ---- internals ------------------------------------------------------------------
+
+    def _require(self, i: int) -> None:
+        if i not in self._poses:
+            raise MappingError(f"unknown pose {i}: add_pose() it first")
+
+    def _push(self, factor: gtsam.NonlinearFactor) -> None:
+        self._new_factors.push_back(factor)
+        self._graph.push_back(factor)
+
+
+def get_pose_graph(config: PoseGraphConfig | None = None) -> PoseGraph:
+    return PoseGraph(config or PoseGraphConfig())

@@ -1,0 +1,111 @@
+"""The pipeline config: nested pydantic models, loaded from YAML and dumped into every results folder."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from mapping.config import MappingConfig
+from odom.datasets.synthetic import SyntheticConfig
+from odom.errors import ConfigError
+from odom.visualize import VisualizationConfig
+from registration.config import RIENetConfig, load_rienet_config
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+Method = Literal["rienet", "rienet-only", "kiss-icp"]
+
+
+class StrictModel(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class DataConfig(StrictModel):
+    cache_dir: Path | None = None  # synthetic cache; default <repo>/.cache or $LIDAR_ODOM_CACHE
+    correct_kitti_scan: bool = True  # KITTI's vertical-angle fix, as kiss-icp applies it
+    synthetic: SyntheticConfig = Field(default_factory=SyntheticConfig)
+
+
+class KissIcpConfig(StrictModel):
+    """kiss-icp settings used by the baseline and by the refinement step."""
+
+    max_range_m: float = 100.0
+    min_range_m: float = 0.0
+    deskew: bool = True
+    voxel_size_m: float | None = None  # None: max_range / 100, as kiss-icp does
+    max_points_per_voxel: int = 20
+    initial_threshold_m: float = 2.0
+    min_motion_th_m: float = 0.1
+
+
+class KeyframeConfig(StrictModel):
+    enabled: bool = True
+    distance_m: float = 4.0
+    rotation_deg: float = 10.0
+    min_inlier_ratio: float = 0.25  # a new keyframe when the keyframe match degrades below this
+    voxel_size_m: float = 0.5  # stored down-sampled scan
+    refine: bool = True
+
+
+class FallbackConfig(StrictModel):
+    min_mean_weight: float = 0.15
+    max_rmse_m: float = 0.6
+    max_prediction_dev_m: float = 1.5  # RIENet vs constant-velocity prediction
+    max_prediction_dev_deg: float = 5.0
+    max_icp_dev_m: float = 0.5  # ICP refinement moving the RIENet estimate by more than this
+    max_icp_dev_deg: float = 2.0
+    downweight: float = 100.0  # covariance scale of a fallback factor
+
+
+class OdometryConfig(StrictModel):
+    method: Method = "rienet"
+    refine: bool = True
+    kiss_icp: KissIcpConfig = Field(default_factory=KissIcpConfig)
+    keyframes: KeyframeConfig = Field(default_factory=KeyframeConfig)
+    fallback: FallbackConfig = Field(default_factory=FallbackConfig)
+
+
+class PipelineConfig(StrictModel):
+    data: DataConfig = Field(default_factory=DataConfig)
+    odometry: OdometryConfig = Field(default_factory=OdometryConfig)
+    registration: RIENetConfig = Field(default_factory=lambda: load_rienet_config("fast"))
+    mapping: MappingConfig = Field(default_factory=MappingConfig)
+    visualization: VisualizationConfig = Field(default_factory=VisualizationConfig)
+
+    @field_validator("registration", mode="before")
+    @classmethod
+    def _registration_preset(cls, value: Any) -> Any:
+        # `registration: {preset: paper, n_iters: 2}` starts from the preset file, then applies overrides.
+        if isinstance(value, dict):
+            preset = value.get("preset", "fast")
+            base = load_rienet_config(preset).model_dump()
+            base.update(value)
+            return base
+        return value
+
+
+def load_config(path: str | Path | None = None) -> PipelineConfig:
+    """Defaults, overridden by a YAML file when given."""
+    if path is None:
+        return PipelineConfig()
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: config file not found")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: invalid YAML ({exc})") from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: top level must be a mapping")
+    try:
+        return PipelineConfig(**data)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first["loc"])
+        raise ConfigError(f"{path}: {where}: {first['msg']} ({exc.error_count()} error(s))") from exc
+
+
+def dump_config(config: PipelineConfig, path: str | Path) -> None:
+    Path(path).write_text(yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False))

@@ -1,0 +1,115 @@
+"""Sequence sources and the SPEC parser: ``kitti/NN``, ``synthetic/NAME`` or a folder of scans."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from odom.datasets.base import Calibration, Frame, Sequence
+from odom.datasets.folder import FolderSequence
+from odom.datasets.kitti import KittiSequence
+from odom.errors import DatasetError
+from odom.trajectory import invert
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+__all__ = ["Calibration", "Frame", "Sequence", "FrameRange", "get_sequence", "parse_frames", "default_cache_dir"]
+
+
+def default_cache_dir() -> Path:
+    return Path(os.environ.get("LIDAR_ODOM_CACHE", REPO_ROOT / ".cache"))
+
+
+class FrameRange:
+    """Frames [start, stop) of a sequence, re-indexed from 0; ground truth re-anchored on the first frame."""
+
+    def __init__(self, seq: Sequence, start: int, stop: int) -> None:
+        if not 0 <= start < stop <= len(seq):
+            raise DatasetError(f"{seq.name}: frames {start}:{stop} outside 0:{len(seq)}")
+        self._seq, self._start, self._stop = seq, start, stop
+        self.name = seq.name
+
+    def __len__(self) -> int:
+        return self._stop - self._start
+
+    def __getitem__(self, index: int) -> Frame:
+        if not 0 <= index < len(self):
+            raise IndexError(index)
+        f = self._seq[self._start + index]
+        return Frame(index, f.timestamp - float(self._seq.timestamps[self._start]), f.points, f.intensity, f.path)
+
+    @property
+    def timestamps(self) -> np.ndarray:
+        t = self._seq.timestamps[self._start : self._stop]
+        return t - t[0]
+
+    @property
+    def gt_poses(self) -> np.ndarray | None:
+        gt = self._seq.gt_poses
+        if gt is None:
+            return None
+        gt = gt[self._start : self._stop]
+        return invert(gt[0]) @ gt
+
+    @property
+    def calibration(self) -> Calibration | None:
+        return self._seq.calibration
+
+
+def parse_frames(text: str | None, length: int) -> tuple[int, int]:
+    """'A:B' (either side optional) to a [start, stop) pair clipped to the sequence."""
+    if not text:
+        return 0, length
+    try:
+        a, b = text.split(":")
+        start = int(a) if a else 0
+        stop = min(int(b), length) if b else length
+    except ValueError as exc:
+        raise DatasetError(f"--frames '{text}': expected A:B with integers") from exc
+    if not 0 <= start < stop:
+        raise DatasetError(f"--frames '{text}': empty or negative range for a sequence of {length} frames")
+    return start, stop
+
+
+def get_sequence(
+    spec: str,
+    data_root: str | Path | None = None,
+    *,
+    synthetic_config=None,
+    cache_dir: Path | None = None,
+    path_from: Path | None = None,
+    correct_kitti_scan: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+) -> Sequence:
+    """Open ``kitti/NN`` (under data_root or $KITTI_ROOT), ``synthetic/NAME`` or a scan folder."""
+    if spec.startswith("kitti/"):
+        name = spec.split("/", 1)[1]
+        root = data_root or os.environ.get("KITTI_ROOT")
+        if root is None:
+            raise DatasetError(f"{spec}: no KITTI root; pass --data-root DIR or set $KITTI_ROOT")
+        if not Path(root).is_dir():
+            raise DatasetError(f"{root}: KITTI root is not a directory")
+        return KittiSequence(root, name, correct_scan=correct_kitti_scan)
+    if spec.startswith("synthetic/"):
+        from odom.datasets.synthetic import SyntheticConfig, ensure_synthetic
+
+        name = spec.split("/", 1)[1]
+        if not name:
+            raise DatasetError(f"{spec}: synthetic sequences are named synthetic/NAME")
+        root = Path(cache_dir or default_cache_dir()) / "synthetic"
+        config = synthetic_config or SyntheticConfig()
+        ensure_synthetic(root, name, config, path_from=path_from, progress=progress)
+        return KittiSequence(root, name, correct_scan=False)
+    path = Path(spec)
+    if path.is_dir():
+        if (path / "velodyne").is_dir() and (path / "calib.txt").is_file():
+            # A KITTI sequence folder given directly: sequences/NN.
+            return KittiSequence(path.parent.parent, path.name, correct_scan=correct_kitti_scan)
+        return FolderSequence(path)
+    raise DatasetError(
+        f"{spec}: unknown sequence; use kitti/NN (with --data-root), synthetic/NAME or a folder of scans"
+    )

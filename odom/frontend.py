@@ -1,0 +1,104 @@
+"""Front-end contract shared by the baseline and the learned pipeline, and the kiss-icp baseline."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from odom.config import PipelineConfig
+from odom.datasets.base import Frame
+from odom.kiss import KissOdometry
+
+
+@dataclass
+class FrameEstimate:
+    """What the front end knows after one frame; the run loop logs and writes it."""
+
+    index: int
+    timestamp: float
+    pose: np.ndarray  # (4, 4) online estimate T_world_sensor
+    scan_local: np.ndarray  # (m, 3) down-sampled scan, sensor frame
+    runtime_ms: float
+    fallback: bool = False
+    bad_scan: bool = False
+    is_keyframe: bool = False
+    inlier_points: np.ndarray | None = None  # (n, 3) RIENet sampled source points, sensor frame
+    inlier_weights: np.ndarray | None = None  # (n,)
+    pseudo_targets: np.ndarray | None = None  # (n, 3) sensor frame
+    mean_inlier_weight: float | None = None
+    inlier_ratio: float | None = None
+    loop_closure: tuple[int, int] | None = None  # frame indices (old, new) closed at this frame
+    map_changed: bool = False  # keyframe added or graph corrected: the map view is stale
+
+
+@dataclass
+class FrontendSummary:
+    fallbacks: int = 0
+    keyframes: int | None = None
+    loop_closures: int | None = None
+    mean_inlier_weight: float | None = None
+    keyframe_indices: list[int] = field(default_factory=list)
+    loop_pairs: list[tuple[int, int]] = field(default_factory=list)
+    graph_error_before: float | None = None
+    graph_error_after: float | None = None
+
+
+class Frontend(Protocol):
+    def process(self, frame: Frame) -> FrameEstimate: ...
+
+    def skip(self, index: int, timestamp: float) -> FrameEstimate:
+        """A frame whose scan is unusable: the pose comes from the motion model."""
+        ...
+
+    def finalize(self) -> np.ndarray:
+        """(F, 4, 4) final poses (after any batch optimisation)."""
+        ...
+
+    def summary(self) -> FrontendSummary: ...
+
+    def map_points(self) -> np.ndarray | None:
+        """(M, 3) global map in the world frame, or None when the method keeps none."""
+        ...
+
+
+class KissIcpFrontend:
+    """The baseline: kiss-icp's own pipeline, unchanged."""
+
+    def __init__(self, config: PipelineConfig) -> None:
+        self._kiss = KissOdometry(config.odometry.kiss_icp)
+        self._poses: list[np.ndarray] = []
+        self._fallbacks = 0
+
+    def process(self, frame: Frame) -> FrameEstimate:
+        t0 = time.perf_counter()
+        step = self._kiss.step(frame.points)
+        self._poses.append(step.pose.copy())
+        ms = (time.perf_counter() - t0) * 1e3
+        return FrameEstimate(frame.index, frame.timestamp, step.pose.copy(), step.source, ms)
+
+    def skip(self, index: int, timestamp: float) -> FrameEstimate:
+        pose = self._kiss.prediction
+        self._kiss.skip(pose)
+        self._poses.append(pose.copy())
+        self._fallbacks += 1
+        return FrameEstimate(index, timestamp, pose.copy(), np.empty((0, 3)), 0.0, fallback=True, bad_scan=True)
+
+    def finalize(self) -> np.ndarray:
+        return np.asarray(self._poses)
+
+    def summary(self) -> FrontendSummary:
+        return FrontendSummary(fallbacks=self._fallbacks)
+
+    def map_points(self) -> np.ndarray | None:
+        return None
+
+
+def get_frontend(config: PipelineConfig) -> Frontend:
+    if config.odometry.method == "kiss-icp":
+        return KissIcpFrontend(config)
+    from odom.learned import LearnedFrontend
+
+    return LearnedFrontend(config)

@@ -1,0 +1,91 @@
+"""kiss-icp as a component: the baseline odometry, and the map-based refinement of an external estimate."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from kiss_icp.config import load_config as kiss_load_config
+from kiss_icp.kiss_icp import KissICP
+
+from odom.config import KissIcpConfig
+
+
+def get_kiss_config(config: KissIcpConfig):
+    kcfg = kiss_load_config(None)
+    kcfg.data.max_range = config.max_range_m
+    kcfg.data.min_range = config.min_range_m
+    kcfg.data.deskew = config.deskew
+    kcfg.mapping.voxel_size = config.voxel_size_m or config.max_range_m / 100.0
+    kcfg.mapping.max_points_per_voxel = config.max_points_per_voxel
+    kcfg.adaptive_threshold.initial_threshold = config.initial_threshold_m
+    kcfg.adaptive_threshold.min_motion_th = config.min_motion_th_m
+    return kcfg
+
+
+@dataclass
+class KissStep:
+    pose: np.ndarray  # (4, 4) T_odom_sensor after ICP
+    initial_guess: np.ndarray  # (4, 4) what ICP started from
+    source: np.ndarray  # (n, 3) points ICP used, sensor frame
+    frame: np.ndarray  # (m, 3) preprocessed, lightly down-sampled scan, sensor frame
+
+
+class KissOdometry:
+    """kiss-icp's registration against its local voxel map, with an optional external initial guess.
+
+    With ``initial_guess=None`` this is exactly kiss-icp's own pipeline (constant velocity prediction).
+    """
+
+    def __init__(self, config: KissIcpConfig) -> None:
+        self._kiss = KissICP(get_kiss_config(config))
+        self.voxel_size = self._kiss.config.mapping.voxel_size
+
+    @property
+    def last_pose(self) -> np.ndarray:
+        return self._kiss.last_pose
+
+    @property
+    def prediction(self) -> np.ndarray:
+        """Constant-velocity prediction of the next pose."""
+        return self._kiss.last_pose @ self._kiss.last_delta
+
+    def preprocess(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(frame, source): range-cropped, deskewed scan and its ICP subset (sensor frame)."""
+        frame = self._kiss.preprocessor.preprocess(points, np.empty(0), self._kiss.last_delta)
+        source, frame_ds = self._kiss.voxelize(frame)
+        return frame_ds, source
+
+    def step(self, points: np.ndarray, initial_guess: np.ndarray | None = None) -> KissStep:
+        frame, source = self.preprocess(points)
+        guess = self.prediction if initial_guess is None else initial_guess
+        pose = self._align(source, guess)
+        self._commit(frame, pose, guess)
+        return KissStep(pose, guess, source, frame)
+
+    def _align(self, source: np.ndarray, guess: np.ndarray) -> np.ndarray:
+        k = self._kiss
+        if k.local_map.empty():
+            return guess
+        sigma = k.adaptive_threshold.get_threshold()
+        return k.registration.align_points_to_map(
+            points=source,
+            voxel_map=k.local_map,
+            initial_guess=guess,
+            max_correspondance_distance=3 * sigma,
+            kernel=sigma,
+        )
+
+    def _commit(self, frame: np.ndarray, pose: np.ndarray, guess: np.ndarray) -> None:
+        k = self._kiss
+        # The threshold models deviation from kiss-icp's own prediction, not from ours.
+        k.adaptive_threshold.update_model_deviation(np.linalg.inv(self.prediction) @ pose)
+        k.local_map.update(frame, pose)
+        k.last_delta = np.linalg.inv(k.last_pose) @ pose
+        k.last_pose = pose
+
+    def skip(self, pose: np.ndarray) -> None:
+        """Advance the motion model without a scan (a bad frame)."""
+        k = self._kiss
+        k.last_delta = np.linalg.inv(k.last_pose) @ pose
+        k.last_pose = pose

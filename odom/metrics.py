@@ -1,0 +1,328 @@
+"""Trajectory metrics: KITTI devkit t_rel/r_rel, ATE after SE(3) alignment, per-frame RPE.
+
+Every function takes ground truth and estimate as (F, 4, 4) T_world_sensor stacks of the
+same frame and length. The devkit part follows the official KITTI odometry devkit
+(``evaluate_odometry.cpp``): segments of 100..800 m measured along the ground-truth path,
+a new start every 10 frames, the end of a segment being the first frame whose cumulative
+distance exceeds (strictly, as in the devkit) the start's distance plus the length.
+"""
+
+from __future__ import annotations
+
+import json
+import resource
+import sys
+import warnings
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from odom.errors import DatasetError
+from odom.trajectory import cumulative_distance, invert
+
+KITTI_LENGTHS_M = (100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0)
+KITTI_STEP_FRAMES = 10
+
+
+@dataclass
+class SegmentError:
+    """Devkit errors averaged over all segments of one length."""
+
+    length_m: float
+    t_rel_pct: float
+    r_rel_deg_per_100m: float
+    count: int
+
+
+@dataclass
+class DevkitResult:
+    """Devkit errors: None with a reason when the path is too short for any segment."""
+
+    t_rel_pct: float | None
+    r_rel_deg_per_100m: float | None
+    reason: str | None
+    segments: list[SegmentError]
+
+
+@dataclass
+class TrajectoryMetrics:
+    """All metrics of one estimate against ground truth. Per-frame arrays are numpy."""
+
+    frames: int
+    path_m: float
+    kitti_t_rel_pct: float | None
+    kitti_r_rel_deg_per_100m: float | None
+    kitti_reason: str | None
+    segments: list[SegmentError]
+    ate_rmse_m: float
+    rpe_rot_deg: float
+    rpe_trans_m: float
+    path_lengths_m: np.ndarray  # (F,) cumulative GT distance
+    ate_per_frame_m: np.ndarray  # (F,) position error after alignment
+    rpe_rot_deg_per_frame: np.ndarray  # (F-1,) error of the motion frame i -> i+1
+    rpe_trans_m_per_frame: np.ndarray  # (F-1,)
+    alignment: np.ndarray  # (4, 4) rigid transform taking the estimate onto the GT world
+
+
+def rotation_angle_rad(R: np.ndarray) -> np.ndarray:
+    """Angle of rotation matrices (..., 3, 3) in radians.
+
+    atan2(sin, cos) instead of acos(cos): acos loses precision for the tiny angles of
+    per-frame errors, and both agree to rounding for larger ones.
+    """
+    cos = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
+    axis = np.stack(
+        [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], axis=-1
+    )
+    sin = 0.5 * np.linalg.norm(axis, axis=-1)
+    return np.arctan2(sin, cos)
+
+
+def _check_pair(gt_poses: np.ndarray, est_poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    gt = np.asarray(gt_poses, dtype=np.float64)
+    est = np.asarray(est_poses, dtype=np.float64)
+    for name, poses in (("ground truth", gt), ("estimate", est)):
+        if poses.ndim != 3 or poses.shape[1:] != (4, 4):
+            raise DatasetError(f"{name} poses must be (F, 4, 4), got {poses.shape}")
+        if not np.isfinite(poses).all():
+            raise DatasetError(f"{name} poses contain NaN or inf")
+    if len(gt) != len(est):
+        raise DatasetError(f"ground truth has {len(gt)} poses but the estimate has {len(est)}")
+    if len(gt) < 2:
+        raise DatasetError(f"need at least 2 poses to evaluate, got {len(gt)}")
+    return gt, est
+
+
+def _error_transforms(
+    gt: np.ndarray, est: np.ndarray, first: np.ndarray, last: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation angle (rad) and translation norm (m) of E = inv(dT_est) @ dT_gt per pair."""
+    d_gt = invert(gt[first]) @ gt[last]  # (S, 4, 4)
+    d_est = invert(est[first]) @ est[last]
+    E = invert(d_est) @ d_gt
+    return rotation_angle_rad(E[:, :3, :3]), np.linalg.norm(E[:, :3, 3], axis=1)
+
+
+def kitti_devkit_errors(
+    gt_poses: np.ndarray,
+    est_poses: np.ndarray,
+    lengths_m: tuple[float, ...] = KITTI_LENGTHS_M,
+    step_frames: int = KITTI_STEP_FRAMES,
+) -> DevkitResult:
+    """KITTI devkit t_rel (%) and r_rel (deg/100 m), averaged over all segments, and per length."""
+    gt, est = _check_pair(gt_poses, est_poses)
+    dist = cumulative_distance(gt)  # (F,)
+    starts = np.arange(0, len(gt), step_frames)  # (S0,)
+    lengths = np.asarray(lengths_m, dtype=np.float64)  # (L,)
+    # dist is non-decreasing, so side="right" is the first index with dist > dist[start] + len.
+    last = np.searchsorted(dist, dist[starts][:, None] + lengths[None, :], side="right")  # (S0, L)
+    first = np.broadcast_to(starts[:, None], last.shape)
+    seg_len = np.broadcast_to(lengths[None, :], last.shape)
+    valid = last < len(gt)
+    if not valid.any():
+        reason = (
+            f"ground-truth path is {dist[-1]:.1f} m, shorter than the shortest KITTI segment "
+            f"({lengths.min():.0f} m)"
+        )
+        return DevkitResult(None, None, reason, [])
+    first, last, seg_len = first[valid], last[valid], seg_len[valid]  # (S,)
+    r_err, t_err = _error_transforms(gt, est, first, last)
+    t_rel = t_err / seg_len  # (S,) fraction
+    r_rel = r_err / seg_len  # (S,) rad/m
+    segments = []
+    for length in lengths:
+        sel = seg_len == length
+        if sel.any():
+            segments.append(
+                SegmentError(
+                    length_m=float(length),
+                    t_rel_pct=float(100.0 * t_rel[sel].mean()),
+                    r_rel_deg_per_100m=float(np.degrees(r_rel[sel].mean()) * 100.0),
+                    count=int(sel.sum()),
+                )
+            )
+    return DevkitResult(
+        t_rel_pct=float(100.0 * t_rel.mean()),
+        r_rel_deg_per_100m=float(np.degrees(r_rel.mean()) * 100.0),
+        reason=None,
+        segments=segments,
+    )
+
+
+def align_se3(gt_positions: np.ndarray, est_positions: np.ndarray) -> np.ndarray:
+    """Umeyama/Kabsch rigid alignment without scale: T (4, 4) minimising sum ||gt - T est||^2."""
+    mu_gt = gt_positions.mean(axis=0)
+    mu_est = est_positions.mean(axis=0)
+    with warnings.catch_warnings():
+        # Degenerate (collinear or static) paths leave the rotation about the line free; any is optimal.
+        warnings.simplefilter("ignore", UserWarning)
+        rot, _ = Rotation.align_vectors(gt_positions - mu_gt, est_positions - mu_est)
+    T = np.eye(4)
+    T[:3, :3] = rot.as_matrix()
+    T[:3, 3] = mu_gt - T[:3, :3] @ mu_est
+    return T
+
+
+def absolute_trajectory_error(gt_poses: np.ndarray, est_poses: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """ATE RMSE (m) of positions after SE(3) alignment, per-frame errors (F,) and the alignment (4, 4)."""
+    gt, est = _check_pair(gt_poses, est_poses)
+    T = align_se3(gt[:, :3, 3], est[:, :3, 3])
+    aligned = est[:, :3, 3] @ T[:3, :3].T + T[:3, 3]  # (F, 3)
+    per_frame = np.linalg.norm(aligned - gt[:, :3, 3], axis=1)
+    return float(np.sqrt(np.mean(per_frame**2))), per_frame, T
+
+
+def relative_pose_errors(gt_poses: np.ndarray, est_poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame RPE of the motions i -> i+1: rotation (F-1,) in degrees and translation (F-1,) in m.
+
+    Two-pose stacks give the error of a single new frame (live logging)."""
+    gt, est = _check_pair(gt_poses, est_poses)
+    idx = np.arange(len(gt) - 1)
+    r_err, t_err = _error_transforms(gt, est, idx, idx + 1)
+    return np.degrees(r_err), t_err
+
+
+def evaluate_trajectory(gt_poses: np.ndarray, est_poses: np.ndarray) -> TrajectoryMetrics:
+    """Devkit, ATE and RPE metrics of an estimate against ground truth (same frame, same length)."""
+    gt, est = _check_pair(gt_poses, est_poses)
+    devkit = kitti_devkit_errors(gt, est)
+    ate, ate_per_frame, T_align = absolute_trajectory_error(gt, est)
+    rpe_rot, rpe_trans = relative_pose_errors(gt, est)
+    path = cumulative_distance(gt)
+    return TrajectoryMetrics(
+        frames=len(gt),
+        path_m=float(path[-1]),
+        kitti_t_rel_pct=devkit.t_rel_pct,
+        kitti_r_rel_deg_per_100m=devkit.r_rel_deg_per_100m,
+        kitti_reason=devkit.reason,
+        segments=devkit.segments,
+        ate_rmse_m=ate,
+        rpe_rot_deg=float(rpe_rot.mean()),
+        rpe_trans_m=float(rpe_trans.mean()),
+        path_lengths_m=path,
+        ate_per_frame_m=ate_per_frame,
+        rpe_rot_deg_per_frame=rpe_rot,
+        rpe_trans_m_per_frame=rpe_trans,
+        alignment=T_align,
+    )
+
+
+def peak_rss_mb() -> float:
+    """Peak resident memory of this process in MiB (ru_maxrss is KiB on Linux, bytes on macOS)."""
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return rss / (1024.0 * 1024.0) if sys.platform == "darwin" else rss / 1024.0
+
+
+@dataclass
+class RunMetrics:
+    """The summary written to a results folder's metrics.json. None = not applicable."""
+
+    method: str
+    frames: int
+    path_m: float
+    kitti_t_rel_pct: float | None
+    kitti_r_rel_deg_per_100m: float | None
+    ate_rmse_m: float
+    rpe_rot_deg: float
+    rpe_trans_m: float
+    seconds_per_frame: float | None = None
+    peak_rss_mb: float | None = None
+    keyframes: int | None = None
+    loop_closures: int | None = None
+    fallbacks: int | None = None
+    mean_inlier_weight: float | None = None
+    kitti_reason: str | None = None
+    segments: list[SegmentError] = field(default_factory=list)
+
+    @classmethod
+    def from_trajectory_metrics(
+        cls,
+        metrics: TrajectoryMetrics,
+        method: str,
+        seconds_per_frame: float | None = None,
+        peak_rss_mb: float | None = None,
+        keyframes: int | None = None,
+        loop_closures: int | None = None,
+        fallbacks: int | None = None,
+        mean_inlier_weight: float | None = None,
+    ) -> RunMetrics:
+        return cls(
+            method=method,
+            frames=metrics.frames,
+            path_m=metrics.path_m,
+            kitti_t_rel_pct=metrics.kitti_t_rel_pct,
+            kitti_r_rel_deg_per_100m=metrics.kitti_r_rel_deg_per_100m,
+            ate_rmse_m=metrics.ate_rmse_m,
+            rpe_rot_deg=metrics.rpe_rot_deg,
+            rpe_trans_m=metrics.rpe_trans_m,
+            seconds_per_frame=seconds_per_frame,
+            peak_rss_mb=peak_rss_mb,
+            keyframes=keyframes,
+            loop_closures=loop_closures,
+            fallbacks=fallbacks,
+            mean_inlier_weight=mean_inlier_weight,
+            kitti_reason=metrics.kitti_reason,
+            segments=list(metrics.segments),
+        )
+
+    def to_json(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(asdict(self), indent=2) + "\n")
+
+    @classmethod
+    def from_json(cls, path: str | Path) -> RunMetrics:
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text())
+        except FileNotFoundError as exc:
+            raise DatasetError(f"{path}: metrics file not found") from exc
+        except json.JSONDecodeError as exc:
+            raise DatasetError(f"{path}: not valid JSON ({exc})") from exc
+        if not isinstance(data, dict):
+            raise DatasetError(f"{path}: not a metrics file (top level is not an object)")
+        known = {f.name for f in fields(cls)}
+        try:
+            kwargs = {k: v for k, v in data.items() if k in known}
+            kwargs["segments"] = [SegmentError(**s) for s in data.get("segments", [])]
+            return cls(**kwargs)
+        except TypeError as exc:  # a required key missing or a segment malformed
+            raise DatasetError(f"{path}: not a metrics file ({exc})") from exc
+
+
+def format_metrics_table(run: RunMetrics) -> str:
+    """A readable plain-text table of a run's metrics, with the devkit per-length breakdown."""
+
+    def num(value: float | int | None, fmt: str) -> str:
+        return "n/a" if value is None else format(value, fmt)
+
+    rows = [
+        ("method", run.method),
+        ("frames", str(run.frames)),
+        ("GT path length [m]", num(run.path_m, ".1f")),
+        ("KITTI t_rel [%]", num(run.kitti_t_rel_pct, ".4f")),
+        ("KITTI r_rel [deg/100 m]", num(run.kitti_r_rel_deg_per_100m, ".4f")),
+        ("ATE RMSE [m]", num(run.ate_rmse_m, ".4f")),
+        ("RPE rotation [deg/frame]", num(run.rpe_rot_deg, ".5f")),
+        ("RPE translation [m/frame]", num(run.rpe_trans_m, ".5f")),
+    ]
+    optional = [
+        ("seconds per frame", run.seconds_per_frame, ".4f"),
+        ("peak RSS [MiB]", run.peak_rss_mb, ".0f"),
+        ("keyframes", run.keyframes, "d"),
+        ("loop closures", run.loop_closures, "d"),
+        ("fallbacks", run.fallbacks, "d"),
+        ("mean inlier weight", run.mean_inlier_weight, ".3f"),
+    ]
+    rows += [(name, num(value, fmt)) for name, value, fmt in optional if value is not None]
+    width = max(len(name) for name, _ in rows)
+    lines = [f"{name:<{width}}  {value}" for name, value in rows]
+    if run.kitti_reason:
+        lines.append(f"KITTI devkit not computed: {run.kitti_reason}")
+    if run.segments:
+        lines += ["", f"{'length [m]':>10}  {'t_rel [%]':>9}  {'r_rel [deg/100 m]':>17}  {'segments':>8}"]
+        lines += [
+            f"{s.length_m:>10.0f}  {s.t_rel_pct:>9.4f}  {s.r_rel_deg_per_100m:>17.4f}  {s.count:>8d}"
+            for s in run.segments
+        ]
+    return "\n".join(lines)

@@ -1,0 +1,199 @@
+"""The run loop: one sequence through a front end, with outputs written as the run goes."""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from odom.config import PipelineConfig, dump_config
+from odom.datasets.base import Sequence
+from odom.errors import BadScanError
+from odom.frontend import FrameEstimate, Frontend, FrontendSummary, get_frontend
+from odom.metrics import RunMetrics, TrajectoryMetrics, evaluate_trajectory, peak_rss_mb
+from odom.report import ReportData, write_report
+from odom.trajectory import PoseWriter, lidar_to_camera, relative, rotation_angle_deg, write_kitti_poses
+from odom.visualize import FrameView, Visualizer, get_visualizer
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RunResult:
+    output_dir: Path
+    poses: np.ndarray  # (F, 4, 4) final poses, LiDAR frame
+    online_poses: np.ndarray  # (F, 4, 4) as estimated frame by frame
+    metrics: RunMetrics
+    trajectory_metrics: TrajectoryMetrics | None
+    summary: FrontendSummary
+
+
+class OdometryPipeline:
+    def __init__(
+        self,
+        sequence: Sequence,
+        config: PipelineConfig,
+        output_dir: Path,
+        progress: bool = True,
+        visualizer: Visualizer | None = None,
+    ) -> None:
+        self.sequence = sequence
+        self.config = config
+        self.output_dir = Path(output_dir)
+        self.progress = progress
+        self.visualizer = visualizer or get_visualizer(config.visualization)
+        self.frontend: Frontend = get_frontend(config)
+        self.method = config.odometry.method
+        self._online: list[np.ndarray] = []
+        self._inlier_means: list[float] = []
+        self._seconds = 0.0
+
+    def run(self) -> RunResult:
+        self._prepare_output()
+        self._process_frames()
+        poses = self._finalise()
+        metrics, traj_metrics = self._evaluate(poses)
+        self._write_report(poses, metrics, traj_metrics)
+        return RunResult(self.output_dir, poses, np.asarray(self._online), metrics, traj_metrics, self._summary)
+
+    # -- steps ---------------------------------------------------------------------------------
+    def _prepare_output(self) -> None:
+        self.output_dir.mkdir(parents=True, exist_ok=True)
+        dump_config(self.config, self.output_dir / "config.yaml")
+        calib = self.sequence.calibration
+        self._Tr = calib.Tr if calib is not None else None
+        gt = self.sequence.gt_poses
+        if gt is not None:
+            self._write_kitti(self.output_dir / "gt_poses_kitti.txt", gt)
+        self._writer = PoseWriter(self.output_dir / "poses_kitti.txt", self.output_dir / "poses_tum.txt", self._Tr)
+
+    def _process_frames(self) -> None:
+        n = len(self.sequence)
+        gt = self.sequence.gt_poses
+        bar = tqdm(total=n, desc=f"{self.method} {self.sequence.name}", unit="frame", disable=not self.progress)
+        t_start = time.perf_counter()
+        try:
+            for i in range(n):
+                est = self._process_one(i)
+                self._online.append(est.pose)
+                self._writer.write(est.timestamp, est.pose)
+                self._inlier_means.append(np.nan if est.mean_inlier_weight is None else est.mean_inlier_weight)
+                self.visualizer.log_frame(self._view(est, gt))
+                if est.is_keyframe or est.map_changed:
+                    self._log_map_state(est)
+                bar.update(1)
+                elapsed = time.perf_counter() - t_start
+                bar.set_postfix(fps=f"{(i + 1) / max(elapsed, 1e-9):.1f}", ms=f"{est.runtime_ms:.0f}")
+        finally:
+            bar.close()
+            self._seconds = time.perf_counter() - t_start
+
+    def _process_one(self, i: int) -> FrameEstimate:
+        try:
+            frame = self.sequence[i]
+        except BadScanError as exc:
+            log.warning("%s; pose taken from the motion model", exc)
+            return self.frontend.skip(i, float(self.sequence.timestamps[i]))
+        return self.frontend.process(frame)
+
+    def _finalise(self) -> np.ndarray:
+        poses = self.frontend.finalize()
+        self._summary = self.frontend.summary()
+        # The final (optimised) poses replace the online ones in the output files.
+        self._writer.rewrite(self.sequence.timestamps, poses)
+        self._writer.close()
+        map_points = self.frontend.map_points()
+        if map_points is not None and len(map_points):
+            import open3d as o3d
+
+            pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(map_points))
+            o3d.io.write_point_cloud(str(self.output_dir / "map.ply"), pcd)
+            self.visualizer.log_map(map_points, force=True)
+        self.visualizer.close()
+        return poses
+
+    def _evaluate(self, poses: np.ndarray) -> tuple[RunMetrics, TrajectoryMetrics | None]:
+        gt = self.sequence.gt_poses
+        traj = evaluate_trajectory(gt, poses) if gt is not None else None
+        s = self._summary
+        weights = np.asarray(self._inlier_means)
+        mean_w = float(np.nanmean(weights)) if np.isfinite(weights).any() else None
+        metrics = RunMetrics.from_trajectory_metrics(
+            traj,
+            method=self.method,
+            frames=len(poses),
+            seconds_per_frame=self._seconds / max(len(poses), 1),
+            peak_rss_mb=peak_rss_mb(),
+            keyframes=s.keyframes,
+            loop_closures=s.loop_closures,
+            fallbacks=s.fallbacks,
+            mean_inlier_weight=mean_w,
+        )
+        if traj is not None:
+            metrics.to_json(self.output_dir / "metrics.json")
+        return metrics, traj
+
+    def _write_report(self, poses: np.ndarray, metrics: RunMetrics, traj: TrajectoryMetrics | None) -> None:
+        s = self._summary
+        data = ReportData(
+            method=self.method,
+            sequence=self.sequence.name,
+            est_poses=poses,
+            gt_poses=self.sequence.gt_poses,
+            timestamps=self.sequence.timestamps,
+            keyframe_indices=list(s.keyframe_indices),
+            loop_pairs=list(s.loop_pairs),
+            mean_inlier_weight=np.asarray(self._inlier_means),
+            trajectory_metrics=traj,
+            run_metrics=metrics,
+        )
+        write_report(self.output_dir, data)
+
+    # -- helpers -------------------------------------------------------------------------------
+    def _write_kitti(self, path: Path, poses: np.ndarray) -> None:
+        out = lidar_to_camera(poses, self._Tr) if self._Tr is not None else poses
+        write_kitti_poses(path, out)
+
+    def _view(self, est: FrameEstimate, gt: np.ndarray | None) -> FrameView:
+        i = est.index
+        gt_pose = gt[i] if gt is not None else None
+        trans_err = rot_err = None
+        if gt is not None and i > 0:
+            d_est = relative(self._online[i - 1], est.pose)
+            d_gt = relative(gt[i - 1], gt[i])
+            err = relative(d_est, d_gt)
+            trans_err = float(np.linalg.norm(err[:3, 3]))
+            rot_err = float(rotation_angle_deg(err[:3, :3]))
+        return FrameView(
+            index=i,
+            timestamp=est.timestamp,
+            pose=est.pose,
+            gt_pose=gt_pose,
+            scan_local=est.scan_local,
+            inlier_points=est.inlier_points,
+            inlier_weights=est.inlier_weights,
+            pseudo_targets=est.pseudo_targets,
+            mean_inlier_weight=est.mean_inlier_weight,
+            inlier_ratio=est.inlier_ratio,
+            runtime_ms=est.runtime_ms,
+            fallback=est.fallback,
+            trans_err_m=trans_err,
+            rot_err_deg=rot_err,
+            is_keyframe=est.is_keyframe,
+        )
+
+    def _log_map_state(self, est: FrameEstimate) -> None:
+        s = self.frontend.summary()
+        if s.keyframe_indices:
+            self.visualizer.log_keyframes(np.asarray([self._online[k] for k in s.keyframe_indices]))
+        if est.loop_closure is not None:
+            a, b = est.loop_closure
+            self.visualizer.log_loop_closure(self._online[a], self._online[b])
+        if est.map_changed:
+            points = self.frontend.map_points()
+            if points is not None:
+                self.visualizer.log_map(points, force=est.loop_closure is not None)

@@ -1,0 +1,116 @@
+"""Per-frame visualisation contract: the data the run loop hands over, and a no-op default.
+
+This module must stay free of a rerun import: a run without visualisation flags never loads
+the rerun SDK. ``get_visualizer`` imports ``odom.rerun_viz`` only when a mode is asked for.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal, Protocol, runtime_checkable
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from odom.errors import ConfigError
+
+VisualizationMode = Literal["none", "spawn", "save", "connect", "web"]
+
+
+class VisualizationConfig(BaseModel):
+    """Where the live view goes and how much of each frame is sent."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    mode: VisualizationMode = "none"
+    save_path: Path | None = None  # .rrd file for mode 'save'; None: <results>/run.rrd set by the run loop
+    connect_url: str = "rerun+http://127.0.0.1:9876/proxy"  # mode 'connect'
+    grpc_port: int | None = None  # mode 'web' (rerun default 9876)
+    web_port: int | None = None  # mode 'web' (rerun default 9090)
+    open_browser: bool = True  # mode 'web'
+    application_id: str = "lidar-rienet-odom"
+    scan_max_points: int = Field(20000, ge=1)  # scans are strided down to this before sending
+    map_max_points: int = Field(200000, ge=1)
+    map_every_n_keyframes: int = Field(5, ge=1)  # map refresh throttle (loop closures also refresh)
+    top_correspondences: int = Field(200, ge=0)  # segments drawn to the pseudo-targets
+    trajectory_every_n: int = Field(10, ge=1)  # full strip re-sent every n frames; a short tail in between
+    point_radius: float = Field(0.05, gt=0)  # metres, scan and map points
+
+    @model_validator(mode="after")
+    def _check_save_path(self) -> VisualizationConfig:
+        if self.save_path is not None and self.save_path.suffix != ".rrd":
+            raise ConfigError(f"visualization.save_path must end in .rrd, got {self.save_path}")
+        return self
+
+
+@dataclass
+class FrameView:
+    """What the run loop knows about one processed frame.
+
+    Points are in the sensor frame of this frame; the visualizer maps them with ``pose``.
+    ``pseudo_targets`` are expressed in the frame whose world pose is ``pseudo_target_pose``
+    (RIENet's target scan, i.e. the previous keyframe); None means the current frame.
+    """
+
+    index: int
+    timestamp: float  # seconds since the start of the sequence
+    pose: np.ndarray  # (4, 4) T_world_sensor, current estimate
+    scan_local: np.ndarray  # (N, 3) sensor frame
+    runtime_ms: float  # front end + back end time of this frame
+    fallback: bool = False  # the learned registration was rejected for kiss-icp
+    is_keyframe: bool = False
+    gt_pose: np.ndarray | None = None  # (4, 4) T_world_sensor
+    inlier_points: np.ndarray | None = None  # (n, 3) RIENet sampled source points, sensor frame
+    inlier_weights: np.ndarray | None = None  # (n,) in [0, 1]
+    pseudo_targets: np.ndarray | None = None  # (n, 3) in the frame of pseudo_target_pose
+    pseudo_target_pose: np.ndarray | None = None  # (4, 4) world pose of the pseudo-target frame
+    mean_inlier_weight: float | None = None
+    inlier_ratio: float | None = None
+    trans_err_m: float | None = None  # against ground truth, when it exists
+    rot_err_deg: float | None = None
+
+
+@runtime_checkable
+class Visualizer(Protocol):
+    def log_frame(self, view: FrameView) -> None: ...
+
+    def log_keyframes(self, poses: np.ndarray) -> None:  # (K, 4, 4), all keyframes, optimised
+        ...
+
+    def log_loop_closure(self, pose_a: np.ndarray, pose_b: np.ndarray) -> None: ...
+
+    def log_map(self, points_world: np.ndarray, force: bool = False) -> None:  # (M, 3)
+        ...
+
+    def close(self) -> None: ...
+
+
+class NoopVisualizer:
+    """The default: every call returns at once."""
+
+    def log_frame(self, view: FrameView) -> None:
+        pass
+
+    def log_keyframes(self, poses: np.ndarray) -> None:
+        pass
+
+    def log_loop_closure(self, pose_a: np.ndarray, pose_b: np.ndarray) -> None:
+        pass
+
+    def log_map(self, points_world: np.ndarray, force: bool = False) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def get_visualizer(config: VisualizationConfig) -> Visualizer:
+    """NoopVisualizer for mode 'none'; otherwise the rerun one (imported only now)."""
+    if config.mode == "none":
+        return NoopVisualizer()
+    if config.mode == "save" and config.save_path is None:
+        raise ConfigError("visualization.mode 'save' needs visualization.save_path")
+    from odom.rerun_viz import RerunVisualizer
+
+    return RerunVisualizer(config)

@@ -1,0 +1,119 @@
+"""KITTI loader on the real shared sample, folders of scans, and bad-input errors."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from odom.datasets import FrameRange, get_sequence, parse_frames
+from odom.datasets.kitti import KittiSequence, read_calibration
+from odom.errors import BadScanError, DatasetError
+from odom.trajectory import lidar_to_camera, read_kitti_poses
+
+
+def test_kitti_sample_scan_shape_and_gt(kitti_root: Path) -> None:
+    seq = get_sequence("kitti/01", kitti_root)
+    assert len(seq) == 40
+    frame = seq[0]
+    assert frame.points.ndim == 2 and frame.points.shape[1] == 3
+    assert frame.points.dtype == np.float64 and frame.intensity.dtype == np.float32
+    assert 100_000 < len(frame.points) < 140_000
+    assert frame.intensity.shape == (len(frame.points),)
+    assert seq.timestamps.shape == (40,)
+    assert seq.gt_poses.shape == (40, 4, 4)
+    # LiDAR-frame GT: first pose is the identity, the car drives forward along +x.
+    np.testing.assert_allclose(seq.gt_poses[0], np.eye(4), atol=1e-9)
+    forward = seq.gt_poses[-1][:3, 3]
+    assert forward[0] > 30.0 and abs(forward[2]) < 3.0
+
+
+def test_kitti_gt_round_trip_to_camera(kitti_root: Path) -> None:
+    seq = get_sequence("kitti/01", kitti_root)
+    cam = read_kitti_poses(kitti_root / "poses" / "01.txt")
+    back = lidar_to_camera(seq.gt_poses, seq.calibration.Tr)
+    np.testing.assert_allclose(back, cam, atol=1e-9)
+
+
+def test_frame_range_reanchors_gt(kitti_root: Path) -> None:
+    seq = get_sequence("kitti/01", kitti_root)
+    sub = FrameRange(seq, 10, 20)
+    assert len(sub) == 10 and sub[0].index == 0
+    np.testing.assert_allclose(sub.gt_poses[0], np.eye(4), atol=1e-12)
+    full_step = np.linalg.inv(seq.gt_poses[10]) @ seq.gt_poses[15]
+    np.testing.assert_allclose(sub.gt_poses[5], full_step, atol=1e-9)
+    assert sub.timestamps[0] == 0.0
+    assert parse_frames("5:", 40) == (5, 40) and parse_frames(":12", 40) == (0, 12)
+    with pytest.raises(DatasetError, match="--frames"):
+        parse_frames("9:3", 40)
+
+
+def _copy_sample(kitti_root: Path, tmp: Path, frames: int = 3) -> Path:
+    """A small KITTI-layout copy (3 scans) in tmp, for destructive cases."""
+    src = kitti_root / "sequences" / "01"
+    dst = tmp / "sequences" / "01"
+    (dst / "velodyne").mkdir(parents=True)
+    for i in range(frames):
+        shutil.copy(src / "velodyne" / f"{i:06d}.bin", dst / "velodyne")
+    shutil.copy(src / "calib.txt", dst)
+    (dst / "times.txt").write_text("".join(f"{0.1 * i:.6f}\n" for i in range(frames)))
+    (tmp / "poses").mkdir()
+    lines = (kitti_root / "poses" / "01.txt").read_text().splitlines()[:frames]
+    (tmp / "poses" / "01.txt").write_text("\n".join(lines) + "\n")
+    return tmp
+
+
+def test_truncated_bin_names_the_file(kitti_root: Path, tmp_path: Path) -> None:
+    root = _copy_sample(kitti_root, tmp_path)
+    bad = root / "sequences" / "01" / "velodyne" / "000001.bin"
+    data = bad.read_bytes()
+    bad.write_bytes(data[: len(data) - 7])
+    seq = KittiSequence(root, "01")
+    assert len(seq[0].points) > 1000
+    with pytest.raises(BadScanError, match=r"000001\.bin.*multiple of 16"):
+        seq[1]
+
+
+def test_empty_and_nan_scans(tmp_path: Path) -> None:
+    folder = tmp_path / "scans"
+    folder.mkdir()
+    (folder / "a.bin").write_bytes(b"")
+    np.full((10, 4), np.nan, dtype=np.float32).tofile(folder / "b.bin")
+    good = np.random.default_rng(0).normal(size=(100, 4)).astype(np.float32)
+    good.tofile(folder / "c.bin")
+    seq = get_sequence(str(folder))
+    assert len(seq) == 3 and seq.gt_poses is None
+    with pytest.raises(BadScanError, match=r"a\.bin: scan is empty"):
+        seq[0]
+    with pytest.raises(BadScanError, match=r"b\.bin: every point is NaN"):
+        seq[1]
+    np.testing.assert_allclose(seq[2].points, good[:, :3].astype(np.float64))
+
+
+def test_missing_sequence_lists_available(kitti_root: Path) -> None:
+    with pytest.raises(DatasetError, match=r"'07' not found.*available.*01"):
+        get_sequence("kitti/07", kitti_root)
+
+
+def test_missing_poses_and_times(kitti_root: Path, tmp_path: Path, caplog) -> None:
+    root = _copy_sample(kitti_root, tmp_path)
+    (root / "poses" / "01.txt").unlink()
+    (root / "sequences" / "01" / "times.txt").unlink()
+    seq = KittiSequence(root, "01")
+    assert seq.gt_poses is None
+    np.testing.assert_allclose(seq.timestamps, [0.0, 0.1, 0.2])
+    assert any("assuming 10 Hz" in r.getMessage() for r in caplog.records)
+
+
+def test_calib_without_tr(tmp_path: Path) -> None:
+    calib = tmp_path / "calib.txt"
+    calib.write_text("P0: 1 0 0 0 0 1 0 0 0 0 1 0\n")
+    with pytest.raises(DatasetError, match=r"calib\.txt: no 'Tr:' line"):
+        read_calibration(calib)
+
+
+def test_unknown_spec() -> None:
+    with pytest.raises(DatasetError, match="unknown sequence"):
+        get_sequence("nonsense/xyz")

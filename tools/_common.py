@@ -1,0 +1,28 @@
+"""Shared plumbing for the thin CLIs: import path, logging, and one-line error reporting."""
+
+from __future__ import annotations
+
+import logging
+import sys
+from pathlib import Path
+from typing import Callable
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+if str(REPO_ROOT) not in sys.path:
+    sys.path.insert(0, str(REPO_ROOT))
+
+
+def main_guard(main: Callable[[], int | None]) -> None:
+    """Run a tool's main(); library errors become one clear line on stderr and exit code 1."""
+    from odom.errors import OdomError
+
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        code = main()
+    except OdomError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(1)
+    except KeyboardInterrupt:
+        print("interrupted: outputs written so far are kept", file=sys.stderr)
+        sys.exit(130)
+    sys.exit(code or 0)

@@ -1,0 +1,61 @@
+#!/usr/bin/env python3
+"""Compare an estimated KITTI pose file against ground truth: devkit, ATE and RPE metrics."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+# The package may or may not be pip-installed: make the repo importable from anywhere.
+REPO_ROOT = Path(__file__).resolve().parents[1]
+if str(REPO_ROOT) not in sys.path:
+    sys.path.insert(0, str(REPO_ROOT))
+
+import argparse  # noqa: E402
+
+from odom.errors import OdomError  # noqa: E402
+from odom.metrics import RunMetrics, evaluate_trajectory, format_metrics_table  # noqa: E402
+from odom.trajectory import camera_to_lidar, read_kitti_poses  # noqa: E402
+
+CALIB_HELP = (
+    "KITTI calib.txt whose Tr line (velodyne -> cam0) converts both files from the camera to the "
+    "LiDAR frame with inv(Tr) P Tr before evaluating. Rotation errors (r_rel, RPE rotation) do not "
+    "change: the conversion conjugates every relative motion, which keeps rotation angles. "
+    "Translation errors, the GT path length (hence segment ends) and ATE change slightly, because "
+    "they are then measured at the LiDAR origin (about 0.3 m from cam0) instead of the camera's. "
+    "Official KITTI numbers are in the camera frame, i.e. without --calib."
+)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("gt", type=Path, help="ground-truth KITTI poses file (3x4 row-major per line)")
+    parser.add_argument("est", type=Path, help="estimated KITTI poses file, same frame and length as GT")
+    parser.add_argument("--json", type=Path, default=None, help="write the metrics.json keys to this file")
+    parser.add_argument("--calib", type=Path, default=None, help=CALIB_HELP)
+    parser.add_argument("--method", default="unknown", help="method name stored in the JSON (default: unknown)")
+    args = parser.parse_args(argv)
+    try:
+        gt = read_kitti_poses(args.gt)
+        est = read_kitti_poses(args.est)
+        if args.calib is not None:
+            from odom.datasets.kitti import read_calibration  # pulls in pykitti: only when asked
+
+            Tr = read_calibration(args.calib).Tr
+            gt, est = camera_to_lidar(gt, Tr), camera_to_lidar(est, Tr)
+        metrics = evaluate_trajectory(gt, est)
+        run = RunMetrics.from_trajectory_metrics(metrics, method=args.method)
+        print(format_metrics_table(run))
+        if args.json is not None:
+            run.to_json(args.json)
+    except OdomError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:  # e.g. the --json folder does not exist
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,110 @@
+#!/usr/bin/env python
+"""Run the odometry pipeline on one sequence: kitti/NN, synthetic/NAME or a folder of scans."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import REPO_ROOT, main_guard  # noqa: E402
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("spec", help="kitti/NN, synthetic/NAME or a folder of .bin/.pcd/.ply scans")
+    p.add_argument("--method", choices=["rienet", "rienet-only", "kiss-icp"], default=None,
+                   help="default: rienet (from the config)")
+    p.add_argument("--data-root", type=Path, default=None, help="KITTI root (default $KITTI_ROOT)")
+    p.add_argument("--frames", default=None, help="A:B, a frame range")
+    p.add_argument("--config", type=Path, default=None, help="pipeline YAML (default configs/default.yaml)")
+    p.add_argument("--output", type=Path, default=None,
+                   help="results folder (default results/<spec>/<timestamp>/ plus a 'latest' link)")
+    p.add_argument("--path-from", type=Path, default=None,
+                   help="synthetic only: drive the sensor along this KITTI poses file")
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-keyframes", action="store_true")
+    p.add_argument("--no-loop-closure", action="store_true")
+    p.add_argument("--no-refine", action="store_true")
+    g = p.add_argument_group("rerun viewer")
+    g.add_argument("--rerun", action="store_true", help="spawn the viewer live")
+    g.add_argument("--rerun-save", type=Path, default=None, metavar="FILE.rrd")
+    g.add_argument("--rerun-connect", default=None, metavar="URL")
+    g.add_argument("--rerun-web", action="store_true", help="serve the web viewer")
+    return p.parse_args(argv)
+
+
+def resolve_config(args: argparse.Namespace):
+    from odom.config import load_config
+
+    path = args.config or (REPO_ROOT / "configs" / "default.yaml")
+    config = load_config(path)
+    odo = config.odometry
+    if args.method:
+        odo.method = args.method
+    if odo.method == "rienet-only" or args.no_refine:
+        odo.refine = False
+    if args.no_keyframes:
+        odo.keyframes.enabled = False
+    if args.no_loop_closure:
+        config.mapping.loop_closure.enabled = False
+    vis = config.visualization
+    if args.rerun_save:
+        vis.mode, vis.save_path = "save", args.rerun_save
+    elif args.rerun_connect:
+        vis.mode, vis.connect_url = "connect", args.rerun_connect
+    elif args.rerun_web:
+        vis.mode = "web"
+    elif args.rerun:
+        vis.mode = "spawn"
+    return config
+
+
+def default_output(spec: str) -> Path:
+    safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", spec.strip("/"))
+    base = REPO_ROOT / "results" / safe
+    out = base / time.strftime("%Y%m%d-%H%M%S")
+    out.mkdir(parents=True, exist_ok=True)
+    latest = base / "latest"
+    if latest.is_symlink() or latest.exists():
+        latest.unlink()
+    os.symlink(out.name, latest)
+    return out
+
+
+def main() -> int:
+    args = parse_args()
+    from odom.datasets import FrameRange, get_sequence, parse_frames
+    from odom.pipeline import OdometryPipeline
+
+    config = resolve_config(args)
+    seq = get_sequence(
+        args.spec,
+        args.data_root,
+        synthetic_config=config.data.synthetic,
+        cache_dir=config.data.cache_dir,
+        path_from=args.path_from,
+        correct_kitti_scan=config.data.correct_kitti_scan,
+    )
+    start, stop = parse_frames(args.frames, len(seq))
+    if (start, stop) != (0, len(seq)):
+        seq = FrameRange(seq, start, stop)
+    out = args.output or default_output(args.spec)
+    result = OdometryPipeline(seq, config, out, progress=not args.no_progress).run()
+    m = result.metrics
+    print(f"{config.odometry.method} on {args.spec}: {m.frames} frames, {m.seconds_per_frame * 1e3:.0f} ms/frame")
+    if result.trajectory_metrics is not None:
+        t = result.trajectory_metrics
+        kitti = (f"t_rel {t.kitti_t_rel_pct:.3f} %, r_rel {t.kitti_r_rel_deg_per_100m:.4f} deg/100m"
+                 if t.kitti_t_rel_pct is not None else f"KITTI devkit: n/a ({t.kitti_reason})")
+        print(f"  RPE {t.rpe_rot_deg:.4f} deg / {t.rpe_trans_m * 100:.2f} cm, ATE {t.ate_rmse_m:.3f} m, {kitti}")
+    print(f"  results: {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    main_guard(main)
