@@ -20,8 +20,10 @@ class PoseGraphConfig(BaseModel):
     # Threshold on the whitened residual norm (Mahalanobis distance). A correct 6-DoF factor
     # has an expected norm of about sqrt(6) = 2.45, so k=3 leaves inliers quadratic.
     robust_k: float = Field(3.0, gt=0.0)
-    # Which factor kinds get the robust kernel; priors never do.
-    robust_kinds: tuple[FactorKindName, ...] = ("odometry", "keyframe", "loop_closure")
+    # Which factor kinds get the robust kernel; priors never do. Odometry stays quadratic:
+    # with every factor robust, an L1-like cost would rather spread a gross loop-closure
+    # error over several odometry factors than reject the one bad factor.
+    robust_kinds: list[FactorKindName] = Field(default_factory=lambda: ["keyframe", "loop_closure"])
     prior_sigma_rot: float = Field(1e-4, gt=0.0)  # rad, anchors the first pose
     prior_sigma_trans: float = Field(1e-4, gt=0.0)  # m
     # Clamps on the per-axis sigmas (eigenvalues of each 3x3 block) of measured covariances:

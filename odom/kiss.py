@@ -58,10 +58,26 @@ class KissOdometry:
 
     def step(self, points: np.ndarray, initial_guess: np.ndarray | None = None) -> KissStep:
         frame, source = self.preprocess(points)
+        return self.register(frame, source, initial_guess)
+
+    def register(self, frame: np.ndarray, source: np.ndarray, initial_guess: np.ndarray | None = None) -> KissStep:
+        """ICP of an already preprocessed scan against the local map, then the map update."""
         guess = self.prediction if initial_guess is None else initial_guess
         pose = self._align(source, guess)
-        self._commit(frame, pose, guess)
+        self._commit(frame, pose)
         return KissStep(pose, guess, source, frame)
+
+    def commit_without_icp(self, frame: np.ndarray, pose: np.ndarray) -> None:
+        """Accept an external pose as is (no refinement) and update the map and motion model."""
+        self._commit(frame, pose)
+
+    @property
+    def threshold(self) -> float:
+        return float(self._kiss.adaptive_threshold.get_threshold())
+
+    @property
+    def config(self):
+        return self._kiss.config
 
     def _align(self, source: np.ndarray, guess: np.ndarray) -> np.ndarray:
         k = self._kiss
@@ -76,7 +92,7 @@ class KissOdometry:
             kernel=sigma,
         )
 
-    def _commit(self, frame: np.ndarray, pose: np.ndarray, guess: np.ndarray) -> None:
+    def _commit(self, frame: np.ndarray, pose: np.ndarray) -> None:
         k = self._kiss
         # The threshold models deviation from kiss-icp's own prediction, not from ours.
         k.adaptive_threshold.update_model_deviation(np.linalg.inv(self.prediction) @ pose)
@@ -89,3 +105,25 @@ class KissOdometry:
         k = self._kiss
         k.last_delta = np.linalg.inv(k.last_pose) @ pose
         k.last_pose = pose
+
+
+class ScanMatcher:
+    """kiss-icp point-to-point ICP against one fixed scan (a keyframe or a loop candidate)."""
+
+    def __init__(self, kiss: KissOdometry, target_points: np.ndarray) -> None:
+        from kiss_icp.mapping import get_voxel_hash_map
+        from kiss_icp.registration import get_registration
+
+        self._map = get_voxel_hash_map(kiss.config)
+        self._map.update(target_points, np.eye(4))
+        self._registration = get_registration(kiss.config)
+
+    def align(self, source: np.ndarray, initial_guess: np.ndarray, max_distance_m: float) -> np.ndarray:
+        """T_target_source starting from initial_guess."""
+        return self._registration.align_points_to_map(
+            points=source,
+            voxel_map=self._map,
+            initial_guess=initial_guess,
+            max_correspondance_distance=max_distance_m,
+            kernel=max_distance_m / 3.0,
+        )

@@ -20,7 +20,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from odom.errors import DatasetError
-from odom.trajectory import cumulative_distance, invert
+from odom.trajectory import cumulative_distance, invert, rotation_angle_deg
 
 KITTI_LENGTHS_M = (100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0)
 KITTI_STEP_FRAMES = 10
@@ -67,17 +67,8 @@ class TrajectoryMetrics:
 
 
 def rotation_angle_rad(R: np.ndarray) -> np.ndarray:
-    """Angle of rotation matrices (..., 3, 3) in radians.
-
-    atan2(sin, cos) instead of acos(cos): acos loses precision for the tiny angles of
-    per-frame errors, and both agree to rounding for larger ones.
-    """
-    cos = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
-    axis = np.stack(
-        [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], axis=-1
-    )
-    sin = 0.5 * np.linalg.norm(axis, axis=-1)
-    return np.arctan2(sin, cos)
+    """Angle of rotation matrices (..., 3, 3) in radians (atan2-based, exact for tiny angles)."""
+    return np.radians(rotation_angle_deg(R))
 
 
 def _check_pair(gt_poses: np.ndarray, est_poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

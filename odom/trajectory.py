@@ -67,19 +67,22 @@ def invert(T: np.ndarray) -> np.ndarray:
 
 
 def rotation_angle_deg(R: np.ndarray) -> np.ndarray:
-    """Angle of rotation matrices (..., 3, 3) in degrees."""
+    """Angle of rotation matrices (..., 3, 3) in degrees; atan2 keeps tiny angles accurate."""
     cos = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
-    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    axis = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
+    sin = np.linalg.norm(axis, axis=-1) / 2.0
+    return np.degrees(np.arctan2(sin, cos))
 
 
 def camera_to_lidar(poses_cam: np.ndarray, Tr: np.ndarray) -> np.ndarray:
     """KITTI camera-frame poses (F, 4, 4) to the LiDAR frame: inv(Tr) @ P @ Tr."""
-    return invert(Tr) @ poses_cam @ Tr
+    # A general inverse: KITTI's Tr rotation is orthonormal only to ~1e-7.
+    return np.linalg.inv(Tr) @ poses_cam @ Tr
 
 
 def lidar_to_camera(poses_lidar: np.ndarray, Tr: np.ndarray) -> np.ndarray:
     """LiDAR-frame poses back to the KITTI camera frame: Tr @ T @ inv(Tr)."""
-    return Tr @ poses_lidar @ invert(Tr)
+    return Tr @ poses_lidar @ np.linalg.inv(Tr)
 
 
 def read_kitti_poses(path: str | Path) -> np.ndarray:
@@ -131,7 +134,10 @@ def write_tum(path: str | Path, trajectory: Trajectory) -> None:
 
 def read_tum(path: str | Path) -> Trajectory:
     path = Path(path)
-    data = np.loadtxt(path, ndmin=2)
+    try:
+        data = np.loadtxt(path, ndmin=2)
+    except (OSError, ValueError) as exc:
+        raise DatasetError(f"{path}: cannot read TUM poses ({exc})") from exc
     if data.shape[1] != 8:
         raise DatasetError(f"{path}: TUM lines need 8 columns, got {data.shape[1]}")
     poses = np.tile(np.eye(4), (len(data), 1, 1))

@@ -44,9 +44,9 @@ class VisualizationConfig(BaseModel):
         return self
 
 
-@dataclass
+@dataclass(kw_only=True)
 class FrameView:
-    """What the run loop knows about one processed frame.
+    """What the run loop knows about one processed frame (keyword-only fields).
 
     Points are in the sensor frame of this frame; the visualizer maps them with ``pose``.
     ``pseudo_targets`` are expressed in the frame whose world pose is ``pseudo_target_pose``

@@ -24,10 +24,13 @@ def test_kitti_sample_scan_shape_and_gt(kitti_root: Path) -> None:
     assert frame.intensity.shape == (len(frame.points),)
     assert seq.timestamps.shape == (40,)
     assert seq.gt_poses.shape == (40, 4, 4)
-    # LiDAR-frame GT: first pose is the identity, the car drives forward along +x.
-    np.testing.assert_allclose(seq.gt_poses[0], np.eye(4), atol=1e-9)
-    forward = seq.gt_poses[-1][:3, 3]
-    assert forward[0] > 30.0 and abs(forward[2]) < 3.0
+    # LiDAR-frame GT: first pose is the identity; the car starts along +x and curves right
+    # (-y), staying near z = 0 (in the camera frame it would move along +z).
+    np.testing.assert_allclose(seq.gt_poses[0], np.eye(4), atol=1e-5)  # the file's precision
+    end = seq.gt_poses[-1][:3, 3]
+    assert end[0] > 15.0 and end[1] < -15.0 and abs(end[2]) < 2.0
+    step = np.linalg.norm(seq.gt_poses[1][:3, 3] - seq.gt_poses[0][:3, 3])
+    assert 0.5 < step < 1.5 and seq.gt_poses[1][0, 3] > 0.5
 
 
 def test_kitti_gt_round_trip_to_camera(kitti_root: Path) -> None:

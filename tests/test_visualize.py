@@ -15,6 +15,23 @@ from odom.visualize import FrameView, NoopVisualizer, VisualizationConfig, get_v
 
 REPO = Path(__file__).resolve().parents[1]
 N_FRAMES = 10
+EXPECTED_PATHS = [
+    "world/trajectory/estimate",
+    "world/trajectory/ground_truth",
+    "world/ego",
+    "world/scan",
+    "world/inliers",
+    "world/inliers/correspondences",
+    "world/map",
+    "world/keyframes",
+    "world/loop_closures",
+    "metrics/mean_inlier_weight",
+    "metrics/inlier_ratio",
+    "metrics/runtime_ms",
+    "metrics/fallback",
+    "metrics/trans_err_m",
+    "metrics/rot_err_deg",
+]
 
 
 def _pose(i: int) -> np.ndarray:
@@ -84,11 +101,12 @@ def test_recording_has_every_entity(rrd_file: Path) -> None:
 
     from odom.rerun_viz import ENTITY_PATHS
 
-    columns = RrdReader(rrd_file).store().schema().component_columns()
-    logged = {c.entity_path.lstrip("/") for c in columns}
-    expected = set(ENTITY_PATHS)
-    assert "world/inliers/correspondences" in expected and "metrics/trans_err_m" in expected
+    reader = RrdReader(rrd_file)
+    logged = {c.entity_path.lstrip("/") for c in reader.store().schema().component_columns()}
+    expected = set(EXPECTED_PATHS)
     assert expected <= logged, f"missing: {sorted(expected - logged)}"
+    assert set(ENTITY_PATHS) == expected
+    assert len(reader.blueprints()) == 1  # the default layout travels with the file
 
 
 def test_one_sample_per_frame(rrd_file: Path) -> None:
@@ -167,3 +185,23 @@ def test_noop_satisfies_protocol() -> None:
     from odom.visualize import Visualizer
 
     assert isinstance(NoopVisualizer(), Visualizer)
+
+
+def _at_frame(path: Path, entity: str, column: str, frame: int) -> np.ndarray:
+    for chunk in _chunks(path, entity):
+        batch = chunk.to_record_batch()
+        frames = batch.column("frame").to_pylist()
+        if frame in frames:
+            return np.asarray(batch.column(column).to_pylist()[frames.index(frame)], dtype=np.float64)
+    raise AssertionError(f"{entity} has no row at frame {frame}")
+
+
+def test_scan_and_inliers_are_in_the_world_frame(rrd_file: Path) -> None:
+    view = _views()[7]
+    scan = _at_frame(rrd_file, "world/scan", "Points3D:positions", 7)
+    expected = view.scan_local[::5] @ view.pose[:3, :3].T + view.pose[:3, 3]  # 5000 -> 1000 points
+    np.testing.assert_allclose(scan, expected, atol=1e-4)
+    inliers = _at_frame(rrd_file, "world/inliers", "Points3D:positions", 7)
+    np.testing.assert_allclose(inliers, view.inlier_points @ view.pose[:3, :3].T + view.pose[:3, 3], atol=1e-4)
+    segments = _at_frame(rrd_file, "world/inliers/correspondences", "LineStrips3D:strips", 7)
+    assert segments.shape == (16, 2, 3)  # top_correspondences

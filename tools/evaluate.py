@@ -19,11 +19,12 @@ from odom.trajectory import camera_to_lidar, read_kitti_poses  # noqa: E402
 
 CALIB_HELP = (
     "KITTI calib.txt whose Tr line (velodyne -> cam0) converts both files from the camera to the "
-    "LiDAR frame with inv(Tr) P Tr before evaluating. Rotation errors (r_rel, RPE rotation) do not "
-    "change: the conversion conjugates every relative motion, which keeps rotation angles. "
-    "Translation errors, the GT path length (hence segment ends) and ATE change slightly, because "
-    "they are then measured at the LiDAR origin (about 0.3 m from cam0) instead of the camera's. "
-    "Official KITTI numbers are in the camera frame, i.e. without --calib."
+    "LiDAR frame with inv(Tr) P Tr before evaluating. The conversion conjugates every relative "
+    "motion, which keeps rotation angles: per-frame RPE rotation and each segment's rotation error "
+    "are unchanged. Translations are then measured at the LiDAR origin (about 0.3 m from cam0), so "
+    "RPE translation, ATE and the GT path length change slightly, and with the path the devkit's "
+    "segment ends, which moves t_rel and r_rel a little (KITTI 08 with a synthetic 1 %% scale "
+    "and 0.0057 deg/frame yaw drift: t_rel 1.8657 -> 1.8645 %%, r_rel 0.7388 -> 0.7390 deg/100 m). Official KITTI numbers are in the camera frame: no --calib."
 )
 
 

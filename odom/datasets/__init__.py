@@ -53,7 +53,7 @@ class FrameRange:
         if gt is None:
             return None
         gt = gt[self._start : self._stop]
-        return invert(gt[0]) @ gt
+        return np.linalg.inv(gt[0]) @ gt
 
     @property
     def calibration(self) -> Calibration | None:

@@ -72,7 +72,7 @@ class SyntheticConfig(BaseModel):
     max_frames: int | None = None
     # Additions.
     sensor_height_m: float = 1.73
-    lateral_accel_mps2: float = 2.0  # speed is capped in turns by v^2 * curvature <= this
+    lateral_accel_mps2: float = 2.5  # speed is capped in turns by v^2 * curvature <= this
     revisit_extra_frac: float = 0.15  # after one lap, drive this fraction of the lap again
     corner_length_m: float = 50.0  # arc length of one 90 deg corner of the circuit
     terrain_amplitude_m: float = 1.2  # per sinusoid; wavelengths 250-500 m -> a few % slope
@@ -107,7 +107,7 @@ class Terrain:
     # Path-following ground (path_from): heights at samples, blended by Gaussian weights.
     anchor_xy: np.ndarray | None = None  # (S, 2)
     anchor_z: np.ndarray | None = None  # (S,)
-    blend_m: float = 25.0
+    blend_m: float = 5.0
 
     def height(self, xy: np.ndarray) -> np.ndarray:
         """(N,) ground height at (N, 2) points."""
@@ -117,7 +117,8 @@ class Terrain:
             k = min(32, len(self.anchor_xy))
             d, idx = tree.query(xy, k=k)
             d, idx = d.reshape(len(xy), k), idx.reshape(len(xy), k)
-            w = np.exp(-0.5 * (d / self.blend_m) ** 2) + 1e-12
+            # Relative to the nearest anchor: far from the road the ground keeps its height.
+            w = np.exp(-0.5 * ((d - d[:, :1]) / self.blend_m) ** 2)
             return (w * self.anchor_z[idx]).sum(1) / w.sum(1)
         arg = xy @ self.waves.T + self.phases  # (N, K)
         return (np.sin(arg) * self.amps).sum(axis=1) - (np.sin(self.phases) * self.amps).sum()
@@ -190,7 +191,10 @@ def _speed_profile(config: SyntheticConfig, rng: np.random.Generator, kappa: np.
     wave = np.zeros_like(s)
     for _ in range(3):
         wave += np.sin(2 * np.pi * s / rng.uniform(150.0, 500.0) + rng.uniform(0, 2 * np.pi))
-    target = vmin + (vmax - vmin) * (0.7 + 0.3 * wave / 3)
+    target = vmin + (vmax - vmin) * (0.75 + 0.3 * wave / 3)
+    # Pull away from the start at speed_min, reaching cruising speed over ~80 m.
+    ramp = np.clip(s / 80.0, 0.0, 1.0)
+    target = vmin + (target - vmin) * ramp * ramp * (3 - 2 * ramp)
     corner_cap = np.sqrt(config.lateral_accel_mps2 / np.maximum(np.abs(kappa), 1e-9))
     # Brake ahead of / accelerate after turns: take the running minimum over +-20 m, then smooth.
     win = max(int(20.0 / ds), 1)
@@ -279,7 +283,7 @@ def path_from_poses(path: Path, config: SyntheticConfig) -> tuple[DrivePath, Ter
 
 # ----------------------------------------------------------------------------- scene
 
-ALBEDO = {"asphalt": 0.12, "sidewalk": 0.30, "grass": 0.42, "pole": 0.65, "trunk": 0.25, "crown": 0.45}
+ALBEDO = {"asphalt": 0.18, "sidewalk": 0.32, "grass": 0.42, "pole": 0.65, "trunk": 0.25, "crown": 0.45}
 
 
 @dataclass
@@ -445,8 +449,8 @@ def build_town(path: DrivePath, terrain: Terrain, config: SyntheticConfig, rng: 
         while si < length:
             width = rng.uniform(8.0, 30.0)
             p, t, n, yaw = at(si + width / 2)
-            gap = rng.uniform(2.0, 8.0)
-            if rng.random() < 0.2:  # an empty lot with a tree or two
+            gap = rng.uniform(1.0, 5.0)
+            if rng.random() < 0.15:  # an empty lot with a tree or two
                 for _ in range(rng.integers(1, 3)):
                     xy = p + t * rng.uniform(-width / 2, width / 2) + side * n * rng.uniform(rw + 4, rw + 12)
                     if clear(xy[None], rw + 2.5) and occ.claim(xy[None] + [[-1.5, -1.5], [1.5, 1.5]]):
@@ -454,13 +458,20 @@ def build_town(path: DrivePath, terrain: Terrain, config: SyntheticConfig, rng: 
                 si += width + gap
                 continue
             depth = rng.uniform(8.0, 20.0)
-            front = rw + 2.0 + rng.uniform(1.0, 8.0)
+            front = rw + 2.0 + rng.uniform(1.0, 6.0)
             cxy = p + side * n * (front + depth / 2)
             fp = _footprint(cxy, (width, depth), yaw)
             if clear(fp, rw + 2.5) and occ.claim(fp):
                 z0 = base(fp)
                 height = rng.uniform(4.0, 25.0)
-                mb.add(*box_mesh(cxy, (width, depth), yaw, z0, z0 + height), rng.uniform(0.25, 0.6), "building")
+                facade = rng.uniform(0.25, 0.6)
+                mb.add(*box_mesh(cxy, (width, depth), yaw, z0, z0 + height), facade, "building")
+                for _ in range(rng.integers(0, 4)):  # bays, porches and shop fronts break up the facade
+                    bw, bd = rng.uniform(2.0, 5.0), rng.uniform(0.6, 2.0)
+                    bxy = p + t * rng.uniform(-(width - bw) / 2, (width - bw) / 2) + side * n * (front - bd / 2 + 0.2)
+                    bfp = _footprint(bxy, (bw, bd), yaw, step=1.0)
+                    if clear(bfp, rw + 2.0):
+                        mb.add(*box_mesh(bxy, (bw, bd), yaw, z0, z0 + rng.uniform(2.5, height)), facade * rng.uniform(0.7, 1.3))
                 if rng.random() < 0.3:  # L-shaped: a wing behind, of another height
                     wing = (rng.uniform(5.0, width * 0.6), rng.uniform(6.0, 15.0))
                     wxy = cxy + t * rng.uniform(-1, 1) * (width - wing[0]) / 2 + side * n * (depth + wing[1]) / 2
@@ -477,8 +488,11 @@ def build_town(path: DrivePath, terrain: Terrain, config: SyntheticConfig, rng: 
             in_open = open_tree is not None and open_tree.query(xy)[0] < 45.0
             if road.query(xy)[0] > rw + 0.5 and occ.claim(xy[None] + [[-0.3, -0.3], [0.3, 0.3]]):
                 z0 = base(xy[None])
-                mb.add(*cylinder_mesh(xy, rng.uniform(0.1, 0.2), z0, z0 + rng.uniform(5.0, 9.0)), ALBEDO["pole"], "pole")
-            si += rng.uniform(50.0, 70.0) if in_open else rng.uniform(20.0, 40.0)
+                top = z0 + rng.uniform(3.0, 9.0)
+                mb.add(*cylinder_mesh(xy, rng.uniform(0.08, 0.2), z0, top), ALBEDO["pole"], "pole")
+                if rng.random() < 0.3:  # a traffic sign, retro-reflective
+                    mb.add(*box_mesh(xy - side * n * 0.4, (0.1, 0.7), yaw, top - 0.8, top - 0.1), 0.95)
+            si += rng.uniform(50.0, 70.0) if in_open else rng.uniform(12.0, 25.0)
         # Street trees on the sidewalk and parked cars on the shoulder.
         si = rng.uniform(0, 15)
         while si < length:
@@ -487,7 +501,14 @@ def build_town(path: DrivePath, terrain: Terrain, config: SyntheticConfig, rng: 
                 xy = p + side * n * (rw + rng.uniform(2.5, 3.5))
                 if clear(xy[None], rw + 2.0) and occ.claim(xy[None] + [[-1.0, -1.0], [1.0, 1.0]]):
                     add_tree(xy)
-            if rng.random() < 0.45:
+            if rng.random() < 0.25:  # hedge or low wall behind the sidewalk
+                hl = rng.uniform(1.5, 4.0)
+                hxy = p + side * n * (rw + 2.0 + rng.uniform(0.3, 1.0))
+                hfp = _footprint(hxy, (hl, 0.6), yaw, step=1.0)
+                if clear(hfp, rw + 2.0) and occ.claim(hfp):
+                    z0 = base(hfp)
+                    mb.add(*box_mesh(hxy, (hl, 0.6), yaw, z0, z0 + 0.3 + rng.uniform(0.4, 1.0)), rng.uniform(0.3, 0.5), "hedge")
+            if rng.random() < 0.5:
                 cxy = p + side * n * (rw - 1.0)
                 yaw_c = yaw + rng.normal(0, 0.03)
                 size = (rng.uniform(3.8, 4.8), rng.uniform(1.7, 1.9))
@@ -594,6 +615,20 @@ def derive_seed(name: str, config: SyntheticConfig) -> int:
     return config.seed if config.seed is not None else zlib.crc32(name.encode())
 
 
+def _streams(name: str, config: SyntheticConfig) -> list[np.random.Generator]:
+    """Independent trajectory, scene and sensor random streams."""
+    return [np.random.default_rng(s) for s in np.random.SeedSequence(derive_seed(name, config)).spawn(3)]
+
+
+def plan_drive(name: str, config: SyntheticConfig, path_from: Path | None = None) -> tuple[DrivePath, Terrain]:
+    """The drive and terrain that ensure_synthetic(root, name, config, path_from) uses."""
+    if path_from is not None:
+        return path_from_poses(Path(path_from), config)
+    rng = _streams(name, config)[0]
+    terrain = random_terrain(config, rng)
+    return generate_path(config, rng, terrain), terrain
+
+
 def manifest_path(root: Path, name: str) -> Path:
     return Path(root) / "sequences" / name / MANIFEST_NAME
 
@@ -641,13 +676,8 @@ def ensure_synthetic(root: Path, name: str, config: SyntheticConfig, path_from: 
     except OSError as exc:
         raise DatasetError(f"{seq}: cannot prepare the synthetic cache ({exc})") from exc
 
-    streams = np.random.SeedSequence(expected["seed"]).spawn(3)
-    rng_path, rng_scene, rng_sensor = (np.random.default_rng(s) for s in streams)
-    if path_from is not None:
-        path, terrain = path_from_poses(Path(path_from), config)
-    else:
-        terrain = random_terrain(config, rng_path)
-        path = generate_path(config, rng_path, terrain)
+    path, terrain = plan_drive(name, config, path_from)
+    _, rng_scene, rng_sensor = _streams(name, config)
     scene = build_town(path, terrain, config, rng_scene)
     lidar = LidarSimulator(scene, config)
 

@@ -1,0 +1,32 @@
+"""Mapping back end: GTSAM pose graph, loop closure candidates and the global point map.
+
+The only package that imports gtsam.
+"""
+
+from mapping.config import LoopClosureConfig, MapConfig, MappingConfig, PoseGraphConfig
+from mapping.global_map import GlobalMap, get_global_map
+from mapping.loop_closure import (
+    DescriptorMatch,
+    LoopCandidateCheck,
+    LoopClosureDetector,
+    get_loop_closure_detector,
+)
+from mapping.pose_graph import FactorCounts, FactorKind, GraphErrors, PoseGraph, get_pose_graph
+
+__all__ = [
+    "DescriptorMatch",
+    "FactorCounts",
+    "FactorKind",
+    "GlobalMap",
+    "GraphErrors",
+    "LoopCandidateCheck",
+    "LoopClosureConfig",
+    "LoopClosureDetector",
+    "MapConfig",
+    "MappingConfig",
+    "PoseGraph",
+    "PoseGraphConfig",
+    "get_global_map",
+    "get_loop_closure_detector",
+    "get_pose_graph",
+]

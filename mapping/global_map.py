@@ -1,0 +1,122 @@
+"""Global point map built from down-sampled keyframes, placed by their current poses.
+
+Only a voxel-down-sampled float32 copy of each keyframe is stored (not every scan), so
+memory stays bounded on long sequences; the world map is assembled on demand, so it
+follows the pose graph after loop closures.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+
+from mapping.config import MapConfig
+from odom.errors import MappingError
+
+PoseLookup = Mapping[int, np.ndarray] | Callable[[int], np.ndarray]
+
+
+def voxel_down_sample(points: np.ndarray, voxel_m: float) -> np.ndarray:
+    """(M, 3) float64 voxel centroids of (N, 3) points (open3d)."""
+    if len(points) == 0:
+        return np.zeros((0, 3))
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+    return np.asarray(pcd.voxel_down_sample(voxel_m).points)
+
+
+class GlobalMap:
+    def __init__(self, config: MapConfig | None = None) -> None:
+        self.config = config or MapConfig()
+        self._keyframes: dict[int, np.ndarray] = {}  # kf_id -> (n, 3) float32, sensor frame
+        self._n_points = 0
+        self._rng = np.random.default_rng(self.config.seed)
+
+    def __len__(self) -> int:
+        return len(self._keyframes)
+
+    @property
+    def num_points(self) -> int:
+        """Points stored over all keyframes."""
+        return self._n_points
+
+    @property
+    def memory_bytes(self) -> int:
+        """Bytes held by the stored keyframe points."""
+        return sum(p.nbytes for p in self._keyframes.values())
+
+    def keyframe_ids(self) -> list[int]:
+        return list(self._keyframes)
+
+    def keyframe_points(self, kf_id: int) -> np.ndarray:
+        """(n, 3) stored (down-sampled) points of a keyframe in its sensor frame."""
+        if kf_id not in self._keyframes:
+            raise MappingError(f"unknown keyframe {kf_id}")
+        return self._keyframes[kf_id].astype(np.float64)
+
+    def add_keyframe(self, kf_id: int, points_local: np.ndarray) -> None:
+        """Store a down-sampled copy of a keyframe scan (sensor frame, (N, 3))."""
+        if kf_id in self._keyframes:
+            raise MappingError(f"keyframe {kf_id} was already added to the map")
+        pts = np.asarray(points_local, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise MappingError(f"keyframe points must be (N, 3), got {pts.shape}")
+        c = self.config
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        pts = pts[np.linalg.norm(pts, axis=1) <= c.max_range_m]
+        pts = voxel_down_sample(pts, c.keyframe_voxel_m)
+        if len(pts) > c.max_points_per_keyframe:
+            pts = pts[np.sort(self._rng.choice(len(pts), c.max_points_per_keyframe, replace=False))]
+        self._keyframes[kf_id] = pts.astype(np.float32)
+        self._n_points += len(pts)
+        while self._n_points > c.max_points and self._thin():
+            pass
+
+    def points(self, poses: PoseLookup) -> np.ndarray:
+        """(M, 3) world points of every keyframe placed by ``poses`` (dict or callable
+        kf_id -> 4x4 T_world_sensor), voxel-down-sampled at voxel_size_m."""
+        chunks = []
+        for kf_id, local in self._keyframes.items():
+            T = self._pose(kf_id, poses)
+            chunks.append(local.astype(np.float64) @ T[:3, :3].T + T[:3, 3])  # (n, 3)
+        if not chunks:
+            return np.zeros((0, 3))
+        return voxel_down_sample(np.concatenate(chunks), self.config.voxel_size_m)
+
+    def to_ply(self, path: str | Path, poses: PoseLookup) -> int:
+        """Write the world map to a .ply file; returns the number of points written."""
+        pts = self.points(poses)
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+        if not o3d.io.write_point_cloud(str(path), pcd):
+            raise MappingError(f"{path}: open3d could not write the point cloud")
+        return len(pts)
+
+    def _thin(self) -> bool:
+        """Halve every stored keyframe (keep every other point) to respect max_points;
+        False when nothing is left to thin (one point per keyframe)."""
+        before = self._n_points
+        self._n_points = 0
+        for kf_id, pts in self._keyframes.items():
+            self._keyframes[kf_id] = np.ascontiguousarray(pts[::2])
+            self._n_points += len(self._keyframes[kf_id])
+        return self._n_points < before
+
+    @staticmethod
+    def _pose(kf_id: int, poses: PoseLookup) -> np.ndarray:
+        if callable(poses):
+            T = np.asarray(poses(kf_id), dtype=np.float64)
+        elif kf_id in poses:
+            T = np.asarray(poses[kf_id], dtype=np.float64)
+        else:
+            raise MappingError(f"no pose for map keyframe {kf_id}")
+        if T.shape != (4, 4):
+            raise MappingError(f"pose of keyframe {kf_id} must be (4, 4), got {T.shape}")
+        return T
+
+
+def get_global_map(config: MapConfig | None = None) -> GlobalMap:
+    return GlobalMap(config or MapConfig())

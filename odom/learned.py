@@ -1,0 +1,283 @@
+"""The learned front end: RIENet frame-to-frame and frame-to-keyframe estimates, kiss-icp refinement,
+fallbacks, and the confidence-weighted GTSAM pose graph with loop closure."""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from mapping.global_map import GlobalMap
+from mapping.loop_closure import LoopCandidateCheck, LoopClosureDetector
+from mapping.pose_graph import FactorKind, PoseGraph
+from odom.config import PipelineConfig
+from odom.datasets.base import Frame
+from odom.frontend import FrameEstimate, FrontendSummary
+from odom.kiss import KissOdometry, ScanMatcher
+from odom.trajectory import relative, rotation_angle_deg
+from registration.api import PreparedCloud, RegistrationResult, get_registrar
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Keyframe:
+    kf_id: int
+    frame_index: int
+    odom_pose: np.ndarray  # (4, 4) pose in the odometry chain when it was created
+    prepared: PreparedCloud  # RIENet input with cached features
+    points: np.ndarray  # (m, 3) down-sampled scan, sensor frame
+    matcher: ScanMatcher | None  # ICP target, kept only for the current keyframe
+
+
+@dataclass
+class Check:
+    ok: bool
+    reason: str | None = None
+
+
+def motion_deviation(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """(metres, degrees) between two transforms."""
+    d = relative(a, b)
+    return float(np.linalg.norm(d[:3, 3])), float(rotation_angle_deg(d[:3, :3]))
+
+
+class LearnedFrontend:
+    def __init__(self, config: PipelineConfig) -> None:
+        self.config = config
+        odo = config.odometry
+        self.refine = odo.refine
+        self.use_keyframes = odo.keyframes.enabled
+        self.registrar = get_registrar(config.registration)
+        self.kiss = KissOdometry(odo.kiss_icp)
+        self.graph = PoseGraph(config.mapping.pose_graph)
+        self.loops = LoopClosureDetector(config.mapping.loop_closure)
+        self.loop_enabled = config.mapping.loop_closure.enabled
+        self.map = GlobalMap(config.mapping.map)
+        self._odom: list[np.ndarray] = []  # odometry chain (kiss-icp map frame)
+        self._prev: PreparedCloud | None = None
+        self._keyframe: Keyframe | None = None
+        self._keyframes: list[Keyframe] = []
+        self._fallbacks = 0
+        self._weights: list[float] = []
+        self._graph_errors: tuple[float | None, float | None] = (None, None)
+
+    # -- per frame -------------------------------------------------------------------------------
+    def process(self, frame: Frame) -> FrameEstimate:
+        t0 = time.perf_counter()
+        j = frame.index
+        scan, source = self.kiss.preprocess(frame.points)
+        current = self.registrar.prepare(scan)
+        if not self._odom:
+            est = self._first_frame(frame, scan, source, current)
+        else:
+            est = self._next_frame(frame, scan, source, current)
+        self._prev = current
+        est.runtime_ms = (time.perf_counter() - t0) * 1e3
+        return est
+
+    def _first_frame(self, frame: Frame, scan: np.ndarray, source: np.ndarray, current: PreparedCloud) -> FrameEstimate:
+        pose = np.eye(4)
+        self.kiss.commit_without_icp(scan, pose)
+        self._odom.append(pose)
+        self.graph.add_pose(0, pose)
+        self.graph.add_prior(0, pose)
+        self.graph.update()
+        self._new_keyframe(0, frame.timestamp, scan, current)
+        return FrameEstimate(frame.index, frame.timestamp, pose, source, 0.0, is_keyframe=True, map_changed=True)
+
+    def _next_frame(self, frame: Frame, scan: np.ndarray, source: np.ndarray, current: PreparedCloud) -> FrameEstimate:
+        j = frame.index
+        fb = self.config.odometry.fallback
+        prev_pose = self._odom[-1]
+        predicted_rel = relative(prev_pose, self.kiss.prediction)  # T_{j-1, j}
+
+        # Frame to frame: RIENet from the constant-velocity prediction, then kiss-icp on its map.
+        res = self.registrar.register(current, self._prev, init=predicted_rel)
+        check = self._check(res, predicted_rel)
+        guess_rel = res.transform if check.ok else predicted_rel
+        guess = prev_pose @ guess_rel
+        fallback = not check.ok
+        if self.refine:
+            pose = self.kiss.register(scan, source, guess).pose
+            dev_m, dev_deg = motion_deviation(guess, pose)
+            if check.ok and (dev_m > fb.max_icp_dev_m or dev_deg > fb.max_icp_dev_deg):
+                # RIENet and ICP disagree: keep ICP (the map is the better local reference), but trust it less.
+                fallback, check = True, Check(False, f"icp moved the estimate {dev_m:.2f} m / {dev_deg:.2f} deg")
+        else:
+            pose = guess
+            self.kiss.commit_without_icp(scan, pose)
+        if fallback:
+            self._fallbacks += 1
+            log.info("frame %d: fallback (%s)", j, check.reason)
+        self._odom.append(pose)
+        rel = relative(prev_pose, pose)
+        scale = fb.downweight if fallback else 1.0
+        self.graph.add_pose(j, self.graph.estimate(j - 1) @ rel)
+        self.graph.add_between(j - 1, j, rel, res.covariance, FactorKind.ODOMETRY, scale=scale)
+        self._weights.append(res.fitness.mean_weight)
+
+        is_kf, loop = False, None
+        if self.use_keyframes:
+            is_kf, loop = self._keyframe_step(j, frame.timestamp, scan, source, current)
+        self.graph.update()
+        est_pose = self.graph.estimate(j)
+        return FrameEstimate(
+            index=j,
+            timestamp=frame.timestamp,
+            pose=est_pose,
+            scan_local=source,
+            runtime_ms=0.0,
+            fallback=fallback,
+            is_keyframe=is_kf,
+            inlier_points=res.source_points,
+            inlier_weights=res.inlier_weights,
+            pseudo_targets=res.pseudo_targets,
+            mean_inlier_weight=res.fitness.mean_weight,
+            inlier_ratio=res.fitness.inlier_ratio,
+            loop_closure=loop,
+            map_changed=is_kf or loop is not None,
+        )
+
+    def skip(self, index: int, timestamp: float) -> FrameEstimate:
+        """Bad scan: the motion model gives the pose, with a weak factor so the graph stays connected."""
+        self._fallbacks += 1
+        if not self._odom:
+            pose = np.eye(4)
+            self._odom.append(pose)
+            self.graph.add_pose(index, pose)
+            self.graph.add_prior(index, pose)
+        else:
+            pose = self.kiss.prediction
+            rel = relative(self._odom[-1], pose)
+            self.kiss.skip(pose)
+            self._odom.append(pose)
+            cov = np.diag([0.05**2] * 3 + [0.5**2] * 3)
+            self.graph.add_pose(index, self.graph.estimate(index - 1) @ rel)
+            self.graph.add_between(index - 1, index, rel, cov, FactorKind.ODOMETRY, scale=1.0)
+        self.graph.update()
+        return FrameEstimate(index, timestamp, self.graph.estimate(index), np.empty((0, 3)), 0.0,
+                             fallback=True, bad_scan=True)
+
+    # -- checks ----------------------------------------------------------------------------------
+    def _check(self, res: RegistrationResult, predicted_rel: np.ndarray) -> Check:
+        fb = self.config.odometry.fallback
+        if res.fitness.mean_weight < fb.min_mean_weight:
+            return Check(False, f"mean inlier weight {res.fitness.mean_weight:.2f} < {fb.min_mean_weight}")
+        rmse = weighted_rmse(res)
+        if rmse > fb.max_rmse_m:
+            return Check(False, f"weighted residual {rmse:.2f} m > {fb.max_rmse_m}")
+        dev_m, dev_deg = motion_deviation(predicted_rel, res.transform)
+        if dev_m > fb.max_prediction_dev_m or dev_deg > fb.max_prediction_dev_deg:
+            return Check(False, f"disagrees with the motion model by {dev_m:.2f} m / {dev_deg:.2f} deg")
+        return Check(True)
+
+    # -- keyframes and loop closure --------------------------------------------------------------
+    def _keyframe_step(
+        self, j: int, stamp: float, scan: np.ndarray, source: np.ndarray, current: PreparedCloud
+    ) -> tuple[bool, tuple[int, int] | None]:
+        kf = self._keyframe
+        kcfg = self.config.odometry.keyframes
+        guess = relative(kf.odom_pose, self._odom[-1])  # T_kf_j from odometry
+        res = self.registrar.register(current, kf.prepared, init=guess)
+        ok = self._check(res, guess).ok
+        T = res.transform if ok else guess
+        if kcfg.refine and kf.matcher is not None:
+            T = kf.matcher.align(source, T, max_distance_m=3 * self.kiss.threshold)
+        dist_m, rot_deg = np.linalg.norm(guess[:3, 3]), float(rotation_angle_deg(guess[:3, :3]))
+        if ok and not (dist_m < 1e-3 and rot_deg < 1e-3):
+            self.graph.add_between(kf.frame_index, j, T, res.covariance, FactorKind.KEYFRAME)
+        new_kf = dist_m > kcfg.distance_m or rot_deg > kcfg.rotation_deg or res.fitness.inlier_ratio < kcfg.min_inlier_ratio
+        if not new_kf:
+            return False, None
+        self._new_keyframe(j, stamp, scan, current)
+        return True, self._close_loops(j)
+
+    def _new_keyframe(self, j: int, stamp: float, scan: np.ndarray, current: PreparedCloud) -> None:
+        kcfg = self.config.odometry.keyframes
+        points = voxel_down_sample(scan, kcfg.voxel_size_m)
+        if self._keyframe is not None:
+            self._keyframe.matcher = None  # only the current keyframe keeps its ICP map
+        kf = Keyframe(len(self._keyframes), j, self._odom[-1], current, points,
+                      ScanMatcher(self.kiss, points) if kcfg.refine else None)
+        self._keyframes.append(kf)
+        self._keyframe = kf
+        self.map.add_keyframe(kf.kf_id, points)
+        self.loops.add_keyframe(kf.kf_id, j, stamp, self.graph.estimate(j), points)
+
+    def _close_loops(self, j: int) -> tuple[int, int] | None:
+        if not self.loop_enabled:
+            return None
+        query = self._keyframes[-1]
+        poses = {kf.kf_id: self.graph.estimate(kf.frame_index) for kf in self._keyframes}
+        for cand_id in self.loops.candidates(query.kf_id, poses):
+            cand = self._keyframes[cand_id]
+            guess = relative(poses[cand_id], poses[query.kf_id])  # T_cand_query
+            res = self.registrar.register(query.prepared, cand.prepared, init=guess)
+            matcher = ScanMatcher(self.kiss, cand.points)
+            T = matcher.align(query.points, res.transform, max_distance_m=1.0)
+            check = LoopCandidateCheck(
+                inlier_ratio=res.fitness.inlier_ratio,
+                mean_weight=res.fitness.mean_weight,
+                rmse_m=alignment_rmse(query.points, cand.points, T),
+            )
+            if not self.loops.verify(check):
+                continue
+            self.graph.add_between(cand.frame_index, j, T, res.covariance, FactorKind.LOOP_CLOSURE)
+            log.info("loop closure: frame %d -> %d", cand.frame_index, j)
+            return cand.frame_index, j
+        return None
+
+    # -- end of run ------------------------------------------------------------------------------
+    def finalize(self) -> np.ndarray:
+        self.graph.update()
+        if self.config.mapping.pose_graph.batch_optimize and len(self.graph) > 1:
+            errors = self.graph.optimize_batch()
+            self._graph_errors = (errors.before, errors.after)
+        return self.graph.estimates()
+
+    def summary(self) -> FrontendSummary:
+        before, after = self._graph_errors
+        return FrontendSummary(
+            fallbacks=self._fallbacks,
+            keyframes=len(self._keyframes),
+            loop_closures=len(self.graph.loop_closure_pairs()),
+            mean_inlier_weight=float(np.mean(self._weights)) if self._weights else None,
+            keyframe_indices=[kf.frame_index for kf in self._keyframes],
+            loop_pairs=self.graph.loop_closure_pairs(),
+            graph_error_before=before,
+            graph_error_after=after,
+        )
+
+    def map_points(self) -> np.ndarray | None:
+        poses = {kf.kf_id: self.graph.estimate(kf.frame_index) for kf in self._keyframes}
+        return self.map.points(poses) if poses else None
+
+
+def weighted_rmse(res: RegistrationResult) -> float:
+    """Weighted RMS of ||T p_i - q'_i|| over the RIENet correspondences."""
+    p = res.source_points @ res.transform[:3, :3].T + res.transform[:3, 3]
+    r2 = np.sum((p - res.pseudo_targets) ** 2, axis=1)
+    w = res.inlier_weights
+    return float(np.sqrt(np.sum(w * r2) / max(np.sum(w), 1e-9)))
+
+
+def alignment_rmse(source: np.ndarray, target: np.ndarray, T: np.ndarray, max_dist: float = 1.0) -> float:
+    """RMS nearest-neighbour distance of T @ source to target, over pairs closer than max_dist;
+    infinite when fewer than 30 % of the points find a partner."""
+    from scipy.spatial import cKDTree
+
+    moved = source @ T[:3, :3].T + T[:3, 3]
+    d, _ = cKDTree(target).query(moved, distance_upper_bound=max_dist)
+    close = np.isfinite(d)
+    if close.mean() < 0.3:
+        return float("inf")
+    return float(np.sqrt(np.mean(d[close] ** 2)))
+
+
+def voxel_down_sample(points: np.ndarray, voxel: float) -> np.ndarray:
+    from kiss_icp.voxelization import voxel_down_sample as kiss_voxel
+
+    return np.asarray(kiss_voxel(points, voxel))

@@ -1,0 +1,195 @@
+"""Inference API: Registrar.prepare / Registrar.register and RegistrationResult.
+
+Convention: result.transform @ source ~ target (T_target_source, 4x4 float64, metres).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from odom.errors import CheckpointError, ConfigError, RegistrationError
+from registration.checkpoint import load_model_weights
+from registration.config import RIENetConfig
+from registration.covariance import registration_covariance
+from registration.model import RIENet, get_model, knn_size
+from registration.preprocess import Normalization, clean_points, knn_numpy, sample_indices, voxel_downsample
+
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+
+
+def default_weights_path(preset: str) -> Path:
+    return WEIGHTS_DIR / f"{preset}.pt"
+
+
+@dataclass
+class Fitness:
+    mean_weight: float
+    inlier_ratio: float  # fraction of inlier weights above config.inlier_threshold
+
+
+@dataclass
+class Timing:
+    preprocess_ms: float  # voxelisation, sampling, kNN of inputs given as arrays
+    features_ms: float  # target features (0 when cached in the PreparedCloud)
+    network_ms: float  # the iterations (source features, matching, inliers, SVD)
+    total_ms: float
+
+
+@dataclass
+class RegistrationResult:
+    transform: np.ndarray  # (4, 4) float64, transform @ source ~ target
+    source_points: np.ndarray  # (n, 3) sampled source points, source frame
+    pseudo_targets: np.ndarray  # (n, 3) their predicted correspondences, target frame
+    inlier_weights: np.ndarray  # (n,) in (0, 1]
+    covariance: np.ndarray  # (6, 6) GTSAM order [rx, ry, rz, tx, ty, tz]
+    fitness: Fitness
+    timing: Timing
+
+
+@dataclass(eq=False)
+class PreparedCloud:
+    """A down-sampled, sampled cloud with its kNN graph and (once computed) its target features."""
+
+    points: np.ndarray  # (n, 3) float64, input frame; points = voxel_points[indices]
+    indices: np.ndarray  # (n,) int64 into voxel_points (repeats when padded)
+    voxel_points: np.ndarray  # (V, 3) the voxel-down-sampled cloud
+    knn: torch.Tensor  # (1, n, K) int64, the point itself excluded; rigid-invariant
+    centroid: np.ndarray  # (3,) of points: the network origin when this cloud is the target
+    preprocess_ms: float = 0.0
+    features: torch.Tensor | None = field(default=None, repr=False)  # (1, n, d)
+    features_owner: int | None = field(default=None, repr=False)  # id() of the model that made them
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("device 'cuda' requested but CUDA is not available")
+    return torch.device(name)
+
+
+class Registrar:
+    """RIENet registration with cached per-cloud preparation and target features."""
+
+    def __init__(self, config: RIENetConfig, weights: str | Path | None = "default") -> None:
+        self.config = config
+        self.device = resolve_device(config.device)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(config.seed)  # weights=None: a reproducible random init
+            model = get_model(config)
+        if weights is not None:
+            path = default_weights_path(config.preset) if str(weights) == "default" else Path(weights)
+            if str(weights) == "default" and not path.is_file():
+                raise CheckpointError(f"{path}: no shipped weights for preset {config.preset!r} (train them or pass weights=None)")
+            load_model_weights(path, model, config)
+        self.model: RIENet = model.to(self.device).eval()
+        self._knn = knn_size(config)
+
+    # -- preparation -------------------------------------------------------------------------
+    def prepare(self, xyz: np.ndarray, features: bool = True) -> PreparedCloud:
+        """Down-sample, sample config.num_points, build the kNN graph and (optionally) the features."""
+        t0 = time.perf_counter()
+        cfg = self.config
+        pts = clean_points(xyz, cfg.min_points)
+        voxels = voxel_downsample(pts, cfg.voxel_size)
+        if len(voxels) < cfg.min_points:
+            raise RegistrationError(f"{len(voxels)} points after {cfg.voxel_size} m voxels, need {cfg.min_points}")
+        rng = np.random.default_rng([cfg.seed, len(voxels)])
+        idx = sample_indices(len(voxels), cfg.num_points, rng)
+        sampled = voxels[idx]
+        knn = torch.from_numpy(knn_numpy(sampled, self._knn))[None].to(self.device)
+        cloud = PreparedCloud(sampled, idx, voxels, knn, sampled.mean(axis=0))
+        cloud.preprocess_ms = (time.perf_counter() - t0) * 1e3
+        if features:
+            self.target_features(cloud)
+        return cloud
+
+    def _tensor(self, xyz: np.ndarray) -> torch.Tensor:
+        return torch.as_tensor(xyz, dtype=torch.float32, device=self.device).unsqueeze(0)  # (1, n, 3)
+
+    @torch.inference_mode()
+    def target_features(self, cloud: PreparedCloud) -> torch.Tensor:
+        """(1, n, d) features of `cloud` as a target, computed once and cached on it."""
+        if cloud.features is None or cloud.features_owner != id(self.model):
+            xyz = self._tensor((cloud.points - cloud.centroid) / self.config.coord_scale)
+            cloud.features = self.model.extract(xyz, cloud.knn)
+            cloud.features_owner = id(self.model)
+        return cloud.features
+
+    # -- registration ------------------------------------------------------------------------
+    def register(
+        self,
+        source: np.ndarray | PreparedCloud,
+        target: np.ndarray | PreparedCloud,
+        init: np.ndarray | None = None,
+    ) -> RegistrationResult:
+        """T with T @ source ~ target; `init` (4x4) is applied to the source first and composed in."""
+        t0 = time.perf_counter()
+        src = source if isinstance(source, PreparedCloud) else self.prepare(source, features=False)
+        tgt = target if isinstance(target, PreparedCloud) else self.prepare(target, features=False)
+        t1 = time.perf_counter()
+        cached = tgt.features is not None and tgt.features_owner == id(self.model)
+        phi_q = self.target_features(tgt)
+        t2 = time.perf_counter()
+
+        T0 = np.eye(4) if init is None else np.asarray(init, dtype=np.float64)
+        if T0.shape != (4, 4) or not np.isfinite(T0).all():
+            raise RegistrationError(f"init must be a finite 4x4 matrix, got shape {T0.shape}")
+        n_iters = self.config.n_iters if init is None else self.config.n_iters_with_init
+        norm = Normalization(tgt.centroid, self.config.coord_scale)
+        p0 = src.points @ T0[:3, :3].T + T0[:3, 3]
+        with torch.inference_mode():
+            out = self.model(
+                self._tensor(norm.apply(p0)),
+                self._tensor(norm.apply(tgt.points)),
+                src.knn,
+                tgt.knn,
+                target_features=phi_q,
+                n_iters=n_iters,
+            )
+            last = out.iterations[-1]
+            T_n = np.eye(4)
+            T_n[:3, :3] = out.rotation[0].double().cpu().numpy()
+            T_n[:3, 3] = out.translation[0].double().cpu().numpy()
+            pseudo = norm.points_to_metric(last.pseudo_target[0].cpu().numpy())
+            w = last.weights[0].double().cpu().numpy()
+        t3 = time.perf_counter()
+
+        transform = norm.to_metric(T_n) @ T0
+        cov = registration_covariance(transform, src.points, pseudo, w, self.config.sigma_floor)
+        fitness = Fitness(float(w.mean()), float((w > self.config.inlier_threshold).mean()))
+        t4 = time.perf_counter()
+        pre_ms = (t1 - t0) * 1e3
+        timing = Timing(
+            preprocess_ms=pre_ms,
+            features_ms=0.0 if cached else (t2 - t1) * 1e3,
+            network_ms=(t3 - t2) * 1e3,
+            total_ms=(t4 - t0) * 1e3,
+        )
+        return RegistrationResult(transform, src.points.copy(), pseudo, w, cov, fitness, timing)
+
+
+def get_registrar(config: RIENetConfig, weights: str | Path | None = "default") -> Registrar:
+    return Registrar(config, weights)
+
+
+_REGISTRARS: dict[str, Registrar] = {}
+
+
+def register(
+    source_xyz: np.ndarray,
+    target_xyz: np.ndarray,
+    init: np.ndarray | None = None,
+    config: RIENetConfig | None = None,
+) -> RegistrationResult:
+    """One-off registration with the shipped weights of `config` (default: the paper preset)."""
+    config = config or RIENetConfig()
+    key = config.model_dump_json()
+    if key not in _REGISTRARS:
+        _REGISTRARS[key] = get_registrar(config)
+    return _REGISTRARS[key].register(source_xyz, target_xyz, init)

@@ -1,0 +1,110 @@
+"""RIENet configuration: one pydantic model, YAML presets in configs/rienet_<preset>.yaml."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from odom.errors import ConfigError
+
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
+
+# Fields that change the network's parameters or what it was trained to see; a checkpoint
+# stores them and refuses to load into a config that differs in any of them.
+MODEL_FIELDS: tuple[str, ...] = (
+    "emb_dims",
+    "conv_channels",
+    "k",
+    "k2",
+    "alpha",
+    "refine_matching",
+    "inlier_module",
+    "kernel_size",
+    "edge_channels",
+    "attention_channels",
+    "weight_hidden",
+    "voxel_size",
+    "coord_scale",
+)
+
+
+class RIENetConfig(BaseModel):
+    """Defaults are the paper's KITTI setting (configs/rienet_paper.yaml)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    preset: str = "paper"
+    # DGCNN point features
+    k: int = Field(32, ge=2)  # kNN graph on xyz, built once per cloud
+    conv_channels: list[int] = [32, 32, 64, 128]  # 1x1 edge convs, concatenated
+    emb_dims: int = Field(512, ge=1)
+    # matching map refinement (Eq. 2-3)
+    k2: int = Field(8, ge=2)  # neighbourhood of the score S, the edge vectors and L_n
+    alpha: float = 0.5
+    refine_matching: bool = True
+    # inlier evaluation
+    inlier_module: Literal["graph", "mlp"] = "graph"
+    kernel_size: Literal[1, 3] = 3  # 1x3 EdgeConv (paper) or the 1x1 ablation
+    edge_channels: list[int] = [16, 32]  # EdgeConv v
+    attention_channels: int = 16  # u: edge_channels[-1] -> 16 -> 16
+    weight_hidden: int = 8  # g: 16 -> 8 -> 1
+    # iterations
+    n_iters: int = Field(3, ge=1)
+    n_iters_with_init: int = Field(3, ge=1)  # when the caller gives an initial guess
+    reextract_features: bool = True
+    # input
+    num_points: int = Field(2048, ge=16)
+    voxel_size: float = Field(0.3, ge=0.0)  # metres; 0 disables down-sampling
+    coord_scale: float = Field(1.0, gt=0.0)  # metres per network unit (clouds are centred on the target)
+    min_points: int = Field(32, ge=3)  # fewer valid input points -> RegistrationError
+    # unsupervised loss
+    top_k_inliers: int = Field(1024, ge=1)
+    huber_beta: float = Field(0.0009, gt=0.0)  # metres^2 (on squared NN distances)
+    gamma: float = 1.0
+    theta: float = 1.0
+    # inference
+    inlier_threshold: float = 0.5  # fitness.inlier_ratio = mean(w > threshold)
+    sigma_floor: float = Field(0.01 / 3**0.5, gt=0.0)  # metres; residual std floor of the covariance
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    seed: int = 0
+
+    @model_validator(mode="after")
+    def _check(self) -> "RIENetConfig":
+        if not self.conv_channels or any(c < 1 for c in self.conv_channels):
+            raise ValueError("conv_channels must be a non-empty list of positive ints")
+        if len(self.edge_channels) != 2 or any(c < 1 for c in self.edge_channels):
+            raise ValueError("edge_channels must be two positive ints")
+        if self.kernel_size == 3 and self.k2 < 3:
+            raise ValueError("kernel_size 3 needs k2 >= 3")
+        if self.num_points <= max(self.k, self.k2):
+            raise ValueError("num_points must exceed k and k2")
+        return self
+
+    def model_fields_dict(self) -> dict:
+        return {name: getattr(self, name) for name in MODEL_FIELDS}
+
+
+def load_rienet_config(preset_or_path: str | Path = "paper") -> RIENetConfig:
+    """Load a preset name (configs/rienet_<preset>.yaml) or a YAML file path."""
+    path = Path(preset_or_path)
+    if not (path.suffix in (".yaml", ".yml") or path.exists()):
+        path = CONFIG_DIR / f"rienet_{preset_or_path}.yaml"
+        if not path.is_file():
+            known = sorted(p.stem.removeprefix("rienet_") for p in CONFIG_DIR.glob("rienet_*.yaml"))
+            raise ConfigError(f"unknown RIENet preset {preset_or_path!r} (known: {', '.join(known)})")
+    if not path.is_file():
+        raise ConfigError(f"{path}: RIENet config file not found")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: invalid YAML ({exc})") from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping of RIENet options")
+    data = data.get("registration", data)  # accept a nested `registration:` section too
+    try:
+        return RIENetConfig(**data)
+    except (ValidationError, TypeError) as exc:
+        raise ConfigError(f"{path}: invalid RIENet config: {exc}") from exc

@@ -1,0 +1,56 @@
+"""Registration covariance from weighted point-to-point residuals, GTSAM Pose3 tangent order.
+
+Perturbation convention (gtsam.Pose3 retract = right Expmap): T(xi) = T * Exp(xi), xi = [w, v].
+Then T(xi) p ~ R p + t + R (w x p) + R v, so d(T p)/d xi = [-R [p]_x, R]   (3 x 6).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """(N, 3) -> (N, 3, 3) cross-product matrices [v]_x."""
+    x, y, z = v[:, 0], v[:, 1], v[:, 2]
+    o = np.zeros_like(x)
+    return np.stack([o, -z, y, z, o, -x, -y, x, o], axis=-1).reshape(-1, 3, 3)
+
+
+def point_jacobians(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(N, 3, 6) Jacobians of T p_i w.r.t. the right perturbation [rx, ry, rz, tx, ty, tz]."""
+    R = T[:3, :3]
+    J = np.empty((len(points), 3, 6))
+    J[:, :, :3] = -R @ skew(points)
+    J[:, :, 3:] = R
+    return J
+
+
+def registration_covariance(
+    T: np.ndarray,
+    source: np.ndarray,
+    targets: np.ndarray,
+    weights: np.ndarray,
+    sigma_floor: float = 0.01 / np.sqrt(3.0),
+    ridge: float = 1e-12,
+) -> np.ndarray:
+    """6x6 covariance of T (T @ source ~ targets) in GTSAM order, rad^2 and m^2.
+
+    H = sum w_i J_i^T J_i, sigma^2 = max(sum w_i |r_i|^2 / sum w_i, sigma_floor^2), cov = sigma^2 H^-1.
+    A tiny ridge (relative to trace H) keeps an exactly degenerate scene invertible; the
+    unconstrained direction then gets a huge (not infinite) variance.
+    """
+    T = np.asarray(T, dtype=np.float64)
+    p = np.asarray(source, dtype=np.float64)
+    q = np.asarray(targets, dtype=np.float64)
+    w = np.clip(np.asarray(weights, dtype=np.float64), 0.0, None)
+    wsum = w.sum()
+    if wsum <= 0:
+        w = np.ones_like(w)
+        wsum = w.sum()
+    r = p @ T[:3, :3].T + T[:3, 3] - q  # (N, 3)
+    sigma2 = max(float((w * (r**2).sum(1)).sum() / wsum), sigma_floor**2)
+    J = point_jacobians(T, p)  # (N, 3, 6)
+    H = np.einsum("n,nki,nkj->ij", w, J, J)
+    H += ridge * max(np.trace(H), 1e-12) * np.eye(6)
+    cov = sigma2 * np.linalg.inv(H)
+    return 0.5 * (cov + cov.T)

@@ -1,0 +1,53 @@
+"""DGCNN point features on a static xyz kNN graph (built once per cloud)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+
+def gather_neighbours(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """(B, N, C) values at (B, N, k) indices -> (B, N, k, C)."""
+    B, N, C = x.shape
+    k = idx.shape[-1]
+    flat = idx.reshape(B, N * k) + (torch.arange(B, device=x.device) * N).view(B, 1)
+    return x.reshape(B * N, C)[flat.reshape(-1)].view(B, N, k, C)
+
+
+class EdgeLayer(nn.Module):
+    """1x1 Conv2d over the (point, neighbour) grid + BN + ReLU, written as a channels-last Linear
+    (identical maths, faster on CPU). No bias: BN would cancel it."""
+
+    def __init__(self, in_channels: int, out_channels: int) -> None:
+        super().__init__()
+        self.linear = nn.Linear(in_channels, out_channels, bias=False)
+        self.bn = nn.BatchNorm1d(out_channels)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (..., C_in) -> (..., C_out)
+        shape = x.shape[:-1]
+        y = self.bn(self.linear(x).reshape(-1, self.linear.out_features))
+        return torch.relu(y).view(*shape, -1)
+
+
+class DGCNN(nn.Module):
+    """Edge features e_ij = x_j - x_i on the fixed kNN graph, a stack of edge layers each
+    max-pooled over the k neighbours, concatenated and embedded to emb_dims."""
+
+    def __init__(self, k: int, conv_channels: Sequence[int] = (32, 32, 64, 128), emb_dims: int = 512) -> None:
+        super().__init__()
+        self.k = k
+        chans = [3, *conv_channels]
+        self.layers = nn.ModuleList(EdgeLayer(a, b) for a, b in zip(chans[:-1], chans[1:]))
+        self.embed = EdgeLayer(sum(conv_channels), emb_dims)  # Conv1d 1x1 + BN + ReLU per point
+        self.emb_dims = emb_dims
+
+    def forward(self, xyz: torch.Tensor, knn: torch.Tensor) -> torch.Tensor:
+        """xyz (B, N, 3), knn (B, N, K>=k) -> features (B, N, emb_dims)."""
+        x = gather_neighbours(xyz, knn[..., : self.k]) - xyz.unsqueeze(2)  # (B, N, k, 3)
+        pooled = []
+        for layer in self.layers:
+            x = layer(x)  # (B, N, k, C)
+            pooled.append(x.amax(dim=2))  # (B, N, C)
+        return self.embed(torch.cat(pooled, dim=-1))  # (B, N, emb)

@@ -1,0 +1,74 @@
+"""Inlier evaluation: a weight w_i in (0, 1] per correspondence (p_i, q'_i)."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from registration.features import gather_neighbours
+
+
+def _weight(logit: torch.Tensor) -> torch.Tensor:
+    return 1.0 - torch.tanh(logit.abs())
+
+
+class GraphInlierEvaluator(nn.Module):
+    """Compares the local edge geometry around p_i with that around q'_i.
+
+    e^p_ik = p_i - p_k and e^q'_ik = q'_i - q'_k over the same ordered k2 neighbours of p_i;
+    v is an EdgeConv sliding a (kernel_size x 1) kernel along the neighbour axis; e = v(e^p) - v(e^q').
+    u (e_ch -> att -> att) gives per-channel logits whose softmax over the neighbours is tau;
+    its hidden layer is the att-channel projection of e that tau weights (so the channel counts
+    of tau and of what it weights agree). g (att -> hidden -> 1) gives w = 1 - tanh|g|.
+    """
+
+    def __init__(
+        self,
+        k2: int,
+        kernel_size: int = 3,
+        edge_channels: tuple[int, int] | list[int] = (16, 32),
+        attention_channels: int = 16,
+        weight_hidden: int = 8,
+    ) -> None:
+        super().__init__()
+        c1, c2 = edge_channels
+        self.k2 = k2
+        # layout (B, C, k, N): the neighbour axis is the kernel's first dimension
+        self.v = nn.Sequential(
+            nn.Conv2d(3, c1, (kernel_size, 1), padding=(kernel_size // 2, 0), bias=False),
+            nn.BatchNorm2d(c1),
+            nn.LeakyReLU(0.2),
+            # no bias: it cancels in v(e^p) - v(e^q')
+            nn.Conv2d(c1, c2, (kernel_size, 1), bias=False),
+        )
+        self.u_hidden = nn.Sequential(nn.Conv2d(c2, attention_channels, 1), nn.ReLU())
+        # no bias: a per-channel constant cancels in the softmax over neighbours
+        self.u_logits = nn.Conv2d(attention_channels, attention_channels, 1, bias=False)
+        self.g = nn.Sequential(
+            nn.Conv1d(attention_channels, weight_hidden, 1), nn.ReLU(), nn.Conv1d(weight_hidden, 1, 1)
+        )
+
+    def forward(self, src: torch.Tensor, pseudo: torch.Tensor, knn: torch.Tensor) -> torch.Tensor:
+        """src, pseudo (B, N, 3), knn (B, N, >=k2) -> w (B, N)."""
+        B = src.shape[0]
+        idx = knn[..., : self.k2]
+        both = torch.cat([src, pseudo], dim=0)  # one pass through v: shared BN statistics
+        edges = both.unsqueeze(2) - gather_neighbours(both, torch.cat([idx, idx], dim=0))  # (2B, N, k2, 3)
+        f = self.v(edges.permute(0, 3, 2, 1))  # (2B, c2, k', N)
+        e = f[:B] - f[B:]  # (B, c2, k', N)
+        h = self.u_hidden(e)  # (B, att, k', N)
+        tau = torch.softmax(self.u_logits(h), dim=2)  # over the neighbours
+        pooled = (tau * h).sum(dim=2)  # (B, att, N)
+        return _weight(self.g(pooled).squeeze(1))  # (B, N)
+
+
+class MLPInlierEvaluator(nn.Module):
+    """Ablation: w from an MLP on the concatenated correspondence [p_i, q'_i]."""
+
+    def __init__(self, hidden: tuple[int, int] | list[int] = (32, 16)) -> None:
+        super().__init__()
+        h1, h2 = hidden
+        self.mlp = nn.Sequential(nn.Linear(6, h1), nn.ReLU(), nn.Linear(h1, h2), nn.ReLU(), nn.Linear(h2, 1))
+
+    def forward(self, src: torch.Tensor, pseudo: torch.Tensor, knn: torch.Tensor) -> torch.Tensor:
+        return _weight(self.mlp(torch.cat([src, pseudo], dim=-1)).squeeze(-1))  # (B, N)

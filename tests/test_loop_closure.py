@@ -1,0 +1,144 @@
+"""Loop closure candidates: radius + time gap on a circular path, scan-context revisits
+under yaw rotation and drift, acceptance gates."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mapping.config import LoopClosureConfig
+from mapping.loop_closure import (
+    LoopCandidateCheck,
+    LoopClosureDetector,
+    scan_context,
+    scan_context_distance,
+)
+from odom.errors import MappingError
+
+LIDAR_HEIGHT_M = 1.73
+
+
+def motion(x: float, y: float, yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    T = np.eye(4)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:2, 3] = [x, y]
+    return T
+
+
+def pose_xy_yaw(x: float, y: float, yaw: float) -> np.ndarray:
+    """Sensor pose at (x, y), LIDAR_HEIGHT_M above the ground, heading yaw."""
+    T = motion(x, y, yaw)
+    T[2, 3] = LIDAR_HEIGHT_M
+    return T
+
+
+def circle_detector(config: LoopClosureConfig, n: int = 64) -> LoopClosureDetector:
+    """n keyframes 2 s apart on a circle of radius 50 m (0.2 rad, 10 m apart); 64 = two laps."""
+    det = LoopClosureDetector(config)
+    empty = np.zeros((0, 3))
+    for k in range(n):
+        a = 0.2 * k
+        det.add_keyframe(k, 20 * k, 2.0 * k, pose_xy_yaw(50 * np.cos(a), 50 * np.sin(a), a + np.pi / 2), empty)
+    return det
+
+
+def test_radius_and_time_gap_on_circle() -> None:
+    cfg = LoopClosureConfig(radius_m=12.0, min_time_gap_s=30.0, min_frame_gap=0, use_descriptor=False)
+    det = circle_detector(cfg)
+    # kf 40 sits at angle 8.0 rad = 1.717 rad: kf 9 (1.8 rad) is 4.2 m away, kf 8 (1.6) 5.8 m,
+    # kf 10 and 7 are beyond 12 m; kf 39/41 are 10 m away but only 2 s apart.
+    assert det.candidates(40) == [9, 8]
+    assert circle_detector(cfg, n=30).candidates(29) == []  # first lap: nothing old enough nearby
+    assert det.candidates(9) == [40, 41]  # symmetric: later keyframes qualify too
+
+    # the current estimate decides, not the insertion pose: move kf 20 onto kf 40
+    poses = {k: det._keyframes[k].pose for k in range(64)}
+    poses[20] = poses[40] @ motion(1.0, 0.0, 0.0)
+    assert det.candidates(40, poses) == [20, 9, 8]
+    assert det.candidates(40, lambda k: poses[k]) == [20, 9, 8]
+    det_capped = circle_detector(cfg.model_copy(update={"max_candidates": 2}))
+    assert det_capped.candidates(40, poses) == [20, 9]
+    del poses[3]
+    with pytest.raises(MappingError):
+        det.candidates(40, poses)
+
+
+def test_frame_gap_and_disabled() -> None:
+    cfg = LoopClosureConfig(radius_m=12.0, min_time_gap_s=0.0, min_frame_gap=300, use_descriptor=False)
+    assert circle_detector(cfg).candidates(40) == [9, 8]
+    cfg = LoopClosureConfig(radius_m=12.0, min_time_gap_s=0.0, min_frame_gap=0, use_descriptor=False)
+    found = circle_detector(cfg).candidates(40)  # without gaps the neighbours (10 m) qualify
+    assert found[:2] == [9, 8] and found[2] in (39, 41) and len(found) == 3
+    assert circle_detector(cfg.model_copy(update={"enabled": False})).candidates(40) == []
+    with pytest.raises(MappingError):
+        circle_detector(cfg).candidates(999)
+
+
+def make_town(rng: np.random.Generator) -> np.ndarray:
+    """(N, 3) world points: ground at z=0 and 400 pillars of random size and height."""
+    ground = np.column_stack([rng.uniform(-300, 300, (200_000, 2)), np.zeros(200_000)])
+    pillars = []
+    for _ in range(400):
+        c = rng.uniform(-300, 300, 2)
+        r, h = rng.uniform(0.5, 3.0), rng.uniform(1.0, 12.0)
+        ang = rng.uniform(0, 2 * np.pi, 300)
+        z = rng.uniform(0, h, 300)
+        pillars.append(np.column_stack([c[0] + r * np.cos(ang), c[1] + r * np.sin(ang), z]))
+    return np.concatenate([ground, *pillars])
+
+
+def scan_at(world: np.ndarray, T: np.ndarray, max_range: float = 80.0) -> np.ndarray:
+    """Points within max_range of the sensor, in the sensor frame (no occlusion)."""
+    near = world[np.linalg.norm(world[:, :2] - T[:2, 3], axis=1) < max_range]
+    return (near - T[:3, 3]) @ T[:3, :3]
+
+
+def test_scan_context_yaw_invariant() -> None:
+    rng = np.random.default_rng(1)
+    world = make_town(rng)
+    T = pose_xy_yaw(10.0, -20.0, 0.3)
+    rot = np.radians(42.0)  # 7 sectors of 6 deg
+    a = scan_context(scan_at(world, T @ motion(0.0, 0.0, rot)), 20, 60, 80.0, 2.0)
+    b = scan_context(scan_at(world, T), 20, 60, 80.0, 2.0)
+    other = scan_context(scan_at(world, pose_xy_yaw(-150.0, 120.0, 0.3)), 20, 60, 80.0, 2.0)
+    d_same, shift = scan_context_distance(a, b)
+    d_other, _ = scan_context_distance(a, other)
+    assert d_same < 0.05
+    assert shift == 7  # yaw of a relative to b = shift * 6 deg
+    assert d_other > 0.15
+    assert d_other > 4 * d_same
+
+
+def test_descriptor_finds_revisit_after_drift() -> None:
+    rng = np.random.default_rng(2)
+    world = make_town(rng)
+    cfg = LoopClosureConfig(radius_m=10.0, min_time_gap_s=30.0, min_frame_gap=0, use_descriptor=True)
+    det = LoopClosureDetector(cfg)
+    for k in range(11):  # straight drive along y=0, 40 m between keyframes
+        T = pose_xy_yaw(-200.0 + 40.0 * k, 0.0, 0.0)
+        det.add_keyframe(k, 40 * k, 4.0 * k, T, scan_at(world, T))
+    # revisit near kf 3 facing 40 deg away, but the drifted estimate is 60 m off the road
+    true_T = pose_xy_yaw(-80.0 + 0.5, 0.3, np.radians(40.0))
+    drifted = true_T.copy()
+    drifted[1, 3] += 60.0
+    det.add_keyframe(100, 5000, 500.0, drifted, scan_at(world, true_T))
+
+    assert det.radius_candidates(100) == []  # drift hides the revisit from the radius search
+    matches = det.descriptor_candidates(100)
+    assert matches and matches[0].kf_id == 3
+    assert abs(np.degrees(matches[0].yaw_rad) - 40.0) <= 6.0  # within one sector
+    others = [m.distance for m in matches[1:]]
+    assert all(d > matches[0].distance + 0.05 for d in others)
+    assert det.candidates(100) == [3]
+
+
+def test_verify_gates() -> None:
+    det = LoopClosureDetector(LoopClosureConfig(min_inlier_ratio=0.3, min_mean_weight=0.4, max_rmse_m=0.5))
+    assert det.verify(LoopCandidateCheck(inlier_ratio=0.6, mean_weight=0.7, rmse_m=0.1))
+    assert not det.verify(LoopCandidateCheck(inlier_ratio=0.2, mean_weight=0.7, rmse_m=0.1))
+    assert not det.verify(LoopCandidateCheck(inlier_ratio=0.6, mean_weight=0.3, rmse_m=0.1))
+    assert not det.verify(LoopCandidateCheck(inlier_ratio=0.6, mean_weight=0.7, rmse_m=0.8))
+    assert not det.verify(LoopCandidateCheck(inlier_ratio=float("nan"), mean_weight=0.7, rmse_m=0.1))
+    assert "rmse" in det.reject_reason(LoopCandidateCheck(0.6, 0.7, 0.8))
+    assert det.reject_reason(LoopCandidateCheck(0.3, 0.4, 0.5)) is None  # gates are inclusive

@@ -1,0 +1,310 @@
+"""Metrics: hand-computed devkit cases, agreement with kiss-icp on real KITTI GT, ATE, RPE, evaluate tool."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from odom.errors import DatasetError
+from odom.metrics import (
+    KITTI_LENGTHS_M,
+    RunMetrics,
+    absolute_trajectory_error,
+    evaluate_trajectory,
+    kitti_devkit_errors,
+    peak_rss_mb,
+    relative_pose_errors,
+)
+from odom.trajectory import cumulative_distance, read_kitti_poses, write_kitti_poses
+
+REPO = Path(__file__).resolve().parents[1]
+EVALUATE = REPO / "tools" / "evaluate.py"
+RUN_METRICS_KEYS = {
+    "method", "frames", "path_m", "kitti_t_rel_pct", "kitti_r_rel_deg_per_100m", "ate_rmse_m",
+    "rpe_rot_deg", "rpe_trans_m", "seconds_per_frame", "peak_rss_mb", "keyframes", "loop_closures",
+    "fallbacks", "mean_inlier_weight", "kitti_reason",
+}  # fmt: skip
+
+
+def pose(R: np.ndarray | None = None, t=(0.0, 0.0, 0.0)) -> np.ndarray:
+    T = np.eye(4)
+    if R is not None:
+        T[:3, :3] = R
+    T[:3, 3] = t
+    return T
+
+
+def straight_line(n: int, step_m: float = 1.0) -> np.ndarray:
+    """(n, 4, 4) identity rotations moving along x."""
+    poses = np.tile(np.eye(4), (n, 1, 1))
+    poses[:, 0, 3] = step_m * np.arange(n)
+    return poses
+
+
+def integrate(rel: np.ndarray) -> np.ndarray:
+    """Chain relative motions (F-1, 4, 4) into poses (F, 4, 4) starting at identity."""
+    out = [np.eye(4)]
+    for T in rel:
+        out.append(out[-1] @ T)
+    return np.array(out)
+
+
+def devkit_segments(gt: np.ndarray) -> list[tuple[int, int, float]]:
+    """Literal devkit segment selection (first frame with dist > dist[first] + len), as a reference."""
+    dist = cumulative_distance(gt)
+    segs = []
+    for first in range(0, len(gt), 10):
+        for length in KITTI_LENGTHS_M:
+            after = np.nonzero(dist > dist[first] + length)[0]
+            if len(after):
+                segs.append((first, int(after[0]), length))
+    return segs
+
+
+@pytest.fixture(scope="module")
+def gt08(kitti_gt_poses_dir: Path) -> np.ndarray:
+    return read_kitti_poses(kitti_gt_poses_dir / "08.txt")
+
+
+# --- hand-computed devkit cases -------------------------------------------------------------
+
+
+def test_scale_drift_on_straight_km_gives_one_percent() -> None:
+    gt = straight_line(1001)  # 1 km, 1 m per frame: distances are exact integers
+    est = gt.copy()
+    est[:, :3, 3] *= 1.01
+    res = kitti_devkit_errors(gt, est)
+    # Devkit ends a segment at the first frame strictly beyond start + L, i.e. L + 1 m later
+    # here; the error over that stretch is 1 % of it, divided by the nominal L.
+    expected = np.mean([(last - first) / length for first, last, length in devkit_segments(gt)])
+    assert res.t_rel_pct == pytest.approx(expected, rel=1e-12)
+    assert res.t_rel_pct == pytest.approx(1.0, abs=0.01)
+    assert res.r_rel_deg_per_100m == 0.0
+    assert [s.length_m for s in res.segments] == list(KITTI_LENGTHS_M)
+    # starts 0, 10, ... with start + L + 1 <= 1000
+    assert [s.count for s in res.segments] == [len(range(0, 1000 - int(L), 10)) for L in KITTI_LENGTHS_M]
+    for s in res.segments:
+        assert s.t_rel_pct == pytest.approx((s.length_m + 1) / s.length_m, rel=1e-12)
+
+
+def test_yaw_drift_on_straight_path_gives_known_r_rel() -> None:
+    n = 1001
+    yaw_deg = 0.01  # extra yaw per 1 m frame => 1 deg/100 m
+    gt = straight_line(n)
+    step = pose(Rotation.from_euler("z", yaw_deg, degrees=True).as_matrix(), (1.0, 0.0, 0.0))
+    est = integrate(np.repeat(step[None], n - 1, axis=0))
+    res = kitti_devkit_errors(gt, est)
+    per_length = {L: yaw_deg * (L + 1) / L * 100.0 for L in KITTI_LENGTHS_M}
+    counts = {L: len(range(0, 1000 - int(L), 10)) for L in KITTI_LENGTHS_M}
+    expected = sum(per_length[L] * counts[L] for L in KITTI_LENGTHS_M) / sum(counts.values())
+    assert res.r_rel_deg_per_100m == pytest.approx(expected, rel=1e-9)
+    assert res.r_rel_deg_per_100m == pytest.approx(1.0, abs=0.01)
+    for s in res.segments:
+        assert s.r_rel_deg_per_100m == pytest.approx(per_length[s.length_m], rel=1e-9)
+    assert res.t_rel_pct > 0.0  # the estimate curls away from the line
+
+
+def test_identical_and_rigidly_moved_trajectories_give_zero() -> None:
+    rel = pose(Rotation.from_euler("zyx", [0.3, 0.05, -0.02], degrees=True).as_matrix(), (1.2, 0.1, 0.0))
+    gt = integrate(np.repeat(rel[None], 400, axis=0))
+    m = evaluate_trajectory(gt, gt)
+    assert m.kitti_t_rel_pct == pytest.approx(0.0, abs=1e-9)
+    assert m.kitti_r_rel_deg_per_100m == pytest.approx(0.0, abs=1e-9)
+    assert m.ate_rmse_m == pytest.approx(0.0, abs=1e-9)
+    assert m.rpe_rot_deg == pytest.approx(0.0, abs=1e-9)
+    assert m.rpe_trans_m == pytest.approx(0.0, abs=1e-9)
+    # Same trajectory expressed in another world frame: nothing changes after alignment.
+    A = pose(Rotation.from_euler("zyx", [40.0, -10.0, 5.0], degrees=True).as_matrix(), (5.0, -3.0, 2.0))
+    m2 = evaluate_trajectory(gt, A @ gt)
+    assert m2.kitti_t_rel_pct == pytest.approx(0.0, abs=1e-7)
+    assert m2.kitti_r_rel_deg_per_100m == pytest.approx(0.0, abs=1e-7)
+    assert m2.ate_rmse_m == pytest.approx(0.0, abs=1e-6)
+    assert m2.rpe_trans_m == pytest.approx(0.0, abs=1e-9)
+    np.testing.assert_allclose(m2.alignment @ A, np.eye(4), atol=1e-8)
+
+
+# --- ATE and RPE ----------------------------------------------------------------------------
+
+
+def test_ate_of_known_offset_survives_alignment() -> None:
+    gt = straight_line(100)
+    est = gt.copy()
+    d = 0.25
+    est[:, 2, 3] = d * np.array([1.0, -1.0, -1.0, 1.0] * 25)  # zero mean, uncorrelated with x
+    A = pose(Rotation.from_euler("z", 30.0, degrees=True).as_matrix(), (3.0, 4.0, 0.0))
+    ate, per_frame, _ = absolute_trajectory_error(gt, A @ est)
+    assert ate == pytest.approx(d, rel=1e-9)
+    np.testing.assert_allclose(per_frame, d, rtol=1e-9)
+
+
+def test_rpe_per_frame_known_values() -> None:
+    gt = straight_line(5)
+    est = gt.copy()
+    est[3:, 0, 3] += 0.1  # frame 2 -> 3 overshoots by 10 cm
+    est[4, :3, :3] = Rotation.from_euler("z", 2.0, degrees=True).as_matrix()  # frame 3 -> 4 turns 2 deg
+    rot, trans = relative_pose_errors(gt, est)
+    assert rot.shape == trans.shape == (4,)
+    np.testing.assert_allclose(rot, [0.0, 0.0, 0.0, 2.0], atol=1e-9)
+    assert trans[:3] == pytest.approx([0.0, 0.0, 0.1], abs=1e-12)
+    # E = inv(dT_est) @ dT_gt: t_E = R_est^T (t_gt - t_est), t_gt = t_est = 1 m forward -> 0
+    assert trans[3] == pytest.approx(0.0, abs=1e-12)
+    m = evaluate_trajectory(gt, est)
+    assert m.rpe_rot_deg == pytest.approx(0.5, abs=1e-9)
+    assert m.rpe_trans_m == pytest.approx(0.025, abs=1e-12)
+    assert m.ate_per_frame_m.shape == (5,)
+    assert m.path_lengths_m == pytest.approx([0, 1, 2, 3, 4])
+
+
+# --- short paths and bad input --------------------------------------------------------------
+
+
+def test_short_path_gives_none_with_reason() -> None:
+    gt = straight_line(40)  # 39 m
+    est = gt.copy()
+    est[:, 1, 3] = 0.01 * np.arange(40)
+    m = evaluate_trajectory(gt, est)
+    assert m.kitti_t_rel_pct is None and m.kitti_r_rel_deg_per_100m is None
+    assert m.segments == []
+    assert "39.0 m" in m.kitti_reason and "100 m" in m.kitti_reason
+    assert m.path_m == pytest.approx(39.0)
+    assert m.rpe_trans_m == pytest.approx(0.01, rel=1e-6)
+    assert m.ate_rmse_m > 0.0
+
+
+def test_mismatched_or_malformed_input_raises_dataset_error() -> None:
+    with pytest.raises(DatasetError, match="40 poses but the estimate has 39"):
+        evaluate_trajectory(straight_line(40), straight_line(39))
+    with pytest.raises(DatasetError, match="at least 2 poses"):
+        evaluate_trajectory(straight_line(1), straight_line(1))
+    with pytest.raises(DatasetError, match=r"\(F, 4, 4\)"):
+        evaluate_trajectory(np.zeros((10, 3, 4)), np.zeros((10, 3, 4)))
+    bad = straight_line(10)
+    bad[3, 0, 3] = np.nan
+    with pytest.raises(DatasetError, match="NaN"):
+        evaluate_trajectory(straight_line(10), bad)
+
+
+# --- real KITTI trajectory ------------------------------------------------------------------
+
+
+def drifting(gt: np.ndarray, scale: float, yaw_rad_per_frame: float) -> np.ndarray:
+    """Chain GT relative motions with scaled translation and extra yaw about the camera y (vertical)."""
+    rel = np.linalg.inv(gt[:-1]) @ gt[1:]
+    rel[:, :3, 3] *= scale
+    D = pose(Rotation.from_rotvec([0.0, yaw_rad_per_frame, 0.0]).as_matrix())
+    return integrate(rel @ D)
+
+
+def test_devkit_matches_kiss_icp_on_kitti_08(gt08: np.ndarray) -> None:
+    from kiss_icp.metrics import absolute_trajectory_error as kiss_ate
+    from kiss_icp.metrics import sequence_error
+
+    est = drifting(gt08, scale=1.01, yaw_rad_per_frame=1e-4)
+    m = evaluate_trajectory(gt08, est)
+    kiss_t, kiss_r = sequence_error(list(gt08), list(est))
+    assert m.kitti_t_rel_pct == pytest.approx(kiss_t, rel=1e-6)
+    # kiss-icp converts rad -> deg with 180 / 3.14 (not pi) and reports per metre
+    assert m.kitti_r_rel_deg_per_100m == pytest.approx(kiss_r * 3.14 / math.pi * 100.0, rel=1e-6)
+    _, kiss_ate_trans = kiss_ate(list(gt08), list(est))
+    assert m.ate_rmse_m == pytest.approx(kiss_ate_trans, rel=1e-5)
+    assert m.frames == 4071 and m.path_m == pytest.approx(3222.8, abs=0.1)
+
+
+def test_scale_drift_on_kitti_08_gives_expected_t_rel(gt08: np.ndarray) -> None:
+    est = gt08.copy()
+    est[:, :3, 3] *= 1.02  # rotations untouched: E = (I, -0.02 R^T t_gt)
+    res = kitti_devkit_errors(gt08, est)
+    segs = devkit_segments(gt08)
+    pos = gt08[:, :3, 3]
+    expected = np.mean([2.0 * np.linalg.norm(pos[b] - pos[a]) / L for a, b, L in segs])
+    # 1e-6: the file's rotations are orthonormal only to ~1e-7 and invert() uses R^T
+    assert res.t_rel_pct == pytest.approx(expected, rel=1e-6)
+    assert res.r_rel_deg_per_100m == pytest.approx(0.0, abs=1e-6)
+    assert sum(s.count for s in res.segments) == len(segs)
+    for s in res.segments:
+        assert s.count == sum(1 for *_, L in segs if L == s.length_m)
+
+
+def test_yaw_drift_on_kitti_08_gives_expected_r_rel(gt08: np.ndarray) -> None:
+    w = np.radians(0.01)  # per frame
+    res = kitti_devkit_errors(gt08, drifting(gt08, scale=1.0, yaw_rad_per_frame=w))
+    # Rotations about the (nearly) vertical axis add up: angle over a segment ~ frames * w.
+    expected = np.degrees(w) * 100.0 * np.mean([(b - a) / L for a, b, L in devkit_segments(gt08)])
+    assert res.r_rel_deg_per_100m == pytest.approx(expected, rel=5e-3)
+
+
+# --- RunMetrics and the evaluate tool -------------------------------------------------------
+
+
+def test_run_metrics_json_round_trip(tmp_path: Path) -> None:
+    gt = straight_line(300)
+    est = gt.copy()
+    est[:, :3, 3] *= 1.01
+    run = RunMetrics.from_trajectory_metrics(
+        evaluate_trajectory(gt, est), method="test", seconds_per_frame=0.05, peak_rss_mb=peak_rss_mb(), keyframes=7
+    )
+    path = tmp_path / "metrics.json"
+    run.to_json(path)
+    data = json.loads(path.read_text())
+    assert RUN_METRICS_KEYS <= data.keys()
+    assert data["loop_closures"] is None and data["keyframes"] == 7
+    assert data["kitti_t_rel_pct"] == pytest.approx(run.kitti_t_rel_pct)
+    assert RunMetrics.from_json(path) == run
+    assert run.peak_rss_mb > 10.0  # this process holds numpy and scipy
+    with pytest.raises(DatasetError, match="not found"):
+        RunMetrics.from_json(tmp_path / "missing.json")
+
+
+def run_tool(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(EVALUATE), *args], cwd=cwd, capture_output=True, text=True, timeout=60)
+
+
+def test_evaluate_tool_writes_metrics_json(tmp_path: Path) -> None:
+    rel = pose(Rotation.from_euler("y", 0.2, degrees=True).as_matrix(), (0.0, 0.0, 1.0))  # camera: z forward
+    gt = integrate(np.repeat(rel[None], 250, axis=0))
+    est = drifting(gt, scale=1.01, yaw_rad_per_frame=2e-4)
+    write_kitti_poses(tmp_path / "gt.txt", gt)
+    write_kitti_poses(tmp_path / "est.txt", est)
+    out = tmp_path / "metrics.json"
+    proc = run_tool("gt.txt", "est.txt", "--json", str(out), "--method", "drift", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "ATE RMSE" in proc.stdout
+    data = json.loads(out.read_text())
+    assert RUN_METRICS_KEYS <= data.keys()
+    expected = evaluate_trajectory(read_kitti_poses(tmp_path / "gt.txt"), read_kitti_poses(tmp_path / "est.txt"))
+    assert data["method"] == "drift" and data["frames"] == 251
+    assert data["kitti_t_rel_pct"] == pytest.approx(expected.kitti_t_rel_pct, rel=1e-9)
+    assert data["kitti_r_rel_deg_per_100m"] == pytest.approx(expected.kitti_r_rel_deg_per_100m, rel=1e-9)
+    assert data["ate_rmse_m"] == pytest.approx(expected.ate_rmse_m, rel=1e-9)
+    assert data["seconds_per_frame"] is None
+
+    # --calib: rotation errors unchanged, translation-based ones move a little.
+    Tr = pose(Rotation.from_euler("zyx", [-90.0, 0.0, -90.0], degrees=True).as_matrix(), (0.0, -0.08, -0.27))
+    calib = tmp_path / "calib.txt"
+    calib.write_text("P0: " + " ".join(["0"] * 12) + "\nTr: " + " ".join(f"{v:.12e}" for v in Tr[:3].ravel()) + "\n")
+    out2 = tmp_path / "lidar.json"
+    proc = run_tool("gt.txt", "est.txt", "--json", str(out2), "--calib", str(calib), cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    lidar = json.loads(out2.read_text())
+    assert lidar["rpe_rot_deg"] == pytest.approx(data["rpe_rot_deg"], rel=1e-6)
+    assert lidar["ate_rmse_m"] != pytest.approx(data["ate_rmse_m"], rel=1e-9)
+
+
+def test_evaluate_tool_bad_input_exits_1_with_path(tmp_path: Path) -> None:
+    write_kitti_poses(tmp_path / "gt.txt", straight_line(20))
+    bad = tmp_path / "bad.txt"
+    bad.write_text(" ".join(["1"] * 12) + "\n" + " ".join(["1"] * 11) + "\n")
+    proc = run_tool(str(tmp_path / "gt.txt"), str(bad), cwd=REPO.parent)
+    assert proc.returncode == 1
+    assert f"{bad}:2" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    missing = tmp_path / "nope.txt"
+    proc = run_tool(str(missing), str(tmp_path / "gt.txt"), cwd=tmp_path)
+    assert proc.returncode == 1
+    assert str(missing) in proc.stderr and "Traceback" not in proc.stderr

@@ -1,0 +1,270 @@
+"""Pose graph: loop closure convergence, covariance weighting and order, ISAM2 increments,
+robust kernels, noise model clamping."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pytest
+
+from mapping.config import PoseGraphConfig
+from mapping.noise import between_noise, clamp_covariance
+from mapping.pose_graph import FactorKind, PoseGraph
+from odom.errors import MappingError
+from odom.trajectory import invert, rotation_angle_deg
+
+ODO_SIG = np.array([0.02, 0.02, 0.02, 0.15, 0.15, 0.15])  # [rot rad, trans m]
+LOOP_SIG = np.array([0.002, 0.002, 0.002, 0.02, 0.02, 0.02])
+
+
+def step(yaw_deg: float, forward_m: float) -> np.ndarray:
+    return gtsam.Pose3(gtsam.Rot3.Yaw(np.radians(yaw_deg)), np.array([forward_m, 0.0, 0.0])).matrix()
+
+
+def hexagon() -> np.ndarray:
+    """(6, 4, 4) poses on a hexagon of side 5 m; pose 6 would coincide with pose 0."""
+    S = step(60.0, 5.0)
+    poses = [np.eye(4)]
+    for _ in range(5):
+        poses.append(poses[-1] @ S)
+    return np.stack(poses)
+
+
+def perturb(T: np.ndarray, sig: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """T @ Exp(xi), xi ~ N(0, diag(sig^2)) in [rot, trans] order (GTSAM's convention)."""
+    return T @ gtsam.Pose3.Expmap(rng.normal(0.0, sig)).matrix()
+
+
+def rel(Ta: np.ndarray, Tb: np.ndarray) -> np.ndarray:
+    return invert(Ta) @ Tb
+
+
+def chain_graph(poses: np.ndarray, config: PoseGraphConfig, odo: list[np.ndarray] | None = None,
+                sig: np.ndarray = ODO_SIG) -> PoseGraph:
+    """Prior on pose 0, odometry between consecutive poses; initial values by dead reckoning."""
+    graph = PoseGraph(config)
+    odo = odo if odo is not None else [rel(poses[k - 1], poses[k]) for k in range(1, len(poses))]
+    graph.add_pose(0, poses[0])
+    graph.add_prior(0, poses[0])
+    T = poses[0]
+    for k, T_odo in enumerate(odo, start=1):
+        T = T @ T_odo
+        graph.add_pose(k, T)
+        graph.add_between(k - 1, k, T_odo, np.diag(sig**2), FactorKind.ODOMETRY)
+    graph.update()
+    return graph
+
+
+def position_errors(est: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(est[:, :3, 3] - gt[:, :3, 3], axis=1)
+
+
+HEX_ODO_SIG = np.array([0.05, 0.05, 0.05, 0.2, 0.2, 0.2])
+
+
+def _hexagon_run(seed: int) -> tuple[np.ndarray, np.ndarray, PoseGraph]:
+    """(odometry-only position errors (6,), optimised errors (6,), graph) for one noise draw."""
+    gt = hexagon()
+    rng = np.random.default_rng(seed)
+    odo = [perturb(rel(gt[k - 1], gt[k]), HEX_ODO_SIG, rng) for k in range(1, 6)]
+    dead_reckoning = [gt[0]]
+    for T in odo:
+        dead_reckoning.append(dead_reckoning[-1] @ T)
+    graph = chain_graph(gt, PoseGraphConfig(), odo=odo, sig=HEX_ODO_SIG)
+    np.testing.assert_allclose(graph.estimates(), np.stack(dead_reckoning), atol=1e-6)  # a tree: no change
+    T_5_0 = perturb(rel(gt[5], gt[0]), LOOP_SIG, rng)
+    graph.add_between(5, 0, T_5_0, np.diag(LOOP_SIG**2), FactorKind.LOOP_CLOSURE)
+    graph.update()
+    errors = graph.optimize_batch()
+    assert errors.after <= errors.before + 1e-9
+    return position_errors(np.stack(dead_reckoning), gt), position_errors(graph.estimates(), gt), graph
+
+
+def rmse(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(x**2)))
+
+
+def test_hexagon_loop_closure_converges() -> None:
+    odo_err, est_err, graph = _hexagon_run(seed=3)
+    # measured: odometry max 1.44 m / RMSE 0.98 m -> optimised max 0.47 m / RMSE 0.28 m
+    assert odo_err.max() > 1.0  # the drift is real
+    assert est_err.max() < 0.6
+    assert rmse(est_err) < 0.4
+    assert rmse(est_err) < 0.5 * rmse(odo_err)
+    assert est_err[5] < 0.2 < odo_err[5]  # the loop closure pins the last pose to the first
+    assert graph.loop_closure_pairs() == [(5, 0)]
+    counts = graph.factor_counts()
+    assert (counts.prior, counts.odometry, counts.keyframe, counts.loop_closure) == (1, 5, 0, 1)
+
+
+def test_hexagon_loop_closure_helps_for_every_draw() -> None:
+    ratios = []
+    for seed in range(8):
+        odo_err, est_err, _ = _hexagon_run(seed)
+        ratios.append(rmse(est_err) / rmse(odo_err))
+    assert max(ratios) < 0.9  # measured 0.28..0.83
+    assert float(np.mean(ratios)) < 0.6  # measured 0.53
+
+
+def _pull(loop_sig: np.ndarray, kernel: str = "none", offset_m: float = 1.0,
+          odo_sig: np.ndarray = ODO_SIG) -> float:
+    """Displacement of pose 3 when a loop factor T_0_3 disagrees with exact odometry by offset_m."""
+    gt = hexagon()[:4]
+    graph = chain_graph(gt, PoseGraphConfig(robust_kernel=kernel), sig=odo_sig)
+    T_0_3 = rel(gt[0], gt[3]) @ step(0.0, offset_m)
+    graph.add_between(0, 3, T_0_3, np.diag(loop_sig**2), FactorKind.LOOP_CLOSURE)
+    graph.update()
+    graph.optimize_batch()
+    return float(np.linalg.norm(graph.estimate(3)[:3, 3] - gt[3][:3, 3]))
+
+
+def test_low_weight_factor_moves_solution_less() -> None:
+    strong = _pull(np.array([0.01] * 3 + [0.05] * 3))
+    weak = _pull(np.array([0.01] * 3 + [5.0] * 3))
+    assert strong > 0.8  # a confident factor wins over 3 odometry steps of 0.15 m
+    assert weak < 0.05
+    assert weak < 0.1 * strong
+
+
+def test_fallback_scale_downweights() -> None:
+    gt = hexagon()[:4]
+    moves = []
+    for scale in (1.0, 100.0):
+        graph = chain_graph(gt, PoseGraphConfig(robust_kernel="none"))
+        T_0_3 = rel(gt[0], gt[3]) @ step(0.0, 1.0)
+        sig = np.array([0.01] * 3 + [0.1] * 3)
+        graph.add_between(0, 3, T_0_3, np.diag(sig**2), FactorKind.KEYFRAME, scale=scale)
+        graph.update()
+        moves.append(np.linalg.norm(graph.estimate(3)[:3, 3] - gt[3][:3, 3]))
+    assert moves[1] < 0.25 * moves[0]
+    with pytest.raises(MappingError):
+        graph.add_between(0, 1, np.eye(4), np.eye(6), FactorKind.ODOMETRY, scale=0.0)
+
+
+def test_covariance_order_rotation_first() -> None:
+    """A factor certain in rotation, loose in translation: a conflicting isotropic factor
+    moves the solution's translation almost fully and its rotation hardly at all."""
+    cfg = PoseGraphConfig(robust_kernel="none", min_sigma_rot=1e-5, max_sigma_trans=10.0)
+    T01 = step(10.0, 2.0)
+    conflict = T01 @ gtsam.Pose3.Expmap(np.array([0.0, 0.0, 0.05, 0.5, -0.3, 0.2])).matrix()
+    graph = PoseGraph(cfg)
+    graph.add_pose(0, np.eye(4))
+    graph.add_prior(0, np.eye(4))
+    graph.add_pose(1, T01)
+    sig_a = np.array([0.001] * 3 + [1.0] * 3)  # certain rotation, uncertain translation
+    graph.add_between(0, 1, T01, np.diag(sig_a**2), FactorKind.ODOMETRY)
+    sig_b = np.array([0.02] * 3 + [0.02] * 3)
+    graph.add_between(0, 1, conflict, np.diag(sig_b**2), FactorKind.KEYFRAME)
+    graph.update()
+    graph.optimize_batch()
+    sol = graph.estimate(1)
+
+    rot_follow = rotation_angle_deg(T01[:3, :3].T @ sol[:3, :3]) / rotation_angle_deg(T01[:3, :3].T @ conflict[:3, :3])
+    trans_follow = np.linalg.norm(sol[:3, 3] - T01[:3, 3]) / np.linalg.norm(conflict[:3, 3] - T01[:3, 3])
+    assert rot_follow < 0.05  # expected 0.001^2 / (0.001^2 + 0.02^2) = 0.0025
+    assert trans_follow > 0.95  # expected 1 / (1 + 0.02^2) = 0.9996
+
+
+def test_noise_model_whitening_order_and_clamp() -> None:
+    cfg = PoseGraphConfig(robust_kernel="none")
+    cov = np.diag([0.01**2] * 3 + [0.5**2] * 3)
+    model = between_noise(cov, cfg)
+    w = model.whiten(np.array([0.01, 0, 0, 0, 0, 0]))
+    assert w[0] == pytest.approx(1.0, rel=1e-6)
+    w = model.whiten(np.array([0, 0, 0, 0, 0, 0.5]))
+    assert np.abs(w).max() == pytest.approx(1.0, rel=1e-6)
+    # clamping: a singular / huge covariance ends up inside the configured sigma ranges
+    bad = np.diag([0.0, 1e-12, 10.0, 0.0, 100.0, -1.0])
+    bad[0, 3] = bad[3, 0] = 0.5
+    C = clamp_covariance(bad, cfg)
+    sig_rot = np.sqrt(np.linalg.eigvalsh(C[:3, :3]))
+    sig_trans = np.sqrt(np.linalg.eigvalsh(C[3:, 3:]))
+    assert sig_rot.min() >= cfg.min_sigma_rot * (1 - 1e-6) and sig_rot.max() <= cfg.max_sigma_rot * (1 + 1e-6)
+    assert sig_trans.min() >= cfg.min_sigma_trans * (1 - 1e-6) and sig_trans.max() <= cfg.max_sigma_trans * (1 + 1e-6)
+    assert np.linalg.eigvalsh(C).min() > 0
+    # an in-range covariance with correlation is unchanged
+    good = np.diag([0.01**2] * 3 + [0.2**2] * 3)
+    good[2, 3] = good[3, 2] = 0.3 * 0.01 * 0.2
+    np.testing.assert_allclose(clamp_covariance(good, cfg), good, rtol=1e-9, atol=1e-15)
+    with pytest.raises(MappingError):
+        clamp_covariance(np.eye(5), cfg)
+
+
+def test_isam2_incremental_updates() -> None:
+    S = step(5.0, 1.0)
+    truth = [np.eye(4)]
+    for _ in range(29):
+        truth.append(truth[-1] @ S)
+    rng = np.random.default_rng(0)
+    graph = PoseGraph(PoseGraphConfig())
+    graph.add_pose(0, truth[0])
+    graph.add_prior(0, truth[0])
+    graph.update()
+    assert graph.isam.getFactorsUnsafe().size() == 1
+    T = truth[0]
+    for j in range(1, 30):
+        T_odo = perturb(rel(truth[j - 1], truth[j]), ODO_SIG, rng)
+        T = graph.estimate(j - 1) @ T_odo
+        graph.add_pose(j, T)
+        graph.add_between(j - 1, j, T_odo, np.diag(ODO_SIG**2), FactorKind.ODOMETRY)
+        if j >= 3 and j % 3 == 0:  # frame-to-keyframe factor
+            T_kf = perturb(rel(truth[j - 3], truth[j]), ODO_SIG, rng)
+            graph.add_between(j - 3, j, T_kf, np.diag(ODO_SIG**2), FactorKind.KEYFRAME)
+        graph.update()
+        # ISAM2 holds each factor once: update() passed only the new ones
+        assert graph.isam.getFactorsUnsafe().size() == graph.factor_counts().total
+        assert graph.estimates().shape == (j + 1, 4, 4)
+        assert np.linalg.norm(graph.estimate(j)[:3, 3] - truth[j][:3, 3]) < 3.0
+    graph.update()  # nothing new: no change
+    assert graph.isam.getFactorsUnsafe().size() == 1 + 29 + 9
+
+    loop = perturb(rel(truth[29], truth[0]), LOOP_SIG, rng)
+    graph.add_between(29, 0, loop, np.diag(LOOP_SIG**2), FactorKind.LOOP_CLOSURE)
+    graph.update()
+    counts = graph.factor_counts()
+    assert (counts.prior, counts.odometry, counts.keyframe, counts.loop_closure) == (1, 29, 9, 1)
+    assert graph.isam.getFactorsUnsafe().size() == 40
+    errors = graph.optimize_batch()
+    assert errors.after <= errors.before + 1e-9
+    assert graph.error() == pytest.approx(errors.after, rel=1e-6, abs=1e-9)
+    # ISAM2 keeps working after the batch re-seed
+    graph.add_pose(30, graph.estimate(29) @ S)
+    graph.add_between(29, 30, S, np.diag(ODO_SIG**2), FactorKind.ODOMETRY)
+    graph.update()
+    assert graph.isam.getFactorsUnsafe().size() == 41
+    assert graph.marginal_covariance(30).shape == (6, 6)
+
+
+@pytest.mark.parametrize("kernel", ["huber", "cauchy"])
+def test_robust_kernel_rejects_gross_outlier(kernel: str) -> None:
+    """A loop closure 20 m off with an over-confident 0.1 m sigma against KITTI-like
+    frame-to-frame odometry (0.3 deg, 5 cm)."""
+    loop_sig = np.array([0.01] * 3 + [0.1] * 3)
+    odo_sig = np.array([0.005] * 3 + [0.05] * 3)
+    robust_move = _pull(loop_sig, kernel=kernel, offset_m=20.0, odo_sig=odo_sig)
+    plain_move = _pull(loop_sig, kernel="none", offset_m=20.0, odo_sig=odo_sig)
+    # measured: none 9.5 m, huber 0.29 m, cauchy 0.004 m
+    assert plain_move > 5.0
+    assert robust_move < 0.5
+    assert robust_move < 0.05 * plain_move
+    # a small, consistent disagreement is treated almost like least squares
+    robust_small = _pull(loop_sig, kernel=kernel, offset_m=0.3, odo_sig=odo_sig)
+    plain_small = _pull(loop_sig, kernel="none", offset_m=0.3, odo_sig=odo_sig)
+    assert robust_small > 0.5 * plain_small
+
+
+def test_misuse_raises() -> None:
+    graph = PoseGraph(PoseGraphConfig())
+    graph.add_pose(0, np.eye(4))
+    with pytest.raises(MappingError):
+        graph.add_pose(0, np.eye(4))
+    with pytest.raises(MappingError):
+        graph.add_between(0, 1, np.eye(4), np.eye(6) * 1e-2, FactorKind.ODOMETRY)
+    with pytest.raises(MappingError):
+        graph.estimate(7)
+    with pytest.raises(MappingError):
+        graph.add_prior(3, np.eye(4))
+    graph.add_pose(1, np.eye(4))
+    graph.add_between(0, 1, np.eye(4), np.eye(6) * 1e-2, FactorKind.ODOMETRY)
+    with pytest.raises(MappingError):  # no prior: the system is not anchored
+        graph.update()

@@ -1,0 +1,86 @@
+"""End to end: tools/run_sequence.py on the real KITTI 01 sample, and error reporting."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from odom.trajectory import read_kitti_poses, read_tum
+
+REPO = Path(__file__).resolve().parents[1]
+TOOL = REPO / "tools" / "run_sequence.py"
+
+
+def run_tool(*args: str, timeout: float = 900) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(TOOL), *args, "--no-progress"], capture_output=True, text=True,
+                          timeout=timeout, cwd=REPO)
+
+
+@pytest.fixture(scope="module")
+def kiss_run(kitti_root: Path, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("kiss") / "run"
+    proc = run_tool("kitti/01", "--data-root", str(kitti_root), "--method", "kiss-icp", "--output", str(out))
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+def test_kiss_icp_on_kitti01_metrics(kiss_run: Path) -> None:
+    m = json.loads((kiss_run / "metrics.json").read_text())
+    assert m["method"] == "kiss-icp" and m["frames"] == 40
+    # kiss-icp measured 0.047 deg / 3.8 cm here; the issue's bound is 0.06 deg / 5 cm.
+    assert m["rpe_rot_deg"] <= 0.06
+    assert m["rpe_trans_m"] <= 0.05
+    assert m["kitti_t_rel_pct"] is None  # 39 m is shorter than the devkit's 100 m segments
+    assert 35.0 < m["path_m"] < 45.0
+    assert m["ate_rmse_m"] < 0.2
+
+
+def test_kiss_icp_outputs(kiss_run: Path, kitti_root: Path) -> None:
+    for name in ("poses_kitti.txt", "poses_tum.txt", "metrics.json", "config.yaml", "report.md", "trajectory.png"):
+        assert (kiss_run / name).is_file(), name
+    est = read_kitti_poses(kiss_run / "poses_kitti.txt")
+    gt = read_kitti_poses(kitti_root / "poses" / "01.txt")
+    assert est.shape == (40, 4, 4)
+    # Written in the camera frame: directly comparable with KITTI's poses/01.txt.
+    assert np.linalg.norm(est[-1][:3, 3] - gt[-1][:3, 3]) < 1.0
+    tum = read_tum(kiss_run / "poses_tum.txt")
+    np.testing.assert_allclose(tum.positions, est[:, :3, 3], atol=1e-6)
+    assert (kiss_run / "trajectory.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_missing_sequence_is_one_clear_line(kitti_root: Path, tmp_path: Path) -> None:
+    proc = run_tool("kitti/05", "--data-root", str(kitti_root), "--method", "kiss-icp", "--output", str(tmp_path))
+    assert proc.returncode == 1
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "sequence '05' not found" in lines[0] and "01" in lines[0]
+
+
+def test_bad_scan_midway_keeps_one_pose_per_frame(kitti_root: Path, tmp_path: Path) -> None:
+    import shutil
+
+    src = kitti_root / "sequences" / "01"
+    dst = tmp_path / "kitti" / "sequences" / "01"
+    (dst / "velodyne").mkdir(parents=True)
+    for i in range(8):
+        shutil.copy(src / "velodyne" / f"{i:06d}.bin", dst / "velodyne")
+    shutil.copy(src / "calib.txt", dst)
+    bad = dst / "velodyne" / "000004.bin"
+    bad.write_bytes(bad.read_bytes()[:1001])
+    (tmp_path / "kitti" / "poses").mkdir()
+    (tmp_path / "kitti" / "poses" / "01.txt").write_text(
+        "\n".join((kitti_root / "poses" / "01.txt").read_text().splitlines()[:8]) + "\n")
+    out = tmp_path / "out"
+    proc = run_tool("kitti/01", "--data-root", str(tmp_path / "kitti"), "--method", "kiss-icp", "--output", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert "000004.bin" in proc.stderr and "multiple of 16" in proc.stderr
+    assert "assuming 10 Hz" in proc.stderr
+    est = read_kitti_poses(out / "poses_kitti.txt")
+    assert est.shape == (8, 4, 4)
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["fallbacks"] == 1
+    assert m["rpe_trans_m"] < 0.2  # the skipped frame is bridged by the motion model

@@ -1,0 +1,207 @@
+"""Synthetic town sequence: determinism, cache, ground truth, sensor model, kiss-icp on it."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from odom.datasets.synthetic import (
+    SyntheticConfig,
+    beam_elevations_deg,
+    ensure_synthetic,
+    generate_trajectory,
+    kitti_tr,
+    manifest_path,
+    plan_drive,
+)
+from odom.errors import DatasetError
+from odom.trajectory import camera_to_lidar, invert, read_kitti_poses, relative, rotation_angle_deg
+
+TINY = dict(length_m=30.0, azimuth_steps=400, max_frames=4)
+
+
+def _digest(root: Path, name: str) -> str:
+    h = hashlib.sha256()
+    for f in sorted((root / "sequences" / name / "velodyne").glob("*.bin")):
+        h.update(f.read_bytes())
+    h.update((root / "poses" / f"{name}.txt").read_bytes())
+    return h.hexdigest()
+
+
+def _scan(root: Path, name: str, k: int) -> np.ndarray:
+    return np.fromfile(root / "sequences" / name / "velodyne" / f"{k:06d}.bin", np.float32).reshape(-1, 4)
+
+
+@pytest.fixture(scope="module")
+def town(tmp_path_factory) -> tuple[Path, str, SyntheticConfig]:
+    """30 frames of the full 2000-step HDL-64E model."""
+    root = tmp_path_factory.mktemp("synthetic")
+    config = SyntheticConfig(length_m=60.0, max_frames=30)
+    ensure_synthetic(root, "town", config)
+    return root, "town", config
+
+
+def test_same_seed_same_bytes_other_seed_differs(tmp_path: Path) -> None:
+    digests = []
+    for sub, seed in (("a", 7), ("b", 7), ("c", 8)):
+        ensure_synthetic(tmp_path / sub, "s", SyntheticConfig(seed=seed, **TINY))
+        digests.append(_digest(tmp_path / sub, "s"))
+    assert digests[0] == digests[1]
+    assert digests[0] != digests[2]
+
+
+def test_seed_derived_from_name(tmp_path: Path) -> None:
+    config = SyntheticConfig(**TINY)
+    ensure_synthetic(tmp_path / "a", "alpha", config)
+    ensure_synthetic(tmp_path / "b", "alpha", config)
+    ensure_synthetic(tmp_path / "c", "beta", config)
+    assert _digest(tmp_path / "a", "alpha") == _digest(tmp_path / "b", "alpha")
+    assert _digest(tmp_path / "a", "alpha") != _digest(tmp_path / "c", "beta")
+
+
+def test_cache_reused_regenerated_when_stale(tmp_path: Path) -> None:
+    calls: list[int] = []
+    config = SyntheticConfig(seed=1, **TINY)
+    ensure_synthetic(tmp_path, "s", config, progress=lambda i, n: calls.append(i))
+    assert calls == [1, 2, 3, 4]
+    calls.clear()
+    ensure_synthetic(tmp_path, "s", config, progress=lambda i, n: calls.append(i))
+    assert calls == []  # same config: reused
+    ensure_synthetic(tmp_path, "s", config.model_copy(update={"max_frames": 3}),
+                     progress=lambda i, n: calls.append(i))
+    assert calls == [1, 2, 3]  # different config: regenerated, old frames gone
+    assert len(list((tmp_path / "sequences" / "s" / "velodyne").glob("*.bin"))) == 3
+    calls.clear()
+    manifest_path(tmp_path, "s").unlink()  # what an interrupted generation leaves
+    ensure_synthetic(tmp_path, "s", config, progress=lambda i, n: calls.append(i))
+    assert calls == [1, 2, 3, 4]
+
+
+def test_ground_truth_matches_drive(town) -> None:
+    root, name, config = town
+    Tr = kitti_tr()
+    gt = camera_to_lidar(read_kitti_poses(root / "poses" / f"{name}.txt"), Tr)
+    np.testing.assert_allclose(gt[0], np.eye(4), atol=1e-9)
+    path, terrain = plan_drive(name, config)
+    expected = invert(path.poses[0]) @ path.poses
+    np.testing.assert_allclose(gt, expected, atol=1e-6)
+    dt = 1.0 / config.rate_hz
+    steps = np.array([np.linalg.norm(relative(gt[i], gt[i + 1])[:3, 3]) for i in range(len(gt) - 1)])
+    mean_speed = 0.5 * (path.speeds[1:] + path.speeds[:-1])
+    np.testing.assert_allclose(steps, mean_speed * dt, rtol=0.01)
+    assert np.all(steps / dt >= config.speed_min_mps * 0.99)
+    assert np.all(steps / dt <= config.speed_max_mps * 1.01)
+    # Sensor rides 1.73 m above the terrain and tilts with it.
+    xy = path.poses[:, :2, 3]
+    np.testing.assert_allclose(path.poses[:, 2, 3] - terrain.height(xy), config.sensor_height_m, atol=1e-9)
+    grad = terrain.gradient(xy)
+    normal = np.c_[-grad, np.ones(len(xy))] / np.linalg.norm(np.c_[-grad, np.ones(len(xy))], axis=1, keepdims=True)
+    np.testing.assert_allclose(path.poses[:, :3, 2], normal, atol=1e-9)
+    # times.txt: 0.1 s spacing, one line per frame.
+    times = np.loadtxt(root / "sequences" / name / "times.txt")
+    np.testing.assert_allclose(times, np.arange(len(gt)) * dt, atol=1e-9)
+
+
+def test_default_trajectory_is_1km_with_turns_and_revisit() -> None:
+    config = SyntheticConfig()
+    poses = generate_trajectory(config, np.random.default_rng(0))
+    pos = poses[:, :3, 3]
+    steps = np.linalg.norm(np.diff(pos, axis=0), axis=1)
+    assert 950.0 < steps.sum() < 1020.0
+    assert 700 <= len(poses) <= 1100
+    speed = steps * config.rate_hz
+    assert speed.min() >= config.speed_min_mps * 0.99 and speed.max() <= config.speed_max_mps * 1.01
+    # Smooth speed: accelerations below 3 m/s^2.
+    assert np.abs(np.diff(speed)).max() * config.rate_hz < 3.0
+    yaw = np.unwrap(np.arctan2(poses[:, 1, 0], poses[:, 0, 0]))
+    assert yaw.max() - yaw.min() > 1.8 * np.pi  # a full circuit
+    gap_frames = int(30 * config.rate_hz)
+    d = np.linalg.norm(pos[:, None, :2] - pos[None, :, :2], axis=2)
+    i, j = np.nonzero(d < 5.0)
+    assert np.any(np.abs(i - j) > gap_frames)
+    # Pitch/roll follow the terrain: the sensor is not always level.
+    assert np.degrees(np.arccos(poses[:, 2, 2])).max() > 0.3
+
+
+def test_scans_look_like_hdl64(town) -> None:
+    root, name, config = town
+    elev = beam_elevations_deg(config)
+    for k in (0, 15, 29):
+        scan = _scan(root, name, k)
+        assert 40_000 < len(scan) < config.beams * config.azimuth_steps
+        r = np.linalg.norm(scan[:, :3], axis=1)
+        assert r.max() <= config.max_range_m
+        el = np.degrees(np.arcsin(scan[:, 2] / r))
+        nearest = np.abs(el[:, None] - elev[None]).min(axis=1)
+        assert nearest.max() < 0.01  # every point on one of the 64 laser cones
+        assert len(np.unique(np.abs(el[:, None] - elev[None]).argmin(axis=1))) >= 56
+        assert scan[:, 3].min() >= 0.0 and scan[:, 3].max() <= 1.0 and scan[:, 3].std() > 0.03
+        # Ground just in front of the car lies 1.73 m below the sensor.
+        front = (scan[:, 0] > 4) & (scan[:, 0] < 8) & (np.abs(scan[:, 1]) < 1.5)
+        assert abs(np.median(scan[front, 2]) + config.sensor_height_m) < 0.1
+        # Structure: plenty of points above the ground (buildings, trees, poles, cars).
+        assert (scan[:, 2] > -1.0).sum() > 8000
+
+
+def test_kiss_icp_tracks_synthetic_frames(town) -> None:
+    from kiss_icp.config import load_config
+    from kiss_icp.kiss_icp import KissICP
+
+    root, name, config = town
+    gt = camera_to_lidar(read_kitti_poses(root / "poses" / f"{name}.txt"), kitti_tr())
+    kiss_config = load_config(None)
+    kiss_config.data.max_range = 100.0
+    kiss_config.data.deskew = False  # scans are instantaneous
+    kiss_config.mapping.voxel_size = 1.0
+    kiss = KissICP(kiss_config)
+    est = []
+    for k in range(len(gt)):
+        points = _scan(root, name, k)[:, :3].astype(np.float64)
+        kiss.register_frame(points, timestamps=np.zeros(len(points)))
+        est.append(kiss.last_pose.copy())
+    est = np.asarray(est)
+    err = [invert(relative(gt[k], gt[k + 1])) @ relative(est[k], est[k + 1]) for k in range(len(gt) - 1)]
+    err = np.asarray(err)
+    rot = rotation_angle_deg(err[:, :3, :3])
+    trans = np.linalg.norm(err[:, :3, 3], axis=1)
+    assert rot.max() < 0.1, rot.max()
+    assert trans.max() < 0.05, trans.max()
+
+
+def test_pykitti_reads_sequence(town) -> None:
+    import pykitti
+
+    root, name, config = town
+    data = pykitti.odometry(str(root), name)
+    assert len(data) == 30
+    np.testing.assert_allclose(data.calib.T_cam0_velo, kitti_tr(), atol=1e-12)
+    np.testing.assert_allclose(data.poses[0], np.eye(4), atol=1e-9)
+    velo = data.get_velo(3)
+    np.testing.assert_array_equal(velo, _scan(root, name, 3))
+
+
+def test_path_from_kitti_poses(tmp_path: Path, kitti_gt_poses_dir: Path) -> None:
+    src = kitti_gt_poses_dir / "08.txt"
+    config = SyntheticConfig(azimuth_steps=400, max_frames=5)
+    ensure_synthetic(tmp_path, "k08", config, path_from=src)
+    cam = read_kitti_poses(src)[:5]
+    written = read_kitti_poses(tmp_path / "poses" / "k08.txt")
+    # Same motion as the source (town frame = first scan).
+    lidar = camera_to_lidar(cam, kitti_tr())
+    expected = invert(lidar[0]) @ lidar
+    np.testing.assert_allclose(camera_to_lidar(written, kitti_tr()), expected, atol=1e-6)
+    scan = _scan(tmp_path, "k08", 4)
+    front = (scan[:, 0] > 4) & (scan[:, 0] < 8) & (np.abs(scan[:, 1]) < 1.5)
+    assert len(scan) > 10_000 and abs(np.median(scan[front, 2]) + 1.73) < 0.15
+
+
+def test_bad_path_from_raises(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.txt"
+    bad.write_text("1 2 3\n")
+    with pytest.raises(DatasetError, match="bad.txt"):
+        ensure_synthetic(tmp_path, "x", SyntheticConfig(**TINY), path_from=bad)
+    with pytest.raises(DatasetError, match="missing.txt"):
+        ensure_synthetic(tmp_path, "x", SyntheticConfig(**TINY), path_from=tmp_path / "missing.txt")
