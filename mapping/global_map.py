@@ -32,6 +32,7 @@ class GlobalMap:
         self.config = config or MapConfig()
         self._keyframes: dict[int, np.ndarray] = {}  # kf_id -> (n, 3) float32, sensor frame
         self._n_points = 0
+        self._cap = self.config.max_points_per_keyframe  # halved with every thinning
         self._rng = np.random.default_rng(self.config.seed)
 
     def __len__(self) -> int:
@@ -67,8 +68,8 @@ class GlobalMap:
         pts = pts[np.all(np.isfinite(pts), axis=1)]
         pts = pts[np.linalg.norm(pts, axis=1) <= c.max_range_m]
         pts = voxel_down_sample(pts, c.keyframe_voxel_m)
-        if len(pts) > c.max_points_per_keyframe:
-            pts = pts[np.sort(self._rng.choice(len(pts), c.max_points_per_keyframe, replace=False))]
+        if len(pts) > self._cap:
+            pts = pts[np.sort(self._rng.choice(len(pts), self._cap, replace=False))]
         self._keyframes[kf_id] = pts.astype(np.float32)
         self._n_points += len(pts)
         while self._n_points > c.max_points and self._thin():
@@ -96,9 +97,11 @@ class GlobalMap:
         return len(pts)
 
     def _thin(self) -> bool:
-        """Halve every stored keyframe (keep every other point) to respect max_points;
-        False when nothing is left to thin (one point per keyframe)."""
+        """Halve every stored keyframe (keep every other point) and the cap for later ones,
+        so that old and new keyframes keep the same density; False when nothing is left
+        to thin (one point per keyframe)."""
         before = self._n_points
+        self._cap = max(1, self._cap // 2)
         self._n_points = 0
         for kf_id, pts in self._keyframes.items():
             self._keyframes[kf_id] = np.ascontiguousarray(pts[::2])

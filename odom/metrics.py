@@ -212,12 +212,12 @@ class RunMetrics:
 
     method: str
     frames: int
-    path_m: float
+    path_m: float | None  # None: no ground truth, and so no error metrics
     kitti_t_rel_pct: float | None
     kitti_r_rel_deg_per_100m: float | None
-    ate_rmse_m: float
-    rpe_rot_deg: float
-    rpe_trans_m: float
+    ate_rmse_m: float | None
+    rpe_rot_deg: float | None
+    rpe_trans_m: float | None
     seconds_per_frame: float | None = None
     peak_rss_mb: float | None = None
     keyframes: int | None = None
@@ -230,8 +230,9 @@ class RunMetrics:
     @classmethod
     def from_trajectory_metrics(
         cls,
-        metrics: TrajectoryMetrics,
+        metrics: TrajectoryMetrics | None,
         method: str,
+        frames: int | None = None,
         seconds_per_frame: float | None = None,
         peak_rss_mb: float | None = None,
         keyframes: int | None = None,
@@ -239,6 +240,19 @@ class RunMetrics:
         fallbacks: int | None = None,
         mean_inlier_weight: float | None = None,
     ) -> RunMetrics:
+        counts = dict(
+            seconds_per_frame=seconds_per_frame,
+            peak_rss_mb=peak_rss_mb,
+            keyframes=keyframes,
+            loop_closures=loop_closures,
+            fallbacks=fallbacks,
+            mean_inlier_weight=mean_inlier_weight,
+        )
+        if metrics is None:
+            if frames is None:
+                raise ValueError("frames is required when there are no trajectory metrics")
+            return cls(method, frames, None, None, None, None, None, None,
+                       kitti_reason="no ground truth", **counts)
         return cls(
             method=method,
             frames=metrics.frames,
@@ -248,14 +262,9 @@ class RunMetrics:
             ate_rmse_m=metrics.ate_rmse_m,
             rpe_rot_deg=metrics.rpe_rot_deg,
             rpe_trans_m=metrics.rpe_trans_m,
-            seconds_per_frame=seconds_per_frame,
-            peak_rss_mb=peak_rss_mb,
-            keyframes=keyframes,
-            loop_closures=loop_closures,
-            fallbacks=fallbacks,
-            mean_inlier_weight=mean_inlier_weight,
             kitti_reason=metrics.kitti_reason,
             segments=list(metrics.segments),
+            **counts,
         )
 
     def to_json(self, path: str | Path) -> None:

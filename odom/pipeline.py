@@ -133,8 +133,7 @@ class OdometryPipeline:
             fallbacks=s.fallbacks,
             mean_inlier_weight=mean_w,
         )
-        if traj is not None:
-            metrics.to_json(self.output_dir / "metrics.json")
+        metrics.to_json(self.output_dir / "metrics.json")
         return metrics, traj
 
     def _write_report(self, poses: np.ndarray, metrics: RunMetrics, traj: TrajectoryMetrics | None) -> None:
@@ -150,10 +149,19 @@ class OdometryPipeline:
             mean_inlier_weight=np.asarray(self._inlier_means),
             trajectory_metrics=traj,
             run_metrics=metrics,
+            notes=self._notes(),
         )
         write_report(self.output_dir, data)
 
     # -- helpers -------------------------------------------------------------------------------
+    def _notes(self) -> list[str]:
+        s = self._summary
+        notes = [f"sequence `{self.sequence.name}`, {len(self.sequence)} frames, method `{self.method}`"]
+        if s.graph_error_before is not None:
+            notes.append(f"pose graph error before / after the final batch optimisation: "
+                         f"{s.graph_error_before:.4g} / {s.graph_error_after:.4g}")
+        return notes
+
     def _write_kitti(self, path: Path, poses: np.ndarray) -> None:
         out = lidar_to_camera(poses, self._Tr) if self._Tr is not None else poses
         write_kitti_poses(path, out)

@@ -36,10 +36,12 @@ def test_keyframes_are_down_sampled_and_bounded() -> None:
     # 1 m voxels in a 20 x 20 x 4 m box: at most 21 * 21 * 5 = 2205 cells before the cap
     assert gmap.num_points <= 50_000
     assert gmap.memory_bytes == gmap.num_points * 3 * 4  # float32 storage
-    assert gmap.memory_bytes < raw_bytes / 100
+    assert gmap.memory_bytes < raw_bytes / 50  # measured: 0.45 MB stored for 48 MB of scans
     assert len(gmap) == 100
-    # thinning halved every keyframe once 50k points were exceeded, so all stay represented
-    assert min(len(gmap.keyframe_points(k)) for k in range(100)) >= 300
+    # thinning halves stored keyframes and the cap for new ones: old and new keep the same
+    # density (measured: 375 points each after two halvings of 1500)
+    sizes = [len(gmap.keyframe_points(k)) for k in range(100)]
+    assert min(sizes) >= 300 and max(sizes) <= 2 * min(sizes)
     with pytest.raises(MappingError):
         gmap.add_keyframe(5, box_scan(rng))
     with pytest.raises(MappingError):

@@ -547,7 +547,12 @@ def _add_ground(mb: _MeshBuilder, path: DrivePath, terrain: Terrain, config: Syn
     remap[used] = np.arange(len(used))
     v00, v10, v01, v11 = (remap[a * ny + b] for a, b in ((i, j), (i + 1, j), (i, j + 1), (i + 1, j + 1)))
     tris = np.concatenate([np.stack([v00, v10, v11], 1), np.stack([v00, v11, v01], 1)])
-    v = np.c_[verts_xy[used], terrain.height(verts_xy[used])]
+    # Kerbs and surface roughness: a perfectly flat plane would let ground rings pin
+    # point-to-point ICP at zero motion, which real ground (grass, kerbs, camber) does not.
+    vd = road.query(verts_xy[used])[0]
+    rough = np.where(vd < config.road_half_width_m, 0.01, np.where(vd < config.road_half_width_m + 2.0, 0.01, 0.05))
+    kerb = np.where(vd >= config.road_half_width_m, 0.12, 0.0)
+    v = np.c_[verts_xy[used], terrain.height(verts_xy[used]) + kerb + rng.normal(0.0, 1.0, len(used)) * rough]
     d = road.query(centres)[0]
     albedo = np.where(d < config.road_half_width_m, ALBEDO["asphalt"],
                       np.where(d < config.road_half_width_m + 2.0, ALBEDO["sidewalk"], ALBEDO["grass"]))
