@@ -117,7 +117,11 @@ class PoseGraph:
     # ---- solving --------------------------------------------------------------------
 
     def update(self) -> None:
-        """Run ISAM2 with only the factors and values added since the last update."""
+        """Run ISAM2 with only the factors and values added since the last update.
+
+        Raises MappingError when the system is ill-posed (e.g. a pose not tied to the
+        prior); the graph should not be used after that.
+        """
         if self._new_factors.size() == 0 and self._new_values.size() == 0:
             return
         if self._n_priors == 0:

@@ -26,6 +26,12 @@ class EdgeLayer(nn.Module):
         self.bn = nn.BatchNorm1d(out_channels)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (..., C_in) -> (..., C_out)
+        if not self.training:  # eval: BN folded into the linear map, one pass over the edges
+            bn = self.bn
+            scale = bn.weight * torch.rsqrt(bn.running_var + bn.eps)  # (C_out,)
+            W = self.linear.weight * scale.unsqueeze(1)
+            b = bn.bias - bn.running_mean * scale
+            return torch.nn.functional.linear(x, W, b).relu_()
         shape = x.shape[:-1]
         y = self.bn(self.linear(x).reshape(-1, self.linear.out_features))
         return torch.relu(y).view(*shape, -1)

@@ -2,13 +2,23 @@
 
 from __future__ import annotations
 
+import warnings
+
 import torch
 from torch import nn
 
 
+def _no_grad(*tensors: torch.Tensor) -> bool:
+    """True when no autograd graph is being built: (B, N, M) buffers may then be reused in place."""
+    return not torch.is_grad_enabled() or not any(t.requires_grad for t in tensors)
+
+
 def feature_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """(B, N, d), (B, M, d) -> (B, N, M) Euclidean distances, via one matmul."""
-    sq = a.pow(2).sum(-1, keepdim=True) + b.pow(2).sum(-1).unsqueeze(1) - 2.0 * a @ b.transpose(1, 2)
+    """(B, N, d), (B, M, d) -> (B, N, M) Euclidean distances, via one fused matmul."""
+    norms = a.pow(2).sum(-1, keepdim=True) + b.pow(2).sum(-1).unsqueeze(1)  # (B, N, M)
+    sq = torch.baddbmm(norms, a, b.transpose(1, 2), alpha=-2.0)
+    if _no_grad(a, b):
+        return sq.clamp_min_(1e-12).sqrt_()
     return sq.clamp_min(1e-12).sqrt()
 
 
@@ -23,10 +33,13 @@ class MatchingMap(nn.Module):
 def adjacency_csr(knn: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
     """Block-diagonal (B*N, B*N) sparse CSR kNN adjacency A[i, i'] = 1 for i' in N(i)."""
     B, N, k = knn.shape
+    torch.sparse.check_sparse_tensor_invariants.disable()  # built valid by construction
     cols = (knn + (torch.arange(B, device=knn.device) * N).view(B, 1, 1)).reshape(-1)
     crow = torch.arange(0, B * N * k + 1, k, device=knn.device)
     values = torch.ones(B * N * k, dtype=dtype, device=knn.device)
-    return torch.sparse_csr_tensor(crow, cols, values, (B * N, B * N))
+    with warnings.catch_warnings():  # "CSR support is in beta": the ops used here are stable
+        warnings.simplefilter("ignore", UserWarning)
+        return torch.sparse_csr_tensor(crow, cols, values, (B * N, B * N))
 
 
 class NeighbourhoodScore(nn.Module):
@@ -49,7 +62,8 @@ class NeighbourhoodScore(nn.Module):
         A_q = adjacency_csr(knn_q[..., : self.k2], M.dtype)
         AM = (A_p @ M.reshape(B * N, Mq)).view(B, N, Mq)  # sum over i'
         S_t = A_q @ AM.transpose(1, 2).reshape(B * Mq, N)  # sum over j', (B*Mq, N)
-        return S_t.view(B, Mq, N).transpose(1, 2) / self.k2
+        # contiguous (B, N, Mq): the refinement's row softmax reads it along j
+        return S_t.view(B, Mq, N).transpose(1, 2).contiguous().div_(self.k2)
 
 
 def neighbourhood_score_bruteforce(M: torch.Tensor, knn_p: torch.Tensor, knn_q: torch.Tensor) -> torch.Tensor:
@@ -70,6 +84,8 @@ class MatchingRefinement(nn.Module):
         self.alpha = alpha
 
     def forward(self, D: torch.Tensor, S: torch.Tensor) -> torch.Tensor:
+        if _no_grad(D, S):  # inference: reuse S's buffer, 4 passes over (B, N, M) instead of 8
+            return torch.softmax(S.sub_(self.alpha).neg_().exp_().mul_(D).neg_(), dim=-1)
         return torch.softmax(-torch.exp(self.alpha - S) * D, dim=-1)
 
 

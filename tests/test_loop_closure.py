@@ -142,3 +142,41 @@ def test_verify_gates() -> None:
     assert not det.verify(LoopCandidateCheck(inlier_ratio=float("nan"), mean_weight=0.7, rmse_m=0.1))
     assert "rmse" in det.reject_reason(LoopCandidateCheck(0.6, 0.7, 0.8))
     assert det.reject_reason(LoopCandidateCheck(0.3, 0.4, 0.5)) is None  # gates are inclusive
+
+
+def test_radius_candidates_on_kitti00_ground_truth_path(kitti_gt_poses_dir) -> None:
+    """Online queries (newest keyframe against the older ones) along the real KITTI 00 path,
+    one keyframe every 10 frames, default gates."""
+    from odom.trajectory import read_kitti_poses
+
+    poses = read_kitti_poses(kitti_gt_poses_dir / "00.txt")
+    det = LoopClosureDetector(LoopClosureConfig(use_descriptor=False))
+    hits: dict[int, list[int]] = {}
+    for kf, frame in enumerate(range(0, len(poses), 10)):
+        det.add_keyframe(kf, frame, 0.1 * frame, poses[frame], np.zeros((0, 3)))
+        if found := det.candidates(kf):
+            hits[frame] = [10 * c for c in found]  # candidate frames
+    for frame, cands in hits.items():
+        for c in cands:
+            assert np.linalg.norm(poses[frame][:3, 3] - poses[c][:3, 3]) <= 10.0
+            assert frame - c >= 300
+    # revisit stretches (query frames, gaps of <= 20 frames merged); measured:
+    # 1390-1420, 1550-1640, 2430-2470, 3270-3850, 4420-4540
+    frames = sorted(hits)
+    starts = [frames[0]] + [b for a, b in zip(frames, frames[1:]) if b - a > 20]
+    assert starts == [1390, 1550, 2430, 3270, 4420]
+    assert min(hits[4500]) <= 50  # the drive ends where it started
+
+
+def test_scan_context_on_real_scan(kitti_raw_dir) -> None:
+    from odom.datasets.scan_io import read_scan
+
+    points, _ = read_scan(sorted(kitti_raw_dir.glob("*.bin"))[0])
+    yaw = np.radians(33.0)  # 5.5 sectors: the worst case for the quantised shift
+    R = motion(0.0, 0.0, yaw)[:3, :3]
+    rotated = points @ R  # the same scene seen by a sensor turned by +yaw
+    a = scan_context(rotated, 20, 60, 80.0, 2.0)
+    b = scan_context(points, 20, 60, 80.0, 2.0)
+    d, shift = scan_context_distance(a, b)
+    assert d < 0.15
+    assert abs(shift * 6.0 - 33.0) <= 3.0

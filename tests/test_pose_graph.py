@@ -3,6 +3,8 @@ robust kernels, noise model clamping."""
 
 from __future__ import annotations
 
+import logging
+
 import gtsam
 import numpy as np
 import pytest
@@ -190,7 +192,7 @@ def test_noise_model_whitening_order_and_clamp() -> None:
         clamp_covariance(np.eye(5), cfg)
 
 
-def test_isam2_incremental_updates() -> None:
+def test_isam2_incremental_updates(caplog: pytest.LogCaptureFixture) -> None:
     S = step(5.0, 1.0)
     truth = [np.eye(4)]
     for _ in range(29):
@@ -224,8 +226,10 @@ def test_isam2_incremental_updates() -> None:
     counts = graph.factor_counts()
     assert (counts.prior, counts.odometry, counts.keyframe, counts.loop_closure) == (1, 29, 9, 1)
     assert graph.isam.getFactorsUnsafe().size() == 40
-    errors = graph.optimize_batch()
+    with caplog.at_level(logging.INFO, logger="mapping.pose_graph"):
+        errors = graph.optimize_batch()
     assert errors.after <= errors.before + 1e-9
+    assert any("batch optimisation" in r.getMessage() for r in caplog.records)
     assert graph.error() == pytest.approx(errors.after, rel=1e-6, abs=1e-9)
     # ISAM2 keeps working after the batch re-seed
     graph.add_pose(30, graph.estimate(29) @ S)
@@ -267,4 +271,15 @@ def test_misuse_raises() -> None:
     graph.add_pose(1, np.eye(4))
     graph.add_between(0, 1, np.eye(4), np.eye(6) * 1e-2, FactorKind.ODOMETRY)
     with pytest.raises(MappingError):  # no prior: the system is not anchored
+        graph.update()
+
+
+def test_disconnected_pose_raises_mapping_error() -> None:
+    graph = PoseGraph(PoseGraphConfig())
+    graph.add_pose(0, np.eye(4))
+    graph.add_prior(0, np.eye(4))
+    for i in (1, 2):
+        graph.add_pose(i, np.eye(4))
+    graph.add_between(1, 2, np.eye(4), np.eye(6) * 1e-2, FactorKind.ODOMETRY)  # not tied to 0
+    with pytest.raises(MappingError, match="ISAM2"):
         graph.update()

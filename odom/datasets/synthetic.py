@@ -80,7 +80,7 @@ class SyntheticConfig(BaseModel):
     open_stretch_m: float = 120.0  # degenerate stretch (sparse poles, open field); 0 disables
     open_stretch_at: float = 0.45  # where it starts, as a fraction of the laid-out path
     path_tr: list[float] | None = None  # 12 values of Tr for path_from; None -> KITTI 00-02
-    ground_cell_m: float = 2.0
+    ground_cell_m: float = 1.0
     threads: int = 0  # ray casting threads (0 = all); not part of the cache key
 
 
@@ -466,6 +466,13 @@ def build_town(path: DrivePath, terrain: Terrain, config: SyntheticConfig, rng: 
                 height = rng.uniform(4.0, 25.0)
                 facade = rng.uniform(0.25, 0.6)
                 mb.add(*box_mesh(cxy, (width, depth), yaw, z0, z0 + height), facade, "building")
+                # Pilasters and window bays every few metres: a flat wall, like flat ground,
+                # would only constrain motion across it.
+                pw = rng.uniform(0.4, 1.0)
+                step = rng.uniform(2.5, 5.0)
+                for u in np.arange(-width / 2 + pw, width / 2 - pw / 2, step):
+                    pxy = p + t * u + side * n * (front - 0.2)
+                    mb.add(*box_mesh(pxy, (pw, 0.6), yaw, z0, z0 + height), facade * 0.8)
                 for _ in range(rng.integers(0, 4)):  # bays, porches and shop fronts break up the facade
                     bw, bd = rng.uniform(2.0, 5.0), rng.uniform(0.6, 2.0)
                     bxy = p + t * rng.uniform(-(width - bw) / 2, (width - bw) / 2) + side * n * (front - bd / 2 + 0.2)
@@ -550,7 +557,7 @@ def _add_ground(mb: _MeshBuilder, path: DrivePath, terrain: Terrain, config: Syn
     # Kerbs and surface roughness: a perfectly flat plane would let ground rings pin
     # point-to-point ICP at zero motion, which real ground (grass, kerbs, camber) does not.
     vd = road.query(verts_xy[used])[0]
-    rough = np.where(vd < config.road_half_width_m, 0.01, np.where(vd < config.road_half_width_m + 2.0, 0.01, 0.05))
+    rough = np.where(vd < config.road_half_width_m + 2.0, 0.03, 0.10)  # asphalt/paving, grass
     kerb = np.where(vd >= config.road_half_width_m, 0.12, 0.0)
     v = np.c_[verts_xy[used], terrain.height(verts_xy[used]) + kerb + rng.normal(0.0, 1.0, len(used)) * rough]
     d = road.query(centres)[0]
