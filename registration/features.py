@@ -9,11 +9,11 @@ from torch import nn
 
 
 def gather_neighbours(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-    """(B, N, C) values at (B, N, k) indices -> (B, N, k, C)."""
+    """(B, N, C) values at (B, L, k) indices -> (B, L, k, C)."""
     B, N, C = x.shape
-    k = idx.shape[-1]
-    flat = idx.reshape(B, N * k) + (torch.arange(B, device=x.device) * N).view(B, 1)
-    return x.reshape(B * N, C)[flat.reshape(-1)].view(B, N, k, C)
+    _, L, k = idx.shape
+    flat = idx.reshape(B, L * k) + (torch.arange(B, device=x.device) * N).view(B, 1)
+    return x.reshape(B * N, C)[flat.reshape(-1)].view(B, L, k, C)
 
 
 class EdgeLayer(nn.Module):

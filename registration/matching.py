@@ -62,8 +62,8 @@ class NeighbourhoodScore(nn.Module):
         A_q = adjacency_csr(knn_q[..., : self.k2], M.dtype)
         AM = (A_p @ M.reshape(B * N, Mq)).view(B, N, Mq)  # sum over i'
         S_t = A_q @ AM.transpose(1, 2).reshape(B * Mq, N)  # sum over j', (B*Mq, N)
-        # contiguous (B, N, Mq): the refinement's row softmax reads it along j
-        return S_t.view(B, Mq, N).transpose(1, 2).contiguous().div_(self.k2)
+        # a transposed view of a (B, Mq, N) buffer: the refinement reads it once, no extra copy
+        return S_t.view(B, Mq, N).transpose(1, 2) / self.k2
 
 
 def neighbourhood_score_bruteforce(M: torch.Tensor, knn_p: torch.Tensor, knn_q: torch.Tensor) -> torch.Tensor:
@@ -84,8 +84,10 @@ class MatchingRefinement(nn.Module):
         self.alpha = alpha
 
     def forward(self, D: torch.Tensor, S: torch.Tensor) -> torch.Tensor:
-        if _no_grad(D, S):  # inference: reuse S's buffer, 4 passes over (B, N, M) instead of 8
-            return torch.softmax(S.sub_(self.alpha).neg_().exp_().mul_(D).neg_(), dim=-1)
+        """D, S (B, N, M) -> M'. Without autograd, D's and S's buffers are overwritten (fewer passes)."""
+        if _no_grad(D, S):
+            factor = S.neg_().add_(self.alpha).exp_().neg_()  # -exp(alpha - S), in S's memory order
+            return torch.softmax(D.mul_(factor), dim=-1)
         return torch.softmax(-torch.exp(self.alpha - S) * D, dim=-1)
 
 

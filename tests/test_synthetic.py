@@ -186,16 +186,16 @@ def test_pykitti_reads_sequence(town) -> None:
 
 
 def test_path_from_kitti_poses(tmp_path: Path, kitti_gt_poses_dir: Path) -> None:
-    src = kitti_gt_poses_dir / "08.txt"
-    config = SyntheticConfig(azimuth_steps=400, max_frames=5)
-    ensure_synthetic(tmp_path, "k08", config, path_from=src)
-    cam = read_kitti_poses(src)[:5]
-    written = read_kitti_poses(tmp_path / "poses" / "k08.txt")
+    src = kitti_gt_poses_dir / "00.txt"  # 00-02 share the default Tr
+    config = SyntheticConfig(azimuth_steps=400, max_frames=40)
+    ensure_synthetic(tmp_path, "k00", config, path_from=src)
+    cam = read_kitti_poses(src)[:40]
+    written = read_kitti_poses(tmp_path / "poses" / "k00.txt")
     # Same motion as the source (town frame = first scan).
     lidar = camera_to_lidar(cam, kitti_tr())
     expected = invert(lidar[0]) @ lidar
-    np.testing.assert_allclose(camera_to_lidar(written, kitti_tr()), expected, atol=1e-6)
-    scan = _scan(tmp_path, "k08", 4)
+    np.testing.assert_allclose(camera_to_lidar(written, kitti_tr()), expected, atol=1e-4)  # source has 7 digits
+    scan = _scan(tmp_path, "k00", 20)  # mid-path: the ground follows the driven path
     front = (scan[:, 0] > 4) & (scan[:, 0] < 8) & (np.abs(scan[:, 1]) < 1.5)
     assert len(scan) > 10_000 and abs(np.median(scan[front, 2]) + 1.73) < 0.15
 

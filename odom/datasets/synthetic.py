@@ -480,7 +480,7 @@ def build_town(path: DrivePath, terrain: Terrain, config: SyntheticConfig, rng: 
                     if clear(bfp, rw + 2.0):
                         mb.add(*box_mesh(bxy, (bw, bd), yaw, z0, z0 + rng.uniform(2.5, height)), facade * rng.uniform(0.7, 1.3))
                 if rng.random() < 0.3:  # L-shaped: a wing behind, of another height
-                    wing = (rng.uniform(5.0, width * 0.6), rng.uniform(6.0, 15.0))
+                    wing = (rng.uniform(4.0, width * 0.6), rng.uniform(6.0, 15.0))
                     wxy = cxy + t * rng.uniform(-1, 1) * (width - wing[0]) / 2 + side * n * (depth + wing[1]) / 2
                     wfp = _footprint(wxy, wing, yaw)
                     if clear(wfp, rw + 2.5) and occ.claim(wfp):

@@ -1,0 +1,189 @@
+"""Registrar API, covariance, checkpoints and config loading."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from odom.errors import CheckpointError, ConfigError, RegistrationError
+from registration import RIENetConfig, Registrar, get_registrar, load_rienet_config
+from registration.checkpoint import load_checkpoint, save_checkpoint
+from registration.covariance import point_jacobians, registration_covariance
+from registration.model import get_model
+from registration.synthetic import random_transform, synthetic_pair
+
+SMALL = dict(
+    preset="test", k=8, conv_channels=[8, 8, 16, 16], emb_dims=32, k2=4, num_points=256,
+    voxel_size=0.2, n_iters=2, n_iters_with_init=2, device="cpu",
+)
+
+
+@pytest.fixture(scope="module")
+def registrar() -> Registrar:
+    return Registrar(RIENetConfig(**SMALL), weights=None)
+
+
+@pytest.fixture(scope="module")
+def pair():
+    return synthetic_pair(3000, np.random.default_rng(0))
+
+
+def test_result_shapes_dtypes_and_cpu(registrar: Registrar, pair) -> None:
+    src, tgt, _ = pair
+    res = registrar.register(src, tgt)
+    n = SMALL["num_points"]
+    assert res.transform.shape == (4, 4) and res.transform.dtype == np.float64
+    assert abs(np.linalg.det(res.transform[:3, :3]) - 1.0) < 1e-6
+    np.testing.assert_array_equal(res.transform[3], [0, 0, 0, 1])
+    assert res.source_points.shape == (n, 3) and res.pseudo_targets.shape == (n, 3)
+    assert res.inlier_weights.shape == (n,) and ((res.inlier_weights > 0) & (res.inlier_weights <= 1)).all()
+    assert res.covariance.shape == (6, 6)
+    np.testing.assert_allclose(res.covariance, res.covariance.T)
+    assert np.linalg.eigvalsh(res.covariance).min() > 0
+    assert 0 < res.fitness.mean_weight <= 1 and 0 <= res.fitness.inlier_ratio <= 1
+    assert res.timing.total_ms >= res.timing.network_ms > 0
+    assert registrar.device.type == "cpu" and next(registrar.model.parameters()).device.type == "cpu"
+    # the sampled points stay mappable to the down-sampled cloud
+    prepared = registrar.prepare(src)
+    np.testing.assert_array_equal(prepared.points, prepared.voxel_points[prepared.indices])
+    assert prepared.features is not None and prepared.features.shape == (1, n, SMALL["emb_dims"])
+
+
+def test_target_features_are_cached(registrar: Registrar, pair) -> None:
+    src, tgt, _ = pair
+    target = registrar.prepare(tgt)
+    feats = target.features
+    a = registrar.register(src, target)
+    b = registrar.register(src, target)
+    assert target.features is feats and a.timing.features_ms == 0.0
+    np.testing.assert_array_equal(a.transform, b.transform)
+    c = registrar.register(src, tgt)  # raw arrays: the same sampling, so the same answer
+    np.testing.assert_allclose(c.transform, a.transform, atol=1e-5)
+
+
+def test_init_is_applied_before_the_network_and_composed(registrar: Registrar, pair) -> None:
+    src, tgt, _ = pair
+    source, target = registrar.prepare(src, features=False), registrar.prepare(tgt)
+    T0 = random_transform(np.random.default_rng(5), 20.0, 2.0)
+    with_init = registrar.register(source, target, init=T0)
+    moved = dataclasses.replace(source, points=source.points @ T0[:3, :3].T + T0[:3, 3])
+    plain = registrar.register(moved, target)
+    np.testing.assert_allclose(with_init.transform, plain.transform @ T0, atol=1e-4)
+    np.testing.assert_allclose(with_init.inlier_weights, plain.inlier_weights, atol=1e-5)
+    np.testing.assert_allclose(with_init.source_points, source.points)  # source frame, not moved
+    assert np.abs(with_init.transform - registrar.register(source, target).transform).max() > 1e-3
+
+
+def test_bad_inputs_raise(registrar: Registrar) -> None:
+    with pytest.raises(RegistrationError):
+        registrar.prepare(np.zeros((5, 3)))
+    with pytest.raises(RegistrationError):
+        registrar.prepare(np.zeros((100,)))
+    pts = np.random.default_rng(0).normal(size=(500, 3)) * 5
+    with pytest.raises(RegistrationError):
+        registrar.register(pts, pts, init=np.eye(3))
+
+
+def test_covariance_jacobian_matches_gtsam_right_perturbation() -> None:
+    gtsam = pytest.importorskip("gtsam")
+    rng = np.random.default_rng(1)
+    T = random_transform(rng, 40.0, 3.0)
+    p = rng.normal(size=(4, 3)) * 5
+    J = point_jacobians(T, p)
+    pose, eps = gtsam.Pose3(T), 1e-6
+    for a in range(6):
+        xi = np.zeros(6)
+        xi[a] = eps
+        plus = pose.compose(gtsam.Pose3.Expmap(xi)).matrix()
+        minus = pose.compose(gtsam.Pose3.Expmap(-xi)).matrix()
+        num = ((p @ plus[:3, :3].T + plus[:3, 3]) - (p @ minus[:3, :3].T + minus[:3, 3])) / (2 * eps)
+        np.testing.assert_allclose(J[:, :, a], num, atol=1e-6)
+
+
+def _cov_eigs(points: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    T = random_transform(rng, 10.0, 1.0)
+    q = points @ T[:3, :3].T + T[:3, 3] + rng.normal(0, 0.02, points.shape)
+    cov = registration_covariance(T, points, q, np.ones(len(points)))
+    return np.linalg.eigh(cov)
+
+
+def test_corridor_covariance_has_one_large_direction() -> None:
+    rng = np.random.default_rng(2)
+    n = 2000
+    x = rng.uniform(-30, 30, n)
+    wall = rng.integers(0, 3, n)  # two walls y = +-2 and a floor z = 0, all along x
+    corridor = np.c_[x, np.where(wall == 2, rng.uniform(-2, 2, n), np.where(wall == 0, -2.0, 2.0)),
+                     np.where(wall == 2, 0.0, rng.uniform(0, 3, n))]
+    vals, vecs = _cov_eigs(corridor, rng)
+    assert vals[-1] > 1e4 * vals[-2]  # one unconstrained direction ...
+    assert np.abs(vecs[3:, -1]).argmax() == 0 and np.linalg.norm(vecs[3:, -1]) > 0.99  # ... mostly along x
+    box = rng.uniform(-10, 10, (n, 3))
+    vals_box, _ = _cov_eigs(box, rng)
+    assert vals_box[-1] < 1e2 * vals_box[-2]  # a well-constrained scene has none
+    assert vals_box.max() < 1e-3
+
+
+def test_covariance_floor_keeps_a_perfect_fit_finite() -> None:
+    rng = np.random.default_rng(3)
+    p = rng.uniform(-10, 10, (500, 3))
+    cov = registration_covariance(np.eye(4), p, p, np.ones(500), sigma_floor=0.01)
+    assert np.isfinite(cov).all() and np.linalg.eigvalsh(cov).min() > 0
+
+
+def test_checkpoint_roundtrip_and_errors(tmp_path, pair) -> None:
+    cfg = RIENetConfig(**SMALL)
+    torch.manual_seed(7)
+    model = get_model(cfg)
+    path = tmp_path / "w.pt"
+    save_checkpoint(path, model, cfg, extra={"epoch": 3})
+    assert load_checkpoint(path, cfg)["extra"] == {"epoch": 3}
+    src, tgt, _ = pair
+    a = Registrar(cfg, weights=path).register(src, tgt)
+    b = Registrar(cfg, weights=None).register(src, tgt)  # seed 0, not the saved weights
+    with torch.random.fork_rng():
+        torch.manual_seed(7)
+        assert torch.equal(get_model(cfg).state_dict()["features.embed.linear.weight"], model.state_dict()["features.embed.linear.weight"])
+    assert np.abs(a.transform - b.transform).max() > 0
+
+    missing = tmp_path / "nope.pt"
+    with pytest.raises(CheckpointError, match="nope.pt"):
+        Registrar(cfg, weights=missing)
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes(b"not a torch file at all")
+    with pytest.raises(CheckpointError, match="corrupt.pt"):
+        Registrar(cfg, weights=corrupt)
+    nokeys = tmp_path / "nokeys.pt"
+    torch.save({"weights": 1}, nokeys)
+    with pytest.raises(CheckpointError, match="nokeys.pt.*state_dict"):
+        load_checkpoint(nokeys, cfg)
+    other = RIENetConfig(**{**SMALL, "emb_dims": 16, "kernel_size": 1})
+    with pytest.raises(CheckpointError, match=r"w\.pt.*emb_dims.*kernel_size"):
+        Registrar(other, weights=path)
+    with pytest.raises(CheckpointError, match="test.pt"):  # no shipped weights for this preset
+        get_registrar(cfg)
+
+
+def test_config_presets_and_errors(tmp_path) -> None:
+    assert load_rienet_config("paper") == RIENetConfig()
+    fast = load_rienet_config("fast")
+    assert fast.preset == "fast" and fast.emb_dims < 512 and fast.n_iters_with_init <= 2
+    with pytest.raises(ConfigError, match="unknown RIENet preset"):
+        load_rienet_config("nonexistent")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("k: [1, 2\n")
+    with pytest.raises(ConfigError, match="bad.yaml"):
+        load_rienet_config(str(bad))
+    wrong = tmp_path / "wrong.yaml"
+    wrong.write_text("k: 32\nno_such_field: 1\n")
+    with pytest.raises(ConfigError, match="wrong.yaml"):
+        load_rienet_config(wrong)
+
+
+@pytest.mark.parametrize("ablation", [dict(refine_matching=False), dict(inlier_module="mlp"), dict(kernel_size=1), dict(reextract_features=False)])
+def test_ablations_run(ablation, pair) -> None:
+    src, tgt, _ = pair
+    res = Registrar(RIENetConfig(**{**SMALL, **ablation}), weights=None).register(src, tgt)
+    assert res.transform.shape == (4, 4) and np.isfinite(res.transform).all()
