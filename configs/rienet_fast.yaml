@@ -23,5 +23,7 @@ huber_beta: 0.0009
 gamma: 1.0
 theta: 1.0
 inlier_threshold: 0.5
+covariance_model: point_to_plane
+sigma_floor: 0.005773502691896258
 device: auto
 seed: 0

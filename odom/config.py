@@ -62,6 +62,8 @@ class FallbackConfig(StrictModel):
 class OdometryConfig(StrictModel):
     method: Method = "rienet"
     refine: bool = True
+    # "default": the shipped registration/weights/<preset>.pt; a path; or "none" (random init, tests only)
+    rienet_weights: str = "default"
     kiss_icp: KissIcpConfig = Field(default_factory=KissIcpConfig)
     keyframes: KeyframeConfig = Field(default_factory=KeyframeConfig)
     fallback: FallbackConfig = Field(default_factory=FallbackConfig)

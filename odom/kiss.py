@@ -67,8 +67,12 @@ class KissOdometry:
         self._commit(frame, pose)
         return KissStep(pose, guess, source, frame)
 
-    def commit_without_icp(self, frame: np.ndarray, pose: np.ndarray) -> None:
-        """Accept an external pose as is (no refinement) and update the map and motion model."""
+    def align(self, source: np.ndarray, initial_guess: np.ndarray) -> np.ndarray:
+        """ICP against the local map only; call commit() to accept the result."""
+        return self._align(source, initial_guess)
+
+    def commit(self, frame: np.ndarray, pose: np.ndarray) -> None:
+        """Accept a pose for this scan: update the local map, threshold and motion model."""
         self._commit(frame, pose)
 
     @property

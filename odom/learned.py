@@ -50,7 +50,8 @@ class LearnedFrontend:
         odo = config.odometry
         self.refine = odo.refine
         self.use_keyframes = odo.keyframes.enabled
-        self.registrar = get_registrar(config.registration)
+        weights = None if odo.rienet_weights == "none" else odo.rienet_weights
+        self.registrar = get_registrar(config.registration, weights=weights)
         self.kiss = KissOdometry(odo.kiss_icp)
         self.graph = PoseGraph(config.mapping.pose_graph)
         self.loops = LoopClosureDetector(config.mapping.loop_closure)
@@ -80,7 +81,7 @@ class LearnedFrontend:
 
     def _first_frame(self, frame: Frame, scan: np.ndarray, source: np.ndarray, current: PreparedCloud) -> FrameEstimate:
         pose = np.eye(4)
-        self.kiss.commit_without_icp(scan, pose)
+        self.kiss.commit(scan, pose)
         self._odom.append(pose)
         self.graph.add_pose(0, pose)
         self.graph.add_prior(0, pose)
@@ -101,14 +102,18 @@ class LearnedFrontend:
         guess = prev_pose @ guess_rel
         fallback = not check.ok
         if self.refine:
-            pose = self.kiss.register(scan, source, guess).pose
-            dev_m, dev_deg = motion_deviation(guess, pose)
-            if check.ok and (dev_m > fb.max_icp_dev_m or dev_deg > fb.max_icp_dev_deg):
-                # RIENet and ICP disagree: keep ICP (the map is the better local reference), but trust it less.
-                fallback, check = True, Check(False, f"icp moved the estimate {dev_m:.2f} m / {dev_deg:.2f} deg")
+            pose = self._refine(scan, source, guess, predicted_rel, check)
+            if pose is not None and check.ok:
+                dev_m, dev_deg = motion_deviation(guess, pose)
+                if dev_m > fb.max_icp_dev_m or dev_deg > fb.max_icp_dev_deg:
+                    # RIENet and ICP disagree: ICP on the local map wins, the factor is trusted less.
+                    fallback, check = True, Check(False, f"icp moved the estimate {dev_m:.2f} m / {dev_deg:.2f} deg")
+            if pose is None:  # ICP diverged from the motion model: keep the guess
+                fallback, check, pose = True, Check(False, "icp disagrees with the motion model"), guess
+                self.kiss.commit(scan, pose)
         else:
             pose = guess
-            self.kiss.commit_without_icp(scan, pose)
+            self.kiss.commit(scan, pose)
         if fallback:
             self._fallbacks += 1
             log.info("frame %d: fallback (%s)", j, check.reason)
@@ -160,6 +165,17 @@ class LearnedFrontend:
         self.graph.update()
         return FrameEstimate(index, timestamp, self.graph.estimate(index), np.empty((0, 3)), 0.0,
                              fallback=True, bad_scan=True)
+
+    def _refine(self, scan: np.ndarray, source: np.ndarray, guess: np.ndarray, predicted_rel: np.ndarray,
+                check: Check) -> np.ndarray | None:
+        """kiss-icp from the guess; None (and no map update) when ICP leaves the motion model's bounds."""
+        fb = self.config.odometry.fallback
+        icp = self.kiss.align(source, guess)
+        dev_m, dev_deg = motion_deviation(self._odom[-1] @ predicted_rel, icp)
+        if dev_m > fb.max_prediction_dev_m or dev_deg > fb.max_prediction_dev_deg:
+            return None
+        self.kiss.commit(scan, icp)
+        return icp
 
     # -- checks ----------------------------------------------------------------------------------
     def _check(self, res: RegistrationResult, predicted_rel: np.ndarray) -> Check:

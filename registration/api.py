@@ -15,7 +15,7 @@ import torch
 from odom.errors import CheckpointError, ConfigError, RegistrationError
 from registration.checkpoint import load_model_weights
 from registration.config import RIENetConfig
-from registration.covariance import registration_covariance
+from registration.covariance import estimate_normals, registration_covariance
 from registration.model import RIENet, get_model, knn_size
 from registration.preprocess import Normalization, clean_points, knn_numpy, sample_indices, voxel_downsample
 
@@ -160,8 +160,11 @@ class Registrar:
             w = last.weights[0].double().cpu().numpy()
         t3 = time.perf_counter()
 
-        transform = norm.to_metric(T_n) @ T0
-        cov = registration_covariance(transform, src.points, pseudo, w, self.config.sigma_floor)
+        transform = norm.to_metric(_orthonormalise(T_n)) @ T0
+        normals = None
+        if self.config.covariance_model == "point_to_plane":
+            normals = estimate_normals(src.points, src.knn[0, :, :16].cpu().numpy())  # k <= 16 keeps it local
+        cov = registration_covariance(transform, src.points, pseudo, w, self.config.sigma_floor, normals)
         fitness = Fitness(float(w.mean()), float((w > self.config.inlier_threshold).mean()))
         t4 = time.perf_counter()
         pre_ms = (t1 - t0) * 1e3
@@ -172,6 +175,14 @@ class Registrar:
             total_ms=(t4 - t0) * 1e3,
         )
         return RegistrationResult(transform, src.points.copy(), pseudo, w, cov, fitness, timing)
+
+
+def _orthonormalise(T: np.ndarray) -> np.ndarray:
+    """Project the (float32-computed) rotation onto SO(3) in float64."""
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    out = T.copy()
+    out[:3, :3] = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    return out
 
 
 def get_registrar(config: RIENetConfig, weights: str | Path | None = "default") -> Registrar:

@@ -67,6 +67,7 @@ class RIENetConfig(BaseModel):
     theta: float = 1.0
     # inference
     inlier_threshold: float = 0.5  # fitness.inlier_ratio = mean(w > threshold)
+    covariance_model: Literal["point_to_plane", "point_to_point"] = "point_to_plane"
     sigma_floor: float = Field(0.01 / 3**0.5, gt=0.0)  # metres; residual std floor of the covariance
     device: Literal["auto", "cpu", "cuda"] = "auto"
     seed: int = 0

@@ -1,7 +1,15 @@
-"""Registration covariance from weighted point-to-point residuals, GTSAM Pose3 tangent order.
+"""Registration covariance from weighted residuals r_i = T p_i - q'_i, GTSAM Pose3 tangent order.
 
 Perturbation convention (gtsam.Pose3 retract = right Expmap): T(xi) = T * Exp(xi), xi = [w, v].
 Then T(xi) p ~ R p + t + R (w x p) + R v, so d(T p)/d xi = [-R [p]_x, R]   (3 x 6).
+
+Two information models:
+- "point_to_point": H = sum w_i J_i^T J_i. With given correspondences every point pins all three
+  translations, so this H is never degenerate for a corridor or a plane (only a line's roll).
+- "point_to_plane" (default): each residual only counts along the local surface normal n_i,
+  H = sum w_i J_i^T n_i n_i^T J_i. A corridor then leaves its axis unconstrained, which is what a
+  pose graph must know about scans like KITTI 01's highway.
+Both use sigma^2 = max(sum w_i |r_i|^2 / sum w_i, floor^2) and cov = sigma^2 H^-1.
 """
 
 from __future__ import annotations
@@ -25,17 +33,31 @@ def point_jacobians(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     return J
 
 
+def estimate_normals(points: np.ndarray, knn: np.ndarray) -> np.ndarray:
+    """(N, 3) normals scaled by planarity: the least-variance direction of each point's
+    neighbourhood (PCA) times (l1 - l0) / l2 of its eigenvalues l0 <= l1 <= l2, so that
+    corners and edges (no well-defined plane) do not claim a direction they cannot pin."""
+    hood = points[np.concatenate([np.arange(len(points))[:, None], knn], axis=1)]  # (N, k+1, 3)
+    centred = hood - hood.mean(axis=1, keepdims=True)
+    vals, vecs = np.linalg.eigh(np.einsum("nki,nkj->nij", centred, centred))
+    planarity = (vals[:, 1] - vals[:, 0]) / np.maximum(vals[:, 2], 1e-12)
+    return vecs[:, :, 0] * planarity[:, None]
+
+
 def registration_covariance(
     T: np.ndarray,
     source: np.ndarray,
     targets: np.ndarray,
     weights: np.ndarray,
     sigma_floor: float = 0.01 / np.sqrt(3.0),
+    normals: np.ndarray | None = None,
     ridge: float = 1e-12,
 ) -> np.ndarray:
     """6x6 covariance of T (T @ source ~ targets) in GTSAM order, rad^2 and m^2.
 
-    H = sum w_i J_i^T J_i, sigma^2 = max(sum w_i |r_i|^2 / sum w_i, sigma_floor^2), cov = sigma^2 H^-1.
+    H = sum w_i J_i^T J_i (normals None: point-to-point) or sum w_i J_i^T n_i n_i^T J_i with
+    `normals` (N, 3) of the source points in the source frame (point-to-plane);
+    sigma^2 = max(sum w_i |r_i|^2 / sum w_i, sigma_floor^2), cov = sigma^2 H^-1.
     A tiny ridge (relative to trace H) keeps an exactly degenerate scene invertible; the
     unconstrained direction then gets a huge (not infinite) variance.
     """
@@ -50,7 +72,12 @@ def registration_covariance(
     r = p @ T[:3, :3].T + T[:3, 3] - q  # (N, 3)
     sigma2 = max(float((w * (r**2).sum(1)).sum() / wsum), sigma_floor**2)
     J = point_jacobians(T, p)  # (N, 3, 6)
-    H = np.einsum("n,nki,nkj->ij", w, J, J)
+    if normals is None:
+        H = np.einsum("n,nki,nkj->ij", w, J, J)
+    else:
+        n_t = np.asarray(normals, dtype=np.float64) @ T[:3, :3].T  # normals in the target frame
+        Jn = np.einsum("nk,nkj->nj", n_t, J)  # (N, 6)
+        H = (w[:, None] * Jn).T @ Jn
     H += ridge * max(np.trace(H), 1e-12) * np.eye(6)
     cov = sigma2 * np.linalg.inv(H)
     return 0.5 * (cov + cov.T)

@@ -11,7 +11,8 @@ import torch
 from odom.errors import CheckpointError, ConfigError, RegistrationError
 from registration import RIENetConfig, Registrar, get_registrar, load_rienet_config
 from registration.checkpoint import load_checkpoint, save_checkpoint
-from registration.covariance import point_jacobians, registration_covariance
+from registration.covariance import estimate_normals, point_jacobians, registration_covariance
+from registration.preprocess import knn_numpy
 from registration.model import get_model
 from registration.synthetic import random_transform, synthetic_pair
 
@@ -103,26 +104,34 @@ def test_covariance_jacobian_matches_gtsam_right_perturbation() -> None:
         np.testing.assert_allclose(J[:, :, a], num, atol=1e-6)
 
 
-def _cov_eigs(points: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def _cov_eigs(points: np.ndarray, rng: np.random.Generator, plane: bool = True) -> tuple[np.ndarray, np.ndarray]:
     T = random_transform(rng, 10.0, 1.0)
     q = points @ T[:3, :3].T + T[:3, 3] + rng.normal(0, 0.02, points.shape)
-    cov = registration_covariance(T, points, q, np.ones(len(points)))
+    normals = estimate_normals(points, knn_numpy(points, 16)) if plane else None
+    cov = registration_covariance(T, points, q, np.ones(len(points)), normals=normals)
     return np.linalg.eigh(cov)
 
 
 def test_corridor_covariance_has_one_large_direction() -> None:
     rng = np.random.default_rng(2)
-    n = 2000
-    x = rng.uniform(-30, 30, n)
+    n = 4000
+    x = rng.uniform(-15, 15, n)
     wall = rng.integers(0, 3, n)  # two walls y = +-2 and a floor z = 0, all along x
     corridor = np.c_[x, np.where(wall == 2, rng.uniform(-2, 2, n), np.where(wall == 0, -2.0, 2.0)),
                      np.where(wall == 2, 0.0, rng.uniform(0, 3, n))]
     vals, vecs = _cov_eigs(corridor, rng)
-    assert vals[-1] > 1e4 * vals[-2]  # one unconstrained direction ...
-    assert np.abs(vecs[3:, -1]).argmax() == 0 and np.linalg.norm(vecs[3:, -1]) > 0.99  # ... mostly along x
-    box = rng.uniform(-10, 10, (n, 3))
-    vals_box, _ = _cov_eigs(box, rng)
-    assert vals_box[-1] < 1e2 * vals_box[-2]  # a well-constrained scene has none
+    # one poorly constrained direction (corner neighbourhoods of the sparse sampling leak a little) ...
+    assert vals[-1] > 50 * vals[-2]
+    assert abs(vecs[3, -1]) > 0.99  # ... the translation along the corridor (x; T rotates it <= 10 deg)
+    # point-to-point information cannot see it: fixed correspondences pin every translation
+    vals_pp, _ = _cov_eigs(corridor, rng, plane=False)
+    assert vals_pp[-1] < 10 * vals_pp[-2]
+    # a box room (six walls) is well constrained in point-to-plane too
+    u = rng.uniform(-10, 10, (n, 3))
+    face = rng.integers(0, 3, n)
+    u[np.arange(n), face] = np.sign(u[np.arange(n), face]) * 10.0
+    vals_box, _ = _cov_eigs(u, rng)
+    assert vals_box[-1] < 10 * vals_box[-2]
     assert vals_box.max() < 1e-3
 
 
