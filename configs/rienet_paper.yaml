@@ -25,4 +25,5 @@ inlier_threshold: 0.5
 covariance_model: point_to_plane
 sigma_floor: 0.005773502691896258
 device: auto
+keep_freed_memory: true
 seed: 0

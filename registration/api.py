@@ -5,6 +5,8 @@ Convention: result.transform @ source ~ target (T_target_source, 4x4 float64, me
 
 from __future__ import annotations
 
+import ctypes
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -65,6 +67,27 @@ class PreparedCloud:
     features_owner: int | None = field(default=None, repr=False)  # id() of the model that made them
 
 
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc mallopt parameters
+
+
+def keep_freed_memory() -> None:
+    """Make glibc keep freed large blocks for reuse instead of returning them to the OS.
+
+    Each registration allocates a dozen (N, M) float maps (16 MB at 2048 points). By default
+    glibc serves them with fresh mmaps, and the page faults on first touch measured ~40% of
+    the fast preset's time on this 2-core CPU (112 -> 70 ms). Process-wide; RSS then stays at
+    its high-water mark. No-op where glibc is not the C library.
+    """
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(_M_MMAP_THRESHOLD, 1 << 30)
+        libc.mallopt(_M_TRIM_THRESHOLD, (1 << 31) - 1)  # C int max
+    except (OSError, AttributeError):  # musl or another libc: keep its defaults
+        pass
+
+
 def resolve_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -79,6 +102,8 @@ class Registrar:
     def __init__(self, config: RIENetConfig, weights: str | Path | None = "default") -> None:
         self.config = config
         self.device = resolve_device(config.device)
+        if config.keep_freed_memory and self.device.type == "cpu":
+            keep_freed_memory()
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(config.seed)  # weights=None: a reproducible random init
             model = get_model(config)

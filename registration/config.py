@@ -70,6 +70,7 @@ class RIENetConfig(BaseModel):
     covariance_model: Literal["point_to_plane", "point_to_point"] = "point_to_plane"
     sigma_floor: float = Field(0.01 / 3**0.5, gt=0.0)  # metres; residual std floor of the covariance
     device: Literal["auto", "cpu", "cuda"] = "auto"
+    keep_freed_memory: bool = True  # glibc mallopt: reuse freed (N, M) maps (see api.keep_freed_memory)
     seed: int = 0
 
     @model_validator(mode="after")

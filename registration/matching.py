@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-import warnings
-
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 
@@ -30,22 +29,25 @@ class MatchingMap(nn.Module):
         return D, torch.softmax(-D, dim=-1)
 
 
-def adjacency_csr(knn: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
-    """Block-diagonal (B*N, B*N) sparse CSR kNN adjacency A[i, i'] = 1 for i' in N(i)."""
-    B, N, k = knn.shape
-    torch.sparse.check_sparse_tensor_invariants.disable()  # built valid by construction
-    cols = (knn + (torch.arange(B, device=knn.device) * N).view(B, 1, 1)).reshape(-1)
-    crow = torch.arange(0, B * N * k + 1, k, device=knn.device)
-    values = torch.ones(B * N * k, dtype=dtype, device=knn.device)
-    with warnings.catch_warnings():  # "CSR support is in beta": the ops used here are stable
-        warnings.simplefilter("ignore", UserWarning)
-        return torch.sparse_csr_tensor(crow, cols, values, (B * N, B * N))
+def transpose_copy(x: torch.Tensor, block: int = 32) -> torch.Tensor:
+    """Contiguous (B, C, R) transpose of a contiguous (B, R, C) tensor.
+
+    Done in two cache-friendly passes over column blocks: a one-pass strided copy of a
+    2048 x 2048 map thrashes the cache (power-of-two row stride) and measured 2-3x slower here.
+    """
+    B, R, C = x.shape
+    if C % block or R < block:
+        return x.transpose(1, 2).contiguous()
+    blocks = x.reshape(B, R, C // block, block).permute(0, 2, 1, 3).contiguous()  # (B, C/b, R, b)
+    return blocks.transpose(2, 3).reshape(B, C, R)
 
 
 class NeighbourhoodScore(nn.Module):
     """S_ij = (1/k2) sum_{i' in N(p_i)} sum_{j' in N(q_j)} M_i'j', neighbours exclude the point.
 
-    Computed as A_P M A_Q^T / k2 with sparse adjacencies: O(N*M) memory, 2*k2*N*M flops.
+    This is S = A_P M A_Q^T / k2 for the sparse kNN adjacencies A, evaluated as two row
+    gather-sums (embedding_bag: sum over i', then over j' on the transposed map): O(N*M)
+    memory and 2*k2*N*M adds, instead of the N*k2*M*k2 gather.
     We divide by k2 (not k2^2) so that S lies in [0, 1] (a row of M sums to 1) and alpha = 0.5
     sits in the middle of its range: S is the mean mass that p_i's neighbours put on q_j's
     neighbourhood.
@@ -56,14 +58,18 @@ class NeighbourhoodScore(nn.Module):
         self.k2 = k2
 
     def forward(self, M: torch.Tensor, knn_p: torch.Tensor, knn_q: torch.Tensor) -> torch.Tensor:
-        """M (B, N, Mq), knn_p (B, N, >=k2), knn_q (B, Mq, >=k2) -> S (B, N, Mq)."""
+        """M (B, N, Mq), knn_p (B, N, >=k2), knn_q (B, Mq, >=k2) -> S (B, N, Mq).
+
+        S is returned as a transposed view of a contiguous (B, Mq, N) buffer.
+        """
         B, N, Mq = M.shape
-        A_p = adjacency_csr(knn_p[..., : self.k2], M.dtype)
-        A_q = adjacency_csr(knn_q[..., : self.k2], M.dtype)
-        AM = (A_p @ M.reshape(B * N, Mq)).view(B, N, Mq)  # sum over i'
-        S_t = A_q @ AM.transpose(1, 2).reshape(B * Mq, N)  # sum over j', (B*Mq, N)
-        # a transposed view of a (B, Mq, N) buffer: the refinement reads it once, no extra copy
-        return S_t.view(B, Mq, N).transpose(1, 2) / self.k2
+        off = torch.arange(B, device=M.device).view(B, 1, 1)
+        bags_p = (knn_p[..., : self.k2] + off * N).reshape(B * N, self.k2)
+        bags_q = (knn_q[..., : self.k2] + off * Mq).reshape(B * Mq, self.k2)
+        AM = F.embedding_bag(bags_p, M.reshape(B * N, Mq), mode="mean")  # (B*N, Mq): A_P M / k2
+        AM_t = transpose_copy(AM.view(B, N, Mq)).view(B * Mq, N)
+        S_t = F.embedding_bag(bags_q, AM_t, mode="sum")  # (B*Mq, N): (A_Q (A_P M)^T / k2)
+        return S_t.view(B, Mq, N).transpose(1, 2)
 
 
 def neighbourhood_score_bruteforce(M: torch.Tensor, knn_p: torch.Tensor, knn_q: torch.Tensor) -> torch.Tensor:
@@ -84,10 +90,11 @@ class MatchingRefinement(nn.Module):
         self.alpha = alpha
 
     def forward(self, D: torch.Tensor, S: torch.Tensor) -> torch.Tensor:
-        """D, S (B, N, M) -> M'. Without autograd, D's and S's buffers are overwritten (fewer passes)."""
+        """D, S (B, N, M) -> M'. Without autograd, D's buffer is overwritten (fewer passes over (B, N, M))."""
         if _no_grad(D, S):
-            factor = S.neg_().add_(self.alpha).exp_().neg_()  # -exp(alpha - S), in S's memory order
-            return torch.softmax(D.mul_(factor), dim=-1)
+            S_t = S.transpose(1, 2)  # NeighbourhoodScore's contiguous (B, M, N) buffer
+            factor = transpose_copy(torch.rsub(S_t, self.alpha).exp_()) if S_t.is_contiguous() else torch.exp(self.alpha - S)
+            return torch.softmax(D.mul_(factor).neg_(), dim=-1)
         return torch.softmax(-torch.exp(self.alpha - S) * D, dim=-1)
 
 

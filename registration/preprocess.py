@@ -17,8 +17,10 @@ def clean_points(xyz: np.ndarray, min_points: int = 3) -> np.ndarray:
     xyz = np.asarray(xyz)
     if xyz.ndim != 2 or xyz.shape[1] < 3:
         raise RegistrationError(f"expected an (N, 3) point array, got shape {xyz.shape}")
-    xyz = np.ascontiguousarray(xyz[:, :3], dtype=np.float64)
-    xyz = xyz[np.isfinite(xyz).all(axis=1)]
+    xyz = np.ascontiguousarray(xyz[:, :3], dtype=np.float64)  # no copy for (N, 3) float64 input
+    finite = np.isfinite(xyz).all(axis=1)
+    if not finite.all():
+        xyz = xyz[finite]
     if len(xyz) < min_points:
         raise RegistrationError(f"{len(xyz)} valid points, need at least {min_points}")
     return xyz

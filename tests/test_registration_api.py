@@ -196,3 +196,25 @@ def test_ablations_run(ablation, pair) -> None:
     src, tgt, _ = pair
     res = Registrar(RIENetConfig(**{**SMALL, **ablation}), weights=None).register(src, tgt)
     assert res.transform.shape == (4, 4) and np.isfinite(res.transform).all()
+
+
+def test_prepare_drops_non_finite_points(registrar: Registrar) -> None:
+    pts = np.random.default_rng(4).uniform(-20, 20, (3000, 3))
+    pts[::7] = np.nan
+    cloud = registrar.prepare(pts, features=False)
+    assert np.isfinite(cloud.points).all() and cloud.points.shape == (SMALL["num_points"], 3)
+
+
+def test_prepare_real_kitti_scan(kitti_root) -> None:
+    from registration.bench import load_kitti_scan
+
+    cfg = load_rienet_config("fast")
+    reg = Registrar(cfg.model_copy(update={"device": "cpu"}), weights=None)
+    scan = load_kitti_scan(kitti_root, "01", 0)
+    cloud = reg.prepare(scan)
+    assert len(scan) > 100_000 and cloud.points.shape == (2048, 3)
+    assert cloud.features.shape == (1, 2048, cfg.emb_dims)
+    # 0.3 m voxels thin the scan (~122k points) to a few tens of thousands of centroids
+    assert 10_000 < len(cloud.voxel_points) < len(scan) / 2
+    res = reg.register(load_kitti_scan(kitti_root, "01", 1), cloud, init=np.eye(4))
+    assert res.transform.shape == (4, 4) and np.isfinite(res.covariance).all()
