@@ -27,7 +27,7 @@ class FrameEstimate:
     is_keyframe: bool = False
     inlier_points: np.ndarray | None = None  # (n, 3) RIENet sampled source points, sensor frame
     inlier_weights: np.ndarray | None = None  # (n,)
-    pseudo_targets: np.ndarray | None = None  # (n, 3) sensor frame
+    pseudo_targets: np.ndarray | None = None  # (n, 3) in the previous scan's frame (RIENet's target)
     mean_inlier_weight: float | None = None
     inlier_ratio: float | None = None
     loop_closure: tuple[int, int] | None = None  # frame indices (old, new) closed at this frame

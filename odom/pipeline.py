@@ -185,6 +185,7 @@ class OdometryPipeline:
             inlier_points=est.inlier_points,
             inlier_weights=est.inlier_weights,
             pseudo_targets=est.pseudo_targets,
+            pseudo_target_pose=self._online[i - 1] if i > 0 else None,  # RIENet's target: the previous scan
             mean_inlier_weight=est.mean_inlier_weight,
             inlier_ratio=est.inlier_ratio,
             runtime_ms=est.runtime_ms,

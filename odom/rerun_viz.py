@@ -157,6 +157,8 @@ class RerunVisualizer:
         self._estimate = _Strip("world/trajectory/estimate", _ESTIMATE_COLOR, config.trajectory_every_n)
         self._gt = _Strip("world/trajectory/ground_truth", _GT_COLOR, config.trajectory_every_n)
         self._loops: list[np.ndarray] = []
+        # Present from the start, so the entity (and its panel entry) exists before the first closure.
+        self.rec.log("world/loop_closures", rr.LineStrips3D([], colors=[_LOOP_COLOR]))
         self._keyframes_since_map = 0
         self._map_due = True
         self._closed = False

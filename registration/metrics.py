@@ -1,0 +1,95 @@
+"""Registration error measures of the RIENet / DCP / RPM-Net papers: MAE and MIE.
+
+MAE(R): mean absolute difference of the Euler angles (deg, scipy 'zyx', wrapped to +-180);
+MAE(t): mean absolute difference of the translation components (m);
+MIE(R): the angle of R_gt^T R (deg); MIE(t): ||t_gt - t|| (m).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+
+@dataclass
+class PairErrors:
+    """Per-pair errors, (P,) arrays."""
+
+    mae_r_deg: np.ndarray
+    mae_t_m: np.ndarray
+    mie_r_deg: np.ndarray
+    mie_t_m: np.ndarray
+
+
+@dataclass
+class RegistrationMetrics:
+    mae_r_deg: float
+    mae_t_m: float
+    mie_r_deg: float
+    mie_t_m: float
+    pairs: int
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    @property
+    def score(self) -> float:
+        """Model selection criterion: deg + 10 deg per metre (lower is better)."""
+        return self.mie_r_deg + 10.0 * self.mie_t_m
+
+
+def _as_batch(T: np.ndarray) -> np.ndarray:
+    T = np.asarray(T, dtype=np.float64)
+    return T[None] if T.ndim == 2 else T
+
+
+def pair_errors(T_est: np.ndarray, T_gt: np.ndarray) -> PairErrors:
+    """(P, 4, 4) or (4, 4) estimates against ground truth -> per-pair errors."""
+    T_est, T_gt = _as_batch(T_est), _as_batch(T_gt)
+    R_est, R_gt = T_est[:, :3, :3], T_gt[:, :3, :3]
+    e_est = Rotation.from_matrix(R_est).as_euler("zyx", degrees=True)
+    e_gt = Rotation.from_matrix(R_gt).as_euler("zyx", degrees=True)
+    d_euler = (e_est - e_gt + 180.0) % 360.0 - 180.0  # (P, 3) wrapped
+    dt = T_est[:, :3, 3] - T_gt[:, :3, 3]  # (P, 3)
+    R_err = np.transpose(R_gt, (0, 2, 1)) @ R_est
+    cos = np.clip((np.trace(R_err, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    return PairErrors(
+        mae_r_deg=np.abs(d_euler).mean(axis=1),
+        mae_t_m=np.abs(dt).mean(axis=1),
+        mie_r_deg=np.degrees(np.arccos(cos)),
+        mie_t_m=np.linalg.norm(dt, axis=1),
+    )
+
+
+def summarize(errors: PairErrors) -> RegistrationMetrics:
+    return RegistrationMetrics(
+        mae_r_deg=float(np.mean(errors.mae_r_deg)),
+        mae_t_m=float(np.mean(errors.mae_t_m)),
+        mie_r_deg=float(np.mean(errors.mie_r_deg)),
+        mie_t_m=float(np.mean(errors.mie_t_m)),
+        pairs=int(len(errors.mae_r_deg)),
+    )
+
+
+def registration_metrics(T_est: np.ndarray, T_gt: np.ndarray) -> RegistrationMetrics:
+    """Mean MAE/MIE over pairs of (P, 4, 4) estimates and ground truth."""
+    return summarize(pair_errors(T_est, T_gt))
+
+
+class RegistrationEvaluator:
+    """Accumulates estimates and ground truth over validation batches."""
+
+    def __init__(self) -> None:
+        self._est: list[np.ndarray] = []
+        self._gt: list[np.ndarray] = []
+
+    def update(self, T_est: np.ndarray, T_gt: np.ndarray) -> None:
+        self._est.append(_as_batch(T_est))
+        self._gt.append(_as_batch(T_gt))
+
+    def compute(self) -> RegistrationMetrics | None:
+        if not self._est:
+            return None
+        return registration_metrics(np.concatenate(self._est), np.concatenate(self._gt))
