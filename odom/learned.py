@@ -121,7 +121,8 @@ class LearnedFrontend:
         rel = relative(prev_pose, pose)
         scale = fb.downweight if fallback else 1.0
         self.graph.add_pose(j, self.graph.estimate(j - 1) @ rel)
-        self.graph.add_between(j - 1, j, rel, res.covariance, FactorKind.ODOMETRY, scale=scale)
+        cov = self.registrar.covariance_at(res, rel, current, self._prev)
+        self.graph.add_between(j - 1, j, rel, cov, FactorKind.ODOMETRY, scale=scale)
         self._weights.append(res.fitness.mean_weight)
 
         is_kf, loop = False, None
@@ -204,7 +205,8 @@ class LearnedFrontend:
             T = kf.matcher.align(source, T, max_distance_m=3 * self.kiss.threshold)
         dist_m, rot_deg = np.linalg.norm(guess[:3, 3]), float(rotation_angle_deg(guess[:3, :3]))
         if ok and not (dist_m < 1e-3 and rot_deg < 1e-3):
-            self.graph.add_between(kf.frame_index, j, T, res.covariance, FactorKind.KEYFRAME)
+            cov = self.registrar.covariance_at(res, T, current, kf.prepared)
+            self.graph.add_between(kf.frame_index, j, T, cov, FactorKind.KEYFRAME)
         new_kf = dist_m > kcfg.distance_m or rot_deg > kcfg.rotation_deg or res.fitness.inlier_ratio < kcfg.min_inlier_ratio
         if not new_kf:
             return False, None
@@ -241,7 +243,8 @@ class LearnedFrontend:
             )
             if not self.loops.verify(check):
                 continue
-            self.graph.add_between(cand.frame_index, j, T, res.covariance, FactorKind.LOOP_CLOSURE)
+            cov = self.registrar.covariance_at(res, T, query.prepared, cand.prepared)
+            self.graph.add_between(cand.frame_index, j, T, cov, FactorKind.LOOP_CLOSURE)
             log.info("loop closure: frame %d -> %d", cand.frame_index, j)
             return cand.frame_index, j
         return None

@@ -186,10 +186,7 @@ class Registrar:
         t3 = time.perf_counter()
 
         transform = norm.to_metric(_orthonormalise(T_n)) @ T0
-        normals = None
-        if self.config.covariance_model == "point_to_plane":
-            normals = estimate_normals(src.points, src.knn[0, :, :16].cpu().numpy())  # k <= 16 keeps it local
-        cov = registration_covariance(transform, src.points, pseudo, w, self.config.sigma_floor, normals)
+        cov = registration_covariance(transform, src.points, pseudo, w, self.config.sigma_floor, self._normals(src))
         fitness = Fitness(float(w.mean()), float((w > self.config.inlier_threshold).mean()))
         t4 = time.perf_counter()
         pre_ms = (t1 - t0) * 1e3
@@ -200,6 +197,39 @@ class Registrar:
             total_ms=(t4 - t0) * 1e3,
         )
         return RegistrationResult(transform, src.points.copy(), pseudo, w, cov, fitness, timing)
+
+    def _normals(self, cloud: PreparedCloud) -> np.ndarray | None:
+        if self.config.covariance_model != "point_to_plane":
+            return None
+        return estimate_normals(cloud.points, cloud.knn[0, :, :16].cpu().numpy())  # k <= 16 keeps it local
+
+    def covariance_at(
+        self,
+        result: RegistrationResult,
+        transform: np.ndarray,
+        source: PreparedCloud,
+        target: PreparedCloud,
+        max_distance_m: float = 1.0,
+    ) -> np.ndarray:
+        """Covariance of a refined `transform` (e.g. after ICP) from the same inlier weights, with the
+        residuals taken to the nearest target voxel points; pairs beyond max_distance_m are dropped."""
+        from scipy.spatial import cKDTree
+
+        moved = source.points @ transform[:3, :3].T + transform[:3, 3]  # (n, 3) target frame
+        dist, idx = cKDTree(target.voxel_points).query(moved, distance_upper_bound=max_distance_m)
+        close = np.isfinite(dist)
+        if close.sum() < 6:
+            return result.covariance
+        w = result.inlier_weights * close
+        nearest = np.where(close[:, None], target.voxel_points[np.minimum(idx, len(target.voxel_points) - 1)], moved)
+        normals = self._normals(source)
+        if normals is not None:
+            # Point-to-plane: only the residual along the normal is error; the rest is sampling spacing.
+            n_t = normals @ transform[:3, :3].T
+            n_t /= np.maximum(np.linalg.norm(n_t, axis=1, keepdims=True), 1e-12)
+            r = moved - nearest
+            nearest = moved - np.sum(r * n_t, axis=1, keepdims=True) * n_t
+        return registration_covariance(transform, source.points, nearest, w, self.config.sigma_floor, normals)
 
 
 def _orthonormalise(T: np.ndarray) -> np.ndarray:

@@ -1,4 +1,5 @@
-"""Benchmark library behind tools/bench_registration.py (speed now; accuracy to be added)."""
+"""Benchmark library behind tools/bench_registration.py: speed (RIENet vs kiss-icp) and accuracy
+(the paper's KITTI protocol, several methods on the same pairs)."""
 
 from __future__ import annotations
 
@@ -6,12 +7,15 @@ import resource
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
-from odom.errors import DatasetError
+from odom.errors import ConfigError, DatasetError
 from registration.api import Registrar
-from registration.config import load_rienet_config
+from registration.config import RIENetConfig, load_rienet_config
+from registration.metrics import registration_metrics
+from registration.preprocess import clean_points
 from registration.synthetic import synthetic_pair
 
 # consecutive KITTI 01 frames (source j, target i = j - 1): the odometry case
@@ -129,3 +133,218 @@ def run_speed(preset: str, data_root: Path | None, repeats: int = 5, weights: st
         data=description,
         n_timings=len(rienet["total"]),
     )
+
+
+# ----------------------------------------------------------------------------- accuracy
+# The paper's protocol: pairs (i, i + gap) of a sequence with ground truth, voxel 0.3 m,
+# 2048 points for RIENet, no initial guess. Source = scan i + gap, target = scan i, so the
+# estimate is T_i_{i+gap} = inv(T_w_i) @ T_w_{i+gap}.
+
+DEFAULT_METHODS = ("rienet-fast", "rienet-paper", "rienet-fast+icp", "fpfh-ransac", "icp")
+
+
+class Method(Protocol):
+    name: str
+
+    def register(self, source: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """(4, 4) T with T @ source ~ target, from raw (N, 3) scans, no initial guess."""
+        ...
+
+
+class RIENetMethod:
+    """RIENet from raw scans (voxels, sampling, kNN and both feature passes are timed)."""
+
+    def __init__(self, name: str, config: RIENetConfig, weights: str | Path = "default") -> None:
+        self.name = name
+        self.registrar = Registrar(config, weights=weights)
+
+    def register(self, source: np.ndarray, target: np.ndarray) -> np.ndarray:
+        return self.registrar.register(source, target).transform
+
+
+class RefinedMethod:
+    """A coarse method followed by kiss-icp point-to-point ICP against the target scan's voxel map
+    (the ScanMatcher of the odometry front end), started from the coarse estimate."""
+
+    def __init__(self, name: str, coarse: Method, max_distance_m: float = 1.5) -> None:
+        from odom.config import KissIcpConfig
+        from odom.kiss import KissOdometry
+
+        self.name = name
+        self.coarse = coarse
+        self.max_distance_m = max_distance_m
+        self._kiss_config = KissIcpConfig()
+        self._kiss = KissOdometry(self._kiss_config)
+
+    def register(self, source: np.ndarray, target: np.ndarray) -> np.ndarray:
+        from odom.kiss import ScanMatcher
+
+        T0 = self.coarse.register(source, target)
+        target_frame, _ = self._kiss.preprocess(target)
+        _, source_icp = self._kiss.preprocess(source)
+        return ScanMatcher(self._kiss, target_frame).align(source_icp, T0, self.max_distance_m)
+
+
+def _o3d_cloud(xyz: np.ndarray, voxel: float, normal_radius: float):
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(clean_points(xyz)))
+    pcd = pcd.voxel_down_sample(voxel)
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=normal_radius, max_nn=30))
+    return pcd
+
+
+class FPFHRansacMethod:
+    """open3d FPFH + RANSAC on the 0.3 m voxel clouds (global: no initial guess)."""
+
+    def __init__(self, name: str = "fpfh-ransac", voxel: float = 0.3, feature_radius: float = 2.5,
+                 max_iterations: int = 100000, confidence: float = 0.999, seed: int = 0) -> None:
+        self.name, self.voxel, self.feature_radius = name, voxel, feature_radius
+        self.max_iterations, self.confidence, self.seed = max_iterations, confidence, seed
+        self.mutual = True
+
+    def _features(self, xyz: np.ndarray):
+        import open3d as o3d
+
+        pcd = _o3d_cloud(xyz, self.voxel, 3.0 * self.voxel)
+        fpfh = o3d.pipelines.registration.compute_fpfh_feature(
+            pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=self.feature_radius, max_nn=100))
+        return pcd, fpfh
+
+    def register(self, source: np.ndarray, target: np.ndarray) -> np.ndarray:
+        import open3d as o3d
+
+        reg = o3d.pipelines.registration
+        o3d.utility.random.seed(self.seed)
+        src, f_src = self._features(source)
+        tgt, f_tgt = self._features(target)
+        dist = 2.0 * self.voxel
+        result = reg.registration_ransac_based_on_feature_matching(
+            src, tgt, f_src, f_tgt, self.mutual, dist,
+            reg.TransformationEstimationPointToPoint(False), 3,
+            [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(dist)],
+            reg.RANSACConvergenceCriteria(self.max_iterations, self.confidence),
+        )
+        return np.asarray(result.transformation, dtype=np.float64).copy()
+
+
+class ICPMethod:
+    """open3d point-to-plane ICP from the identity on the 0.3 m voxel clouds."""
+
+    def __init__(self, name: str = "icp", voxel: float = 0.3, max_distance_m: float = 1.5, max_iterations: int = 60) -> None:
+        self.name, self.voxel, self.max_distance_m, self.max_iterations = name, voxel, max_distance_m, max_iterations
+
+    def register(self, source: np.ndarray, target: np.ndarray) -> np.ndarray:
+        import open3d as o3d
+
+        reg = o3d.pipelines.registration
+        src = _o3d_cloud(source, self.voxel, 3.0 * self.voxel)
+        tgt = _o3d_cloud(target, self.voxel, 3.0 * self.voxel)
+        result = reg.registration_icp(src, tgt, self.max_distance_m, np.eye(4), reg.TransformationEstimationPointToPlane(),
+                                      reg.ICPConvergenceCriteria(max_iteration=self.max_iterations))
+        return np.asarray(result.transformation, dtype=np.float64).copy()
+
+
+def rienet_from_checkpoint(name: str, path: str | Path) -> RIENetMethod:
+    """RIENet with the config stored in a checkpoint (ablations, runs not shipped as a preset)."""
+    import torch
+
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: checkpoint not found")
+    data = torch.load(path, map_location="cpu", weights_only=True)
+    if not isinstance(data, dict) or "config" not in data:
+        raise ConfigError(f"{path}: not a RIENet checkpoint with a stored config")
+    return RIENetMethod(name, RIENetConfig(**{**data["config"], "device": "cpu"}), weights=path)
+
+
+def get_method(spec: str) -> Method:
+    """`rienet-PRESET`, `rienet-PRESET+icp`, `[LABEL=]rienet@CHECKPOINT[+icp]`, `fpfh-ransac`, `icp`."""
+    label, _, body = spec.rpartition("=") if "=" in spec else ("", "", spec)
+    refine = body.endswith("+icp")
+    base = body.removesuffix("+icp")
+    if base.startswith("rienet@"):
+        path = Path(base.split("@", 1)[1])
+        name = label or f"rienet-{path.parent.name if path.stem in ('best', 'last') else path.stem}" + ("+icp" if refine else "")
+        coarse: Method = rienet_from_checkpoint(name.removesuffix("+icp"), path)
+    elif base.startswith("rienet-"):
+        name = label or body
+        coarse = RIENetMethod(base, load_rienet_config(base.removeprefix("rienet-")).model_copy(update={"device": "cpu"}))
+    elif base == "fpfh-ransac" and not refine:
+        return FPFHRansacMethod(label or base)
+    elif base == "icp" and not refine:
+        return ICPMethod(label or base)
+    else:
+        raise ConfigError(f"unknown method {spec!r} (known: {', '.join(DEFAULT_METHODS)}, rienet@CHECKPOINT)")
+    return RefinedMethod(name, coarse) if refine else coarse
+
+
+@dataclass
+class AccuracyResult:
+    method: str
+    mae_r_deg: float
+    mae_t_m: float
+    mie_r_deg: float
+    mie_t_m: float
+    ms_per_pair: float  # median wall time of one registration from raw scans
+    pairs: int
+    gap: int
+    data: str
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def benchmark_pairs(n_frames: int, gap: int, max_pairs: int | None = None) -> list[tuple[int, int]]:
+    """(target i, source i + gap) for every i, or `max_pairs` of them spread evenly."""
+    if gap < 1 or n_frames <= gap:
+        raise DatasetError(f"gap {gap} needs more than {gap} frames, the sequence has {n_frames}")
+    starts = np.arange(n_frames - gap)
+    if max_pairs is not None and max_pairs < len(starts):
+        starts = starts[np.linspace(0, len(starts) - 1, max_pairs).round().astype(int)]
+    return [(int(i), int(i) + gap) for i in starts]
+
+
+def run_accuracy(
+    spec: str,
+    data_root: Path | None,
+    methods: list[str],
+    gap: int = 10,
+    max_pairs: int | None = None,
+    progress=None,
+) -> list[AccuracyResult]:
+    """Every method on the same pairs of `spec`; the sequence must have ground truth."""
+    from odom.datasets import get_sequence
+
+    seq = get_sequence(spec, data_root)
+    gt = seq.gt_poses
+    if gt is None:
+        raise DatasetError(f"{spec}: no ground-truth poses; the accuracy benchmark needs them")
+    pairs = benchmark_pairs(len(seq), gap, max_pairs)
+    scans: dict[int, np.ndarray] = {}
+    for i, j in pairs:
+        for k in (i, j):
+            if k not in scans:
+                scans[k] = seq[k].points
+    T_gt = np.stack([np.linalg.inv(gt[i]) @ gt[j] for i, j in pairs])
+    results = []
+    for spec_m in methods:
+        method = get_method(spec_m)
+        estimates, times = [], []
+        for n, (i, j) in enumerate(pairs):
+            t0 = time.perf_counter()
+            estimates.append(method.register(scans[j], scans[i]))
+            times.append((time.perf_counter() - t0) * 1e3)
+            if progress is not None:
+                progress(method.name, n + 1, len(pairs))
+        m = registration_metrics(np.stack(estimates), T_gt)
+        results.append(AccuracyResult(method.name, m.mae_r_deg, m.mae_t_m, m.mie_r_deg, m.mie_t_m,
+                                      float(np.median(times)), len(pairs), gap, f"{spec}, pairs (i, i+{gap})"))
+    return results
+
+
+def markdown_table(results: list[AccuracyResult]) -> str:
+    head = "| method | MAE(R) deg | MAE(t) m | MIE(R) deg | MIE(t) m | ms/pair | pairs | gap |\n|---|---|---|---|---|---|---|---|\n"
+    rows = [f"| {r.method} | {r.mae_r_deg:.4f} | {r.mae_t_m:.4f} | {r.mie_r_deg:.4f} | {r.mie_t_m:.4f} | {r.ms_per_pair:.0f} | {r.pairs} | {r.gap} |"
+            for r in results]
+    return head + "\n".join(rows) + "\n"

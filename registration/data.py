@@ -40,6 +40,7 @@ class SourceSpec(BaseModel):
     frames: tuple[int, int] | None = None  # [start, stop) subset, None = all
     synthetic_seed: int | None = None  # synthetic/NAME generation options (cache key)
     synthetic_length_m: float = 300.0
+    weight: float = Field(1.0, gt=0.0)  # sampling weight per pair (oversample scarce real data)
 
 
 @dataclass
@@ -88,13 +89,20 @@ def collate(samples: list[PairSample]) -> PairBatch:
     )
 
 
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
 def open_source(source: SourceSpec, cache_dir: Path | None = None) -> Sequence:
+    """Open a source; a relative folder that does not exist from the cwd is tried from the repo root."""
+    spec = source.spec
+    if not spec.startswith(("kitti/", "synthetic/")) and not Path(spec).is_absolute() and not Path(spec).exists():
+        spec = str(REPO_ROOT / spec)
     synthetic_config = None
     if source.spec.startswith("synthetic/"):
         from odom.datasets.synthetic import SyntheticConfig
 
         synthetic_config = SyntheticConfig(seed=source.synthetic_seed, length_m=source.synthetic_length_m)
-    seq = get_sequence(source.spec, source.data_root, synthetic_config=synthetic_config, cache_dir=cache_dir)
+    seq = get_sequence(spec, source.data_root, synthetic_config=synthetic_config, cache_dir=cache_dir)
     if source.frames is not None:
         from odom.datasets import FrameRange
 
@@ -151,11 +159,13 @@ class PairDataset:
         coord_scale: float = 1.0,
         min_points: int = 32,
         base_seed: int = 0,
+        weights: list[float] | None = None,
     ) -> None:
         if not 1 <= min_gap <= max_gap:
             raise DatasetError(f"gap range [{min_gap}, {max_gap}] is empty")
-        self.caches = [ScanCache(seq, voxel_size, min_points) for seq in sequences]
-        self.caches = [c for c in self.caches if len(c) > min_gap]
+        weights = weights or [1.0] * len(sequences)
+        kept = [(ScanCache(seq, voxel_size, min_points), w) for seq, w in zip(sequences, weights) if len(seq) > min_gap]
+        self.caches = [c for c, _ in kept]
         if not self.caches:
             raise DatasetError(f"no sequence has more than {min_gap} scans")
         self.num_points, self.knn, self.coord_scale = num_points, knn, coord_scale
@@ -164,13 +174,15 @@ class PairDataset:
         self.base_seed = base_seed
         # a pair's first scan, weighted by how many scans each sequence has
         self._sizes = np.array([len(c) - min_gap for c in self.caches], dtype=np.float64)
+        self._p = self._sizes * np.array([w for _, w in kept])
+        self._p /= self._p.sum()
 
     def __len__(self) -> int:
         return int(self._sizes.sum())
 
     def sample(self, epoch: int, index: int) -> PairSample:
         rng = np.random.default_rng([self.base_seed, epoch, index])
-        s = int(rng.choice(len(self.caches), p=self._sizes / self._sizes.sum()))
+        s = int(rng.choice(len(self.caches), p=self._p))
         n = len(self.caches[s])
         gap = int(rng.integers(self.min_gap, min(self.max_gap, n - 1) + 1))
         i = int(rng.integers(0, n - gap))

@@ -35,10 +35,17 @@ class GlobalAlignmentLoss(nn.Module):
 
     def forward(self, source: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         """source (B, N, 3) already transformed, target (B, M, 3) -> scalar."""
-        d2 = torch.cdist(source, target).pow(2)  # (B, N, M)
-        zero = d2.new_zeros(())
-        fwd = F.smooth_l1_loss(d2.amin(dim=2), zero.expand(d2.shape[:2]), beta=self.beta)
-        bwd = F.smooth_l1_loss(d2.amin(dim=1), zero.expand(d2.shape[0], d2.shape[2]), beta=self.beta)
+        # Nearest neighbours without autograd, then differentiable distances of those pairs only:
+        # the same value and gradient as amin over the full (B, N, M) map, without its backward.
+        with torch.no_grad():
+            d = torch.cdist(source, target)  # (B, N, M)
+            nn_t = d.argmin(dim=2)  # (B, N) nearest target of each source point
+            nn_s = d.argmin(dim=1)  # (B, M) nearest source of each target point
+            del d
+        d2_fwd = (source - _rows(target, nn_t)).pow(2).sum(-1)  # (B, N)
+        d2_bwd = (target - _rows(source, nn_s)).pow(2).sum(-1)  # (B, M)
+        fwd = F.smooth_l1_loss(d2_fwd, torch.zeros_like(d2_fwd), beta=self.beta)
+        bwd = F.smooth_l1_loss(d2_bwd, torch.zeros_like(d2_bwd), beta=self.beta)
         return fwd + bwd
 
 

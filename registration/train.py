@@ -18,7 +18,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from odom.errors import CheckpointError, ConfigError
-from registration.api import resolve_device
+from registration.api import keep_freed_memory, resolve_device
 from registration.checkpoint import load_checkpoint, save_checkpoint
 from registration.config import RIENetConfig, load_rienet_config
 from registration.data import AugmentConfig, PairBatch, PairDataset, SourceSpec, collate, open_source
@@ -63,6 +63,7 @@ class TrainConfig(BaseModel):
     max_steps: int = Field(1000, ge=1)
     max_minutes: float | None = None  # wall-clock budget: stop cleanly and save
     checkpoint_every: int = Field(100, ge=1)
+    keep_steps: list[int] = []  # also save the weights at these steps (same-budget ablation baselines)
     out_dir: str = "runs/rienet"
     cache_dir: str | None = None  # synthetic cache (default: odom.datasets.default_cache_dir())
     device: Literal["auto", "cpu", "cuda"] = "cpu"
@@ -133,6 +134,8 @@ class Trainer:
             torch.set_num_threads(config.num_threads)
         self.rienet = config.rienet_config()
         self.device = resolve_device(config.device)
+        if self.rienet.keep_freed_memory and self.device.type == "cpu":
+            keep_freed_memory()  # reuse the freed (B, N, M) maps: page faults cost ~40% on CPU
         torch.manual_seed(config.seed)
         self.model = get_model(self.rienet).to(self.device)
         self.loss = get_loss(self.rienet)
@@ -161,6 +164,7 @@ class Trainer:
             r.coord_scale,
             r.min_points,
             seed,
+            [s.weight for s in sources],
         )
 
     @property
@@ -315,6 +319,8 @@ class Trainer:
                     m = val.metrics
                     bar.write(f"step {self.step}: val loss {val.loss:.4f}" + (
                         f", MIE(R) {m.mie_r_deg:.3f} deg, MIE(t) {m.mie_t_m:.3f} m, MAE(R) {m.mae_r_deg:.3f} deg, MAE(t) {m.mae_t_m:.3f} m" if m else ""))
+            if self.step in cfg.keep_steps:
+                self.save_weights(self.out_dir / f"step{self.step:06d}.pt")
             if self.step % cfg.checkpoint_every == 0:
                 self.save(self.out_dir / "last.pt")
                 last_saved = self.step

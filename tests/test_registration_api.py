@@ -218,3 +218,32 @@ def test_prepare_real_kitti_scan(kitti_root) -> None:
     assert 10_000 < len(cloud.voxel_points) < len(scan) / 2
     res = reg.register(load_kitti_scan(kitti_root, "01", 1), cloud, init=np.eye(4))
     assert res.transform.shape == (4, 4) and np.isfinite(res.covariance).all()
+
+
+def _room(rng: np.random.Generator, n: int = 4000) -> np.ndarray:
+    """Floor and four walls of a 20 x 12 x 4 m room, 1 cm noise."""
+    u = rng.uniform(size=(n, 2))
+    faces = [
+        np.c_[u[:, 0] * 20 - 10, u[:, 1] * 12 - 6, np.zeros(n)],
+        np.c_[np.full(n, 10.0), u[:, 0] * 12 - 6, u[:, 1] * 4],
+        np.c_[np.full(n, -10.0), u[:, 0] * 12 - 6, u[:, 1] * 4],
+        np.c_[u[:, 0] * 20 - 10, np.full(n, 6.0), u[:, 1] * 4],
+        np.c_[u[:, 0] * 20 - 10, np.full(n, -6.0), u[:, 1] * 4],
+    ]
+    pts = np.concatenate(faces)
+    return pts + rng.normal(0, 0.01, pts.shape)
+
+
+def test_covariance_at_a_refined_transform_grows_with_misalignment(registrar: Registrar) -> None:
+    rng = np.random.default_rng(0)
+    source, target = registrar.prepare(_room(rng)), registrar.prepare(_room(rng))
+    res = registrar.register(source, target)
+    at_truth = registrar.covariance_at(res, np.eye(4), source, target)
+    off = np.eye(4)
+    off[:3, 3] = [0.3, 0.0, 0.0]
+    at_offset = registrar.covariance_at(res, off, source, target)
+    assert np.linalg.eigvalsh(at_truth).min() > 0
+    # Point-to-plane residuals at the truth are the 1 cm noise: sigma_t of a few mm.
+    assert np.sqrt(np.diag(at_truth)[3:]).max() < 0.02
+    # A 30 cm error inflates the residuals and so the translation variances.
+    assert np.trace(at_offset[3:, 3:]) > 10.0 * np.trace(at_truth[3:, 3:])

@@ -1,10 +1,14 @@
 #!/usr/bin/env python
-"""Registration benchmarks. Now: --speed (RIENet vs kiss-icp on the same pairs).
+"""Registration benchmarks: accuracy (the RIENet paper's KITTI protocol) and --speed.
 
+    tools/bench_registration.py SPEC [--data-root DIR] [--gap 10] [--methods a,b] [--max-pairs N] [--json-dir OUT]
     tools/bench_registration.py --speed [--preset fast|paper] [--json FILE] [--repeats N]
 
-The accuracy benchmark (a SPEC positional argument, --gap, --methods, --json-dir) plugs in as
-another mode in main(); its library code belongs in registration/bench.py.
+Accuracy: pairs (i, i + gap) of a sequence with ground truth (e.g. kitti/01), voxel 0.3 m,
+2048 points, no initial guess; MAE(R) deg, MAE(t) m, MIE(R) deg, MIE(t) m and median ms per
+pair for each method on the same pairs. Methods: rienet-fast, rienet-paper, rienet-fast+icp,
+fpfh-ransac, icp, and [LABEL=]rienet@CHECKPOINT[+icp] for any trained checkpoint.
+--json-dir writes OUT/<method>.json and OUT/table.md.
 """
 
 from __future__ import annotations
@@ -22,6 +26,11 @@ from odom.errors import OdomError  # noqa: E402
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("spec", nargs="?", default=None, help="sequence with ground truth for the accuracy benchmark (kitti/NN, synthetic/NAME)")
+    p.add_argument("--gap", type=int, default=10, help="pairs (i, i + gap) (default 10, as in the paper)")
+    p.add_argument("--methods", default=None, help="comma-separated subset (default: rienet-fast,rienet-paper,rienet-fast+icp,fpfh-ransac,icp)")
+    p.add_argument("--max-pairs", type=int, default=None, help="at most this many pairs, spread evenly")
+    p.add_argument("--json-dir", type=Path, default=None, help="write OUT/<method>.json and OUT/table.md")
     p.add_argument("--speed", action="store_true", help="time register() with cached target features")
     p.add_argument("--preset", default="fast", help="RIENet preset name or YAML path (default: fast)")
     p.add_argument("--data-root", type=Path, default=REPO.parent / "shared" / "data" / "kitti")
@@ -46,13 +55,30 @@ def run_speed(args: argparse.Namespace) -> None:
         args.json.write_text(json.dumps(r.as_dict(), indent=2) + "\n")
 
 
+def run_accuracy(args: argparse.Namespace) -> None:
+    from registration.bench import DEFAULT_METHODS, markdown_table
+    from registration.bench import run_accuracy as bench_accuracy
+
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()] if args.methods else list(DEFAULT_METHODS)
+    results = bench_accuracy(args.spec, args.data_root, methods, gap=args.gap, max_pairs=args.max_pairs)
+    table = markdown_table(results)
+    print(f"{results[0].data}, no initial guess\n{table}", end="")
+    if args.json_dir is not None:
+        args.json_dir.mkdir(parents=True, exist_ok=True)
+        for r in results:
+            (args.json_dir / f"{r.method}.json").write_text(json.dumps(r.as_dict(), indent=2) + "\n")
+        (args.json_dir / "table.md").write_text(f"{results[0].data}, no initial guess\n\n{table}")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     try:
         if args.speed:
             run_speed(args)
+        elif args.spec:
+            run_accuracy(args)
         else:
-            print("nothing to do: pass --speed (the accuracy benchmark is not implemented yet)")
+            print("nothing to do: pass a sequence SPEC (accuracy) or --speed")
             return 1
     except OdomError as exc:
         print(f"error: {exc}")

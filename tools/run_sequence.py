@@ -82,6 +82,18 @@ def main() -> int:
     from odom.pipeline import OdometryPipeline
 
     config = resolve_config(args)
+    bar = None
+
+    def generation_progress(done: int, total: int) -> None:
+        nonlocal bar
+        if args.no_progress:
+            return
+        if bar is None:
+            from tqdm import tqdm
+
+            bar = tqdm(total=total, desc=f"generating {args.spec}", unit="scan")
+        bar.update(done - bar.n)
+
     seq = get_sequence(
         args.spec,
         args.data_root,
@@ -89,7 +101,10 @@ def main() -> int:
         cache_dir=config.data.cache_dir,
         path_from=args.path_from,
         correct_kitti_scan=config.data.correct_kitti_scan,
+        progress=generation_progress,
     )
+    if bar is not None:
+        bar.close()
     start, stop = parse_frames(args.frames, len(seq))
     if (start, stop) != (0, len(seq)):
         seq = FrameRange(seq, start, stop)

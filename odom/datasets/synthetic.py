@@ -31,7 +31,7 @@ from scipy.spatial import cKDTree
 from odom.errors import DatasetError
 from odom.trajectory import camera_to_lidar, invert, lidar_to_camera, read_kitti_poses
 
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2  # 2: dense street frontage, road-like terrain, shorter open stretch
 MANIFEST_NAME = "synthetic.json"
 
 # Genuine KITTI calibration of sequences 00-02 (velodyne -> cam0 and the four projections).
@@ -75,9 +75,9 @@ class SyntheticConfig(BaseModel):
     lateral_accel_mps2: float = 2.5  # speed is capped in turns by v^2 * curvature <= this
     revisit_extra_frac: float = 0.15  # after one lap, drive this fraction of the lap again
     corner_length_m: float = 50.0  # arc length of one 90 deg corner of the circuit
-    terrain_amplitude_m: float = 1.2  # per sinusoid; wavelengths 250-500 m -> a few % slope
+    terrain_amplitude_m: float = 0.6  # per sinusoid; wavelengths 300-700 m -> grades of ~1-2 %
     road_half_width_m: float = 4.5
-    open_stretch_m: float = 120.0  # degenerate stretch (sparse poles, open field); 0 disables
+    open_stretch_m: float = 70.0  # degenerate stretch (guard rail, sparse poles, open field); 0 disables
     open_stretch_at: float = 0.45  # where it starts, as a fraction of the laid-out path
     path_tr: list[float] | None = None  # 12 values of Tr for path_from; None -> KITTI 00-02
     ground_cell_m: float = 1.0
@@ -137,7 +137,7 @@ class Terrain:
 
 def random_terrain(config: SyntheticConfig, rng: np.random.Generator) -> Terrain:
     k = 3
-    wavelength = rng.uniform(250.0, 500.0, k)
+    wavelength = rng.uniform(300.0, 700.0, k)
     direction = rng.uniform(0, 2 * np.pi, k)
     waves = (2 * np.pi / wavelength)[:, None] * np.stack([np.cos(direction), np.sin(direction)], 1)
     amps = config.terrain_amplitude_m * rng.uniform(0.5, 1.0, k)
@@ -405,8 +405,18 @@ def _footprint(center: np.ndarray, size: tuple[float, float], yaw: float, step: 
     return pts @ np.array([[c, s], [-s, c]]) + center
 
 
+# Objects (other than the guard rail and the sparse poles) stay this far from the open stretch.
+OPEN_CLEAR_M = 20.0
+
+
 def build_town(path: DrivePath, terrain: Terrain, config: SyntheticConfig, rng: np.random.Generator) -> Scene:
-    """Ground heightfield, buildings, poles, trees and parked cars laid out along the centreline."""
+    """Ground heightfield and a street laid out along the centreline, on both sides.
+
+    Parcels walk the frontage: buildings 3-12 m behind the kerb (alleys between them), or a
+    wall, fence or hedge with a house behind; then parked cars, poles, signs, street trees
+    and clutter. Structure is what pins point-to-point ICP along the road, as in a real
+    town; the open stretch keeps only a guard rail and sparse poles.
+    """
     mb = _MeshBuilder()
     centre = path.centerline
     road = cKDTree(centre)
@@ -415,7 +425,7 @@ def build_town(path: DrivePath, terrain: Terrain, config: SyntheticConfig, rng: 
     occ = _Occupancy()
     rw = config.road_half_width_m
 
-    def clear(pts: np.ndarray, min_dist: float, open_dist: float = 45.0) -> bool:
+    def clear(pts: np.ndarray, min_dist: float, open_dist: float = OPEN_CLEAR_M) -> bool:
         if road.query(pts)[0].min() < min_dist:
             return False
         return open_tree is None or open_tree.query(pts)[0].min() >= open_dist
@@ -425,97 +435,132 @@ def build_town(path: DrivePath, terrain: Terrain, config: SyntheticConfig, rng: 
     tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)
     normal = np.stack([-tangent[:, 1], tangent[:, 0]], 1)
     s = np.arange(len(centre)) * 0.5
+    length = s[-1]
 
     def at(si: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-        k = min(int(si / 0.5), len(centre) - 1)
+        k = int(np.clip(si / 0.5, 0, len(centre) - 1))
         return centre[k], tangent[k], normal[k], float(np.arctan2(tangent[k, 1], tangent[k, 0]))
 
     def base(pts: np.ndarray) -> float:
-        return float(terrain.height(pts).min()) - 0.3
+        return float(terrain.height(np.atleast_2d(pts)).min()) - 0.3
+
+    def box(cxy: np.ndarray, size: tuple[float, float], yaw: float, z0: float, z1: float,
+            albedo: float, kind: str | None = None) -> None:
+        mb.add(*box_mesh(cxy, size, yaw, z0, z1), albedo, kind)
 
     def add_tree(xy: np.ndarray) -> None:
         trunk_h = rng.uniform(1.8, 3.0)
         r = rng.uniform(1.5, 3.0)
-        z0 = base(xy[None])
+        z0 = base(xy)
         mb.add(*cylinder_mesh(xy, rng.uniform(0.15, 0.3), z0, z0 + trunk_h + 0.5 * r, sides=6), ALBEDO["trunk"], "tree")
         sv, st = _SPHERE
         v = sv * [r, r, r * rng.uniform(0.8, 1.3)] + [*xy, z0 + trunk_h + r]
         mb.add(v, st, ALBEDO["crown"] * rng.uniform(0.8, 1.2))
 
-    length = s[-1]
+    def add_building(si: float, width: float, setback: float, side: float, kind: str = "building") -> bool:
+        """Block of `width` along the road, its facade `setback` m behind the kerb; True if placed."""
+        p, t, n, yaw = at(si + width / 2)
+        depth = rng.uniform(8.0, 18.0)
+        front = rw + setback
+        cxy = p + side * n * (front + depth / 2)
+        fp = _footprint(cxy, (width, depth), yaw)
+        if not (clear(fp, rw + 2.5) and occ.claim(fp)):
+            return False
+        z0 = base(fp)
+        height = rng.uniform(4.0, 9.0) if kind == "house" else rng.uniform(5.0, 22.0)
+        facade = rng.uniform(0.25, 0.6)
+        box(cxy, (width, depth), yaw, z0, z0 + height, facade, kind)
+        # The scanner sees facades only up to ~2-3 m (2 deg up-FOV): the ground floor carries
+        # the detail that pins motion along the wall (pilasters, bays, porches, steps).
+        pw, step = rng.uniform(0.3, 0.8), rng.uniform(2.0, 5.0)
+        for u in np.arange(-width / 2 + pw / 2, width / 2 - pw / 2 + 1e-6, step):
+            pd = rng.uniform(0.2, 0.5)
+            box(p + t * u + side * n * (front - pd / 2 + 0.05), (pw, pd), yaw, z0, z0 + height, facade * 0.8)
+        for _ in range(rng.integers(1, 4)):
+            bw, bd = rng.uniform(1.5, 5.0), rng.uniform(0.5, min(2.0, setback - 1.0))
+            bxy = p + t * rng.uniform(-(width - bw) / 2, (width - bw) / 2) + side * n * (front - bd / 2 + 0.05)
+            if clear(_footprint(bxy, (bw, bd), yaw, step=1.0), rw + 1.5):
+                box(bxy, (bw, bd), yaw, z0, z0 + rng.uniform(0.6, min(4.0, height)), facade * rng.uniform(0.7, 1.3))
+        if rng.random() < 0.4:  # an L-shaped wing behind, of another height
+            wing = (rng.uniform(4.0, width * 0.7), rng.uniform(5.0, 12.0))
+            wxy = cxy + t * rng.uniform(-1, 1) * (width - wing[0]) / 2 + side * n * (depth + wing[1]) / 2
+            wfp = _footprint(wxy, wing, yaw)
+            if clear(wfp, rw + 2.5) and occ.claim(wfp):
+                box(wxy, wing, yaw, base(wfp), z0 + rng.uniform(3.0, 15.0), rng.uniform(0.25, 0.6))
+        return True
+
+    def add_boundary(si: float, width: float, setback: float, side: float, kind: str) -> bool:
+        """Wall, fence or hedge along the property line `setback` m behind the kerb."""
+        p, t, n, yaw = at(si + width / 2)
+        line = p + side * n * (rw + setback)
+        fp = _footprint(line, (width, 1.0), yaw, step=1.0)
+        if not (clear(fp, rw + 1.5) and occ.claim(fp)):
+            return False
+        z0 = base(fp)
+        albedo = rng.uniform(0.25, 0.6)
+        gate = rng.uniform(-width / 2, width / 2) if rng.random() < 0.5 else None
+        if kind == "hedge":  # irregular clipped segments
+            u = -width / 2
+            while u < width / 2:
+                seg = min(rng.uniform(1.0, 2.5), width / 2 - u)
+                d = rng.uniform(0.6, 1.3)
+                box(line + t * (u + seg / 2), (seg, d), yaw, z0, z0 + 0.3 + rng.uniform(0.8, 1.8),
+                    ALBEDO["grass"] * rng.uniform(0.8, 1.2))
+                u += seg
+            mb.counts["hedge"] = mb.counts.get("hedge", 0) + 1
+            return True
+        height = rng.uniform(1.0, 2.2) if kind == "wall" else rng.uniform(1.1, 1.8)
+        thick = 0.3 if kind == "wall" else 0.05
+        bounds = [(-width / 2, width / 2)]
+        if gate is not None:  # a gate or driveway through it
+            g = rng.uniform(1.2, 3.5)
+            bounds = [(-width / 2, gate - g / 2), (gate + g / 2, width / 2)]
+        for a, b in bounds:
+            if b - a > 0.3:
+                box(line + t * (a + b) / 2, (b - a, thick), yaw, z0, z0 + 0.3 + height, albedo)
+            # Pillars (walls) or posts (fences), every few metres.
+            size = (0.45, 0.45) if kind == "wall" else (0.1, 0.1)
+            for u in np.arange(a, b + 1e-6, rng.uniform(2.0, 4.5) if kind == "wall" else 2.5):
+                box(line + t * u, size, yaw, z0, z0 + 0.3 + height + (0.15 if kind == "wall" else 0.05), albedo * 0.9)
+        mb.counts[kind] = mb.counts.get(kind, 0) + 1
+        return True
+
     for side in (1.0, -1.0):
-        # Buildings: frontage walked along the road, set back behind the sidewalk.
-        si = rng.uniform(0, 10)
+        # Kerb-to-frontage distance per centreline sample, so furniture stays in front of it.
+        front_at = np.full(len(centre), 12.0)
+        si = rng.uniform(0.0, 4.0)
+        setback = rng.uniform(3.0, 8.0)
         while si < length:
-            width = rng.uniform(8.0, 30.0)
-            p, t, n, yaw = at(si + width / 2)
-            gap = rng.uniform(1.0, 5.0)
-            if rng.random() < 0.15:  # an empty lot with a tree or two
+            width = rng.uniform(8.0, 28.0)
+            # The building line of a street drifts slowly; single plots step in or out of it.
+            setback = float(np.clip(0.7 * setback + 0.3 * rng.uniform(3.0, 12.0) + rng.normal(0, 0.7), 3.0, 12.0))
+            k0, k1 = int(si / 0.5), int((si + width) / 0.5) + 1
+            u = rng.random()
+            if u < 0.6:
+                placed = add_building(si, width, setback, side)
+                if placed:
+                    front_at[k0:k1] = np.minimum(front_at[k0:k1], setback)
+            elif u < 0.93:  # a garden behind a wall, fence or hedge, a house further back
+                line = rng.uniform(2.5, 4.5)
+                kind = ("wall", "fence", "hedge")[int(rng.integers(0, 3))]
+                if add_boundary(si, width, line, side, kind):
+                    front_at[k0:k1] = np.minimum(front_at[k0:k1], line)
+                if rng.random() < 0.8:
+                    add_building(si + 1.0, max(width - 2.0, 6.0), line + rng.uniform(4.0, 9.0), side, "house")
+            else:  # an empty lot with a tree or two
                 for _ in range(rng.integers(1, 3)):
-                    xy = p + t * rng.uniform(-width / 2, width / 2) + side * n * rng.uniform(rw + 4, rw + 12)
+                    p, t, n, _ = at(si + rng.uniform(0, width))
+                    xy = p + side * n * (rw + rng.uniform(4.0, 12.0))
                     if clear(xy[None], rw + 2.5) and occ.claim(xy[None] + [[-1.5, -1.5], [1.5, 1.5]]):
                         add_tree(xy)
-                si += width + gap
-                continue
-            depth = rng.uniform(8.0, 20.0)
-            front = rw + 2.0 + rng.uniform(1.0, 6.0)
-            cxy = p + side * n * (front + depth / 2)
-            fp = _footprint(cxy, (width, depth), yaw)
-            if clear(fp, rw + 2.5) and occ.claim(fp):
-                z0 = base(fp)
-                height = rng.uniform(4.0, 25.0)
-                facade = rng.uniform(0.25, 0.6)
-                mb.add(*box_mesh(cxy, (width, depth), yaw, z0, z0 + height), facade, "building")
-                # Pilasters and window bays every few metres: a flat wall, like flat ground,
-                # would only constrain motion across it.
-                pw = rng.uniform(0.4, 1.0)
-                step = rng.uniform(2.5, 5.0)
-                for u in np.arange(-width / 2 + pw, width / 2 - pw / 2, step):
-                    pxy = p + t * u + side * n * (front - 0.2)
-                    mb.add(*box_mesh(pxy, (pw, 0.6), yaw, z0, z0 + height), facade * 0.8)
-                for _ in range(rng.integers(0, 4)):  # bays, porches and shop fronts break up the facade
-                    bw, bd = rng.uniform(2.0, 5.0), rng.uniform(0.6, 2.0)
-                    bxy = p + t * rng.uniform(-(width - bw) / 2, (width - bw) / 2) + side * n * (front - bd / 2 + 0.2)
-                    bfp = _footprint(bxy, (bw, bd), yaw, step=1.0)
-                    if clear(bfp, rw + 2.0):
-                        mb.add(*box_mesh(bxy, (bw, bd), yaw, z0, z0 + rng.uniform(2.5, height)), facade * rng.uniform(0.7, 1.3))
-                if rng.random() < 0.3:  # L-shaped: a wing behind, of another height
-                    wing = (rng.uniform(4.0, width * 0.6), rng.uniform(6.0, 15.0))
-                    wxy = cxy + t * rng.uniform(-1, 1) * (width - wing[0]) / 2 + side * n * (depth + wing[1]) / 2
-                    wfp = _footprint(wxy, wing, yaw)
-                    if clear(wfp, rw + 2.5) and occ.claim(wfp):
-                        mb.add(*box_mesh(wxy, wing, yaw, base(wfp), z0 + rng.uniform(3.0, 20.0)),
-                               rng.uniform(0.25, 0.6))
-            si += width + gap
-        # Poles on the kerb; sparse in the open stretch.
-        si = rng.uniform(0, 20)
+            # Alleys and driveways between plots, now and then a wider gap.
+            si += width + (rng.uniform(1.5, 5.0) if rng.random() < 0.85 else rng.uniform(6.0, 14.0))
+
+        # Parked cars along the kerb, in runs with gaps.
+        si = rng.uniform(0, 6)
         while si < length:
             p, t, n, yaw = at(si)
-            xy = p + side * n * (rw + 1.0)
-            in_open = open_tree is not None and open_tree.query(xy)[0] < 45.0
-            if road.query(xy)[0] > rw + 0.5 and occ.claim(xy[None] + [[-0.3, -0.3], [0.3, 0.3]]):
-                z0 = base(xy[None])
-                top = z0 + rng.uniform(3.0, 9.0)
-                mb.add(*cylinder_mesh(xy, rng.uniform(0.08, 0.2), z0, top), ALBEDO["pole"], "pole")
-                if rng.random() < 0.3:  # a traffic sign, retro-reflective
-                    mb.add(*box_mesh(xy - side * n * 0.4, (0.1, 0.7), yaw, top - 0.8, top - 0.1), 0.95)
-            si += rng.uniform(50.0, 70.0) if in_open else rng.uniform(12.0, 25.0)
-        # Street trees on the sidewalk and parked cars on the shoulder.
-        si = rng.uniform(0, 15)
-        while si < length:
-            p, t, n, yaw = at(si)
-            if rng.random() < 0.35:
-                xy = p + side * n * (rw + rng.uniform(2.5, 3.5))
-                if clear(xy[None], rw + 2.0) and occ.claim(xy[None] + [[-1.0, -1.0], [1.0, 1.0]]):
-                    add_tree(xy)
-            if rng.random() < 0.25:  # hedge or low wall behind the sidewalk
-                hl = rng.uniform(1.5, 4.0)
-                hxy = p + side * n * (rw + 2.0 + rng.uniform(0.3, 1.0))
-                hfp = _footprint(hxy, (hl, 0.6), yaw, step=1.0)
-                if clear(hfp, rw + 2.0) and occ.claim(hfp):
-                    z0 = base(hfp)
-                    mb.add(*box_mesh(hxy, (hl, 0.6), yaw, z0, z0 + 0.3 + rng.uniform(0.4, 1.0)), rng.uniform(0.3, 0.5), "hedge")
-            if rng.random() < 0.5:
+            if rng.random() < 0.55:
                 cxy = p + side * n * (rw - 1.0)
                 yaw_c = yaw + rng.normal(0, 0.03)
                 size = (rng.uniform(3.8, 4.8), rng.uniform(1.7, 1.9))
@@ -523,11 +568,74 @@ def build_town(path: DrivePath, terrain: Terrain, config: SyntheticConfig, rng: 
                 if clear(fp, 2.2) and occ.claim(fp):
                     z0 = base(fp) + 0.5  # body above the wheels
                     albedo = rng.uniform(0.1, 0.8)
-                    mb.add(*box_mesh(cxy, size, yaw_c, z0, z0 + rng.uniform(0.6, 0.8)), albedo, "car")
-                    cab = (size[0] * 0.55, size[1] * 0.9)
-                    mb.add(*box_mesh(cxy, cab, yaw_c, z0, z0 + rng.uniform(1.1, 1.4)), albedo * 0.7)
-                    mb.add(*box_mesh(cxy, (size[0] * 0.95, size[1] * 0.8), yaw_c, z0 - 0.5, z0), 0.05)
-            si += rng.uniform(6.0, 12.0)
+                    box(cxy, size, yaw_c, z0, z0 + rng.uniform(0.6, 0.8), albedo, "car")
+                    cab = (size[0] * rng.uniform(0.5, 0.65), size[1] * 0.9)
+                    box(cxy - t * rng.uniform(0.0, 0.3) * size[0] * 0.2, cab, yaw_c, z0, z0 + rng.uniform(1.1, 1.5), albedo * 0.7)
+                    box(cxy, (size[0] * 0.95, size[1] * 0.8), yaw_c, z0 - 0.5, z0, 0.05)
+            si += rng.uniform(5.5, 7.5)
+
+        # Poles (street lamps, some with signs) on the kerb; sparse ones in the open stretch.
+        si = rng.uniform(0, 15)
+        while si < length:
+            p, t, n, yaw = at(si)
+            xy = p + side * n * (rw + rng.uniform(0.3, 0.8))
+            in_open = open_tree is not None and open_tree.query(xy)[0] < OPEN_CLEAR_M
+            if road.query(xy)[0] > rw + 0.2:
+                z0 = base(xy)
+                top = z0 + rng.uniform(3.5, 9.0)
+                mb.add(*cylinder_mesh(xy, rng.uniform(0.08, 0.18), z0, top), ALBEDO["pole"], "pole")
+                if rng.random() < 0.4:  # lamp arm over the road
+                    box(xy - side * n * 0.8, (0.15, 1.6), yaw, top - 0.15, top, ALBEDO["pole"])
+                if rng.random() < 0.35:  # a traffic sign, retro-reflective
+                    box(xy - side * n * 0.05 + t * 0.1, (0.05, 0.7), yaw, z0 + 2.0, z0 + 2.7, 0.95, "sign")
+            si += rng.uniform(50.0, 70.0) if in_open else rng.uniform(12.0, 25.0)
+
+        # Street trees, trunks 2-6 m behind the kerb, in front of the frontage.
+        si = rng.uniform(0, 8)
+        while si < length:
+            k = int(np.clip(si / 0.5, 0, len(centre) - 1))
+            room = min(6.0, front_at[k] - 1.2)
+            if rng.random() < 0.6 and room > 2.0:
+                p, t, n, yaw = at(si)
+                xy = p + side * n * (rw + rng.uniform(2.0, room))
+                if clear(xy[None], rw + 1.8):
+                    add_tree(xy)
+            si += rng.uniform(7.0, 16.0)
+
+        # Clutter on the sidewalk: bins, bollards, benches, cabinets.
+        si = rng.uniform(0, 5)
+        while si < length:
+            k = int(np.clip(si / 0.5, 0, len(centre) - 1))
+            p, t, n, yaw = at(si)
+            room = min(2.2, front_at[k] - 0.6)
+            xy = p + side * n * (rw + rng.uniform(0.4, max(room, 0.5)))
+            if rng.random() < 0.5 and room > 0.5 and clear(xy[None], rw + 0.3):
+                z0 = base(xy)
+                what = int(rng.integers(0, 4))
+                if what == 0:
+                    box(xy, (0.6, 0.7), yaw, z0, z0 + 0.3 + rng.uniform(0.8, 1.0), rng.uniform(0.1, 0.5), "bin")
+                elif what == 1:
+                    for b in range(int(rng.integers(2, 6))):
+                        mb.add(*cylinder_mesh(xy + t * 1.5 * b, 0.1, z0, z0 + 0.3 + 0.9, sides=6), 0.6)
+                    mb.counts["bollards"] = mb.counts.get("bollards", 0) + 1
+                elif what == 2:
+                    box(xy, (1.8, 0.5), yaw, z0, z0 + 0.75, 0.35, "bench")
+                    box(xy + side * n * 0.25, (1.8, 0.08), yaw, z0 + 0.75, z0 + 1.2, 0.35)
+                else:
+                    box(xy, (0.9, 0.45), yaw, z0, z0 + 0.3 + rng.uniform(1.0, 1.5), rng.uniform(0.3, 0.6), "cabinet")
+            si += rng.uniform(5.0, 14.0)
+
+    # Open stretch: a guard rail on one side (posts every 4 m), nothing else near the road.
+    if open_tree is not None:
+        side = 1.0 if rng.random() < 0.5 else -1.0
+        ks = np.nonzero(path.open_mask)[0]
+        for k in range(ks[0], ks[-1], 8):  # 8 samples = 4 m
+            p, t, n, yaw = at(k * 0.5)
+            xy = p + side * n * (rw + 0.8)
+            z0 = base(xy)
+            box(xy, (0.12, 0.12), yaw, z0, z0 + 0.3 + 0.75, 0.5)
+            box(xy - side * n * 0.1 + t * 2.0, (4.0, 0.06), yaw, z0 + 0.3 + 0.4, z0 + 0.3 + 0.72, 0.7)
+        mb.counts["guard_rail"] = 1
 
     _add_ground(mb, path, terrain, config, road, rng)
     return mb.build()
@@ -557,7 +665,7 @@ def _add_ground(mb: _MeshBuilder, path: DrivePath, terrain: Terrain, config: Syn
     # Kerbs and surface roughness: a perfectly flat plane would let ground rings pin
     # point-to-point ICP at zero motion, which real ground (grass, kerbs, camber) does not.
     vd = road.query(verts_xy[used])[0]
-    rough = np.where(vd < config.road_half_width_m + 2.0, 0.03, 0.10)  # asphalt/paving, grass
+    rough = np.where(vd < config.road_half_width_m + 2.0, 0.015, 0.05)  # asphalt/paving, grass
     kerb = np.where(vd >= config.road_half_width_m, 0.12, 0.0)
     v = np.c_[verts_xy[used], terrain.height(verts_xy[used]) + kerb + rng.normal(0.0, 1.0, len(used)) * rough]
     d = road.query(centres)[0]

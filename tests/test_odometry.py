@@ -1,0 +1,94 @@
+"""The learned pipeline end to end: KITTI 01 for every method, a garbage scan, loop closure."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from odom.trajectory import read_kitti_poses
+
+REPO = Path(__file__).resolve().parents[1]
+TOOL = REPO / "tools" / "run_sequence.py"
+
+
+def run_tool(*args: str) -> subprocess.CompletedProcess:
+    proc = subprocess.run([sys.executable, str(TOOL), *args, "--no-progress"], capture_output=True, text=True,
+                          timeout=1800, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+def metrics(out: Path) -> dict:
+    return json.loads((out / "metrics.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def kitti_runs(kitti_root: Path, tmp_path_factory) -> dict[str, Path]:
+    base = tmp_path_factory.mktemp("kitti01")
+    outs = {}
+    for method in ("kiss-icp", "rienet", "rienet-only"):
+        outs[method] = base / method
+        run_tool("kitti/01", "--data-root", str(kitti_root), "--method", method, "--output", str(outs[method]))
+    return outs
+
+
+def test_every_method_writes_its_outputs(kitti_runs: dict[str, Path]) -> None:
+    for method, out in kitti_runs.items():
+        for name in ("poses_kitti.txt", "poses_tum.txt", "metrics.json", "config.yaml", "report.md",
+                     "trajectory.png", "errors.png", "inliers.png"):
+            assert (out / name).is_file(), f"{method}: {name}"
+        assert read_kitti_poses(out / "poses_kitti.txt").shape == (40, 4, 4)
+        assert metrics(out)["method"] == method
+    for method in ("rienet", "rienet-only"):
+        m = metrics(kitti_runs[method])
+        assert m["keyframes"] >= 2 and m["mean_inlier_weight"] is not None
+        assert (kitti_runs[method] / "map.ply").is_file()
+
+
+def test_rienet_no_worse_than_kiss_icp_on_kitti01(kitti_runs: dict[str, Path]) -> None:
+    kiss, ours = metrics(kitti_runs["kiss-icp"]), metrics(kitti_runs["rienet"])
+    # Target of the odometry issue: per-frame RPE no worse than kiss-icp's in the same run.
+    assert ours["rpe_rot_deg"] <= kiss["rpe_rot_deg"] * 1.02
+    assert ours["rpe_trans_m"] <= kiss["rpe_trans_m"] * 1.02
+    assert ours["ate_rmse_m"] < 0.1
+
+
+def test_rienet_only_is_bounded_on_kitti01(kitti_runs: dict[str, Path]) -> None:
+    m = metrics(kitti_runs["rienet-only"])
+    assert m["rpe_rot_deg"] < 0.5
+    assert m["rpe_trans_m"] < 0.3
+
+
+def _short_synthetic(tmp: Path, name: str, yaml_extra: str = "") -> Path:
+    cfg = tmp / f"{name}.yaml"
+    # correct_kitti_scan off: the copy below is synthetic data in the KITTI layout, not a real HDL-64E.
+    cfg.write_text(f"data:\n  cache_dir: {tmp / 'cache'}\n  correct_kitti_scan: false\n  synthetic:\n    length_m: 50\n    azimuth_steps: 1000\n"
+                   + yaml_extra)
+    return cfg
+
+
+def test_garbage_scan_midway_falls_back(tmp_path: Path) -> None:
+    cfg = _short_synthetic(tmp_path, "g")
+    first = tmp_path / "first"
+    run_tool("synthetic/garbage", "--config", str(cfg), "--frames", "0:2", "--method", "kiss-icp",
+             "--output", str(first))
+    seq_dir = tmp_path / "cache" / "synthetic" / "sequences" / "garbage"
+    # A copy in the KITTI layout with scan 20 replaced by uniform noise (a valid file, garbage content).
+    root = tmp_path / "kitti"
+    shutil.copytree(seq_dir, root / "sequences" / "00")
+    (root / "poses").mkdir()
+    shutil.copy(tmp_path / "cache" / "synthetic" / "poses" / "garbage.txt", root / "poses" / "00.txt")
+    noise = np.random.default_rng(0).uniform(-40, 40, (30000, 4)).astype(np.float32)
+    noise.tofile(root / "sequences" / "00" / "velodyne" / "000020.bin")
+    out = tmp_path / "out"
+    run_tool("kitti/00", "--data-root", str(root), "--frames", "0:40", "--config", str(cfg), "--output", str(out))
+    m = metrics(out)
+    assert m["frames"] == 40
+    assert m["fallbacks"] >= 1
+    assert m["rpe_trans_m"] < 0.15 and m["rpe_rot_deg"] < 0.5
