@@ -14,6 +14,26 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 
+# The rerun entity paths promised to users (the visualisation issue); tests read them back.
+ISSUE_ENTITY_PATHS = [
+    "world/trajectory/estimate",
+    "world/trajectory/ground_truth",
+    "world/ego",
+    "world/scan",
+    "world/inliers",
+    "world/inliers/correspondences",
+    "world/map",
+    "world/keyframes",
+    "world/loop_closures",
+    "metrics/mean_inlier_weight",
+    "metrics/inlier_ratio",
+    "metrics/runtime_ms",
+    "metrics/fallback",
+    "metrics/trans_err_m",
+    "metrics/rot_err_deg",
+]
+
+
 def _require(path: Path) -> Path:
     if not path.exists():
         pytest.skip(f"shared data not available: {path} is missing")

@@ -7,26 +7,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import ISSUE_ENTITY_PATHS as EXPECTED
 
 REPO = Path(__file__).resolve().parents[1]
-
-EXPECTED = [
-    "world/trajectory/estimate",
-    "world/trajectory/ground_truth",
-    "world/ego",
-    "world/scan",
-    "world/inliers",
-    "world/inliers/correspondences",
-    "world/map",
-    "world/keyframes",
-    "world/loop_closures",
-    "metrics/mean_inlier_weight",
-    "metrics/inlier_ratio",
-    "metrics/runtime_ms",
-    "metrics/fallback",
-    "metrics/trans_err_m",
-    "metrics/rot_err_deg",
-]
 
 
 @pytest.fixture(scope="module")

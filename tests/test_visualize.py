@@ -12,26 +12,10 @@ import pytest
 
 from odom.errors import ConfigError
 from odom.visualize import FrameView, NoopVisualizer, VisualizationConfig, get_visualizer
+from conftest import ISSUE_ENTITY_PATHS as EXPECTED_PATHS
 
 REPO = Path(__file__).resolve().parents[1]
 N_FRAMES = 10
-EXPECTED_PATHS = [
-    "world/trajectory/estimate",
-    "world/trajectory/ground_truth",
-    "world/ego",
-    "world/scan",
-    "world/inliers",
-    "world/inliers/correspondences",
-    "world/map",
-    "world/keyframes",
-    "world/loop_closures",
-    "metrics/mean_inlier_weight",
-    "metrics/inlier_ratio",
-    "metrics/runtime_ms",
-    "metrics/fallback",
-    "metrics/trans_err_m",
-    "metrics/rot_err_deg",
-]
 
 
 def _pose(i: int) -> np.ndarray:

@@ -6,12 +6,12 @@ from pathlib import Path
 
 import numpy as np
 
-from odom.datasets.base import Calibration, Frame
-from odom.datasets.scan_io import SCAN_SUFFIXES, read_scan
+from odom.datasets.base import Calibration
+from odom.datasets.scan_io import SCAN_SUFFIXES, ScanFileSequence
 from odom.errors import DatasetError
 
 
-class FolderSequence:
+class FolderSequence(ScanFileSequence):
     def __init__(self, folder: str | Path, rate_hz: float = 10.0) -> None:
         folder = Path(folder)
         if not folder.is_dir():
@@ -21,18 +21,6 @@ class FolderSequence:
         if not self.scan_files:
             raise DatasetError(f"{folder}: no scans ({', '.join(SCAN_SUFFIXES)}) in folder")
         self._timestamps = np.arange(len(self.scan_files)) / rate_hz
-
-    def __len__(self) -> int:
-        return len(self.scan_files)
-
-    def __getitem__(self, index: int) -> Frame:
-        path = self.scan_files[index]
-        points, intensity = read_scan(path)
-        return Frame(index, float(self._timestamps[index]), points, intensity, path)
-
-    @property
-    def timestamps(self) -> np.ndarray:
-        return self._timestamps
 
     @property
     def gt_poses(self) -> np.ndarray | None:

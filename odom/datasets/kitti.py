@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pykitti.utils
 
-from odom.datasets.base import Calibration, Frame
-from odom.datasets.scan_io import read_scan
+from odom.datasets.base import Calibration
+from odom.datasets.scan_io import ScanFileSequence
 from odom.errors import DatasetError
 from odom.trajectory import camera_to_lidar, read_kitti_poses
 
@@ -42,7 +42,7 @@ def correct_kitti_scan(points: np.ndarray) -> np.ndarray:
     return np.asarray(kiss_icp_pybind._correct_kitti_scan(kiss_icp_pybind._Vector3dVector(points)))
 
 
-class KittiSequence:
+class KittiSequence(ScanFileSequence):
     """A sequence in the KITTI odometry layout. Ground truth is in the LiDAR frame."""
 
     def __init__(self, root: str | Path, name: str, correct_scan: bool = True) -> None:
@@ -84,19 +84,8 @@ class KittiSequence:
             raise DatasetError(f"{path}: {len(poses_cam)} poses for {len(self.scan_files)} scans")
         return camera_to_lidar(poses_cam[: len(self.scan_files)], self._calibration.Tr)
 
-    def __len__(self) -> int:
-        return len(self.scan_files)
-
-    def __getitem__(self, index: int) -> Frame:
-        path = self.scan_files[index]
-        points, intensity = read_scan(path)
-        if self._correct:
-            points = correct_kitti_scan(points)
-        return Frame(index, float(self._timestamps[index]), points, intensity, path)
-
-    @property
-    def timestamps(self) -> np.ndarray:
-        return self._timestamps
+    def _correct_points(self, points: np.ndarray) -> np.ndarray:
+        return correct_kitti_scan(points) if self._correct else points
 
     @property
     def gt_poses(self) -> np.ndarray | None:

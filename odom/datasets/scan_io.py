@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from odom.datasets.base import Frame
 from odom.errors import BadScanError
 
 SCAN_SUFFIXES = (".bin", ".pcd", ".ply")
@@ -53,3 +54,25 @@ def read_scan(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     if not finite.any():
         raise BadScanError(f"{path}: every point is NaN or infinite")
     return pts[finite], intensity[finite]
+
+
+class ScanFileSequence:
+    """Common part of sequences backed by one scan file per frame."""
+
+    scan_files: list[Path]
+    _timestamps: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.scan_files)
+
+    def __getitem__(self, index: int) -> Frame:
+        path = self.scan_files[index]
+        points, intensity = read_scan(path)
+        return Frame(index, float(self._timestamps[index]), self._correct_points(points), intensity, path)
+
+    def _correct_points(self, points: np.ndarray) -> np.ndarray:
+        return points
+
+    @property
+    def timestamps(self) -> np.ndarray:
+        return self._timestamps

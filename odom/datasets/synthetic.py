@@ -375,9 +375,9 @@ _SPHERE = _unit_sphere()
 
 
 class _Occupancy:
-    """Coarse 2 m grid of footprints so objects do not overlap (matters where the path revisits)."""
+    """1 m grid of footprints so objects do not overlap (corners); finer than the narrowest alley."""
 
-    def __init__(self, cell: float = 2.0) -> None:
+    def __init__(self, cell: float = 1.0) -> None:
         self.cell = cell
         self.used: set[tuple[int, int]] = set()
 
@@ -406,7 +406,7 @@ def _footprint(center: np.ndarray, size: tuple[float, float], yaw: float, step: 
 
 
 # Objects (other than the guard rail and the sparse poles) stay this far from the open stretch.
-OPEN_CLEAR_M = 20.0
+OPEN_CLEAR_M = 12.0
 
 
 def build_town(path: DrivePath, terrain: Terrain, config: SyntheticConfig, rng: np.random.Generator) -> Scene:
