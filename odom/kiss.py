@@ -24,6 +24,15 @@ def get_kiss_config(config: KissIcpConfig):
 
 
 @dataclass
+class Preprocessed:
+    """One scan after kiss-icp's preprocessing, sensor frame."""
+
+    full: np.ndarray  # (N, 3) range-cropped, deskewed scan
+    map_points: np.ndarray  # (m, 3) down-sampled at voxel/2: what enters the local map
+    source: np.ndarray  # (n, 3) down-sampled at 1.5 voxel: what ICP aligns
+
+
+@dataclass
 class KissStep:
     pose: np.ndarray  # (4, 4) T_odom_sensor after ICP
     initial_guess: np.ndarray  # (4, 4) what ICP started from
@@ -50,15 +59,14 @@ class KissOdometry:
         """Constant-velocity prediction of the next pose."""
         return self._kiss.last_pose @ self._kiss.last_delta
 
-    def preprocess(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(frame, source): range-cropped, deskewed scan and its ICP subset (sensor frame)."""
+    def preprocess(self, points: np.ndarray) -> Preprocessed:
         frame = self._kiss.preprocessor.preprocess(points, np.empty(0), self._kiss.last_delta)
         source, frame_ds = self._kiss.voxelize(frame)
-        return frame_ds, source
+        return Preprocessed(frame, frame_ds, source)
 
     def step(self, points: np.ndarray, initial_guess: np.ndarray | None = None) -> KissStep:
-        frame, source = self.preprocess(points)
-        return self.register(frame, source, initial_guess)
+        pre = self.preprocess(points)
+        return self.register(pre.map_points, pre.source, initial_guess)
 
     def register(self, frame: np.ndarray, source: np.ndarray, initial_guess: np.ndarray | None = None) -> KissStep:
         """ICP of an already preprocessed scan against the local map, then the map update."""

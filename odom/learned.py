@@ -69,8 +69,9 @@ class LearnedFrontend:
     def process(self, frame: Frame) -> FrameEstimate:
         t0 = time.perf_counter()
         j = frame.index
-        scan, source = self.kiss.preprocess(frame.points)
-        current = self.registrar.prepare(scan)
+        pre = self.kiss.preprocess(frame.points)
+        scan, source = pre.map_points, pre.source
+        current = self.registrar.prepare(pre.full)  # RIENet's own 0.3 m voxels, as in training
         if not self._odom:
             est = self._first_frame(frame, scan, source, current)
         else:
@@ -235,7 +236,9 @@ class LearnedFrontend:
             guess = relative(poses[cand_id], poses[query.kf_id])  # T_cand_query
             res = self.registrar.register(query.prepared, cand.prepared, init=guess)
             matcher = ScanMatcher(self.kiss, cand.points)
-            T = matcher.align(query.points, res.transform, max_distance_m=1.0)
+            T = res.transform
+            for max_distance_m in (3.0, 1.0):  # coarse to fine: the guess carries the drift
+                T = matcher.align(query.points, T, max_distance_m=max_distance_m)
             check = LoopCandidateCheck(
                 inlier_ratio=res.fitness.inlier_ratio,
                 mean_weight=res.fitness.mean_weight,

@@ -195,18 +195,24 @@ def _o3d_cloud(xyz: np.ndarray, voxel: float, normal_radius: float):
 
 
 class FPFHRansacMethod:
-    """open3d FPFH + RANSAC on the 0.3 m voxel clouds (global: no initial guess)."""
+    """open3d FPFH + RANSAC (global: no initial guess), mutual feature matches.
 
-    def __init__(self, name: str = "fpfh-ransac", voxel: float = 0.3, feature_radius: float = 2.5,
+    KITTI settings: 0.5 m voxels (0.3 m measured 29 s/pair here for the same accuracy on a
+    KITTI 01 pair: 0.52 vs 0.68 deg, 0.44 vs 0.32 m), normals over 1.5 m, FPFH over 2.5 m,
+    inlier distance 2 voxels.
+    """
+
+    def __init__(self, name: str = "fpfh-ransac", voxel: float = 0.5, feature_radius: float = 2.5,
                  max_iterations: int = 100000, confidence: float = 0.999, seed: int = 0) -> None:
         self.name, self.voxel, self.feature_radius = name, voxel, feature_radius
         self.max_iterations, self.confidence, self.seed = max_iterations, confidence, seed
         self.mutual = True
+        self.normal_radius = 1.5
 
     def _features(self, xyz: np.ndarray):
         import open3d as o3d
 
-        pcd = _o3d_cloud(xyz, self.voxel, 3.0 * self.voxel)
+        pcd = _o3d_cloud(xyz, self.voxel, self.normal_radius)
         fpfh = o3d.pipelines.registration.compute_fpfh_feature(
             pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=self.feature_radius, max_nn=100))
         return pcd, fpfh
