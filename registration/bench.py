@@ -275,7 +275,7 @@ def get_method(spec: str) -> Method:
         coarse: Method = rienet_from_checkpoint(name.removesuffix("+icp"), path)
     elif base.startswith("rienet-"):
         name = label or body
-        coarse = RIENetMethod(base, load_rienet_config(base.removeprefix("rienet-")).model_copy(update={"device": "cpu"}))
+        coarse = RIENetMethod(base if refine else name, load_rienet_config(base.removeprefix("rienet-")).model_copy(update={"device": "cpu"}))
     elif base == "fpfh-ransac" and not refine:
         return FPFHRansacMethod(label or base)
     elif base == "icp" and not refine:

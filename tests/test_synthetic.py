@@ -7,10 +7,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from odom.datasets.synthetic import (
+    LidarSimulator,
     SyntheticConfig,
+    _streams,
     beam_elevations_deg,
+    build_town,
     ensure_synthetic,
     generate_trajectory,
     kitti_tr,
@@ -207,3 +211,41 @@ def test_bad_path_from_raises(tmp_path: Path) -> None:
         ensure_synthetic(tmp_path, "x", SyntheticConfig(**TINY), path_from=bad)
     with pytest.raises(DatasetError, match="missing.txt"):
         ensure_synthetic(tmp_path, "x", SyntheticConfig(**TINY), path_from=tmp_path / "missing.txt")
+
+
+def test_default_town_is_a_street_with_one_open_stretch() -> None:
+    """Dense frontage along the 1 km default, one 60-80 m degenerate stretch, road-like ground."""
+    config = SyntheticConfig()
+    path, terrain = plan_drive("town", config)
+    s = np.arange(len(path.centerline)) * 0.5
+    open_s = s[path.open_mask]
+    assert 60.0 <= open_s[-1] - open_s[0] + 0.5 <= 80.0
+    assert open_s[0] >= 60.0  # the first ~60 m are structured
+    _, rng_scene, rng_sensor = _streams("town", config)
+    scene = build_town(path, terrain, config, rng_scene)
+    assert scene.counts["building"] + scene.counts["house"] >= 40 and scene.counts["car"] >= 60
+    assert scene.counts["pole"] >= 40 and scene.counts["tree"] >= 40
+    lidar = LidarSimulator(scene, config)
+    # Frames by where they are: well inside the open stretch, or in town.
+    nearest = cKDTree(path.centerline).query(path.poses[:, :2, 3])[1]
+    mid = np.abs(s[nearest] - 0.5 * (open_s[0] + open_s[-1])) < 10.0
+    town = cKDTree(path.centerline[path.open_mask]).query(path.poses[:, :2, 3])[0] > 60.0
+    fractions: dict[str, list[float]] = {}
+    near_counts: dict[str, list[int]] = {}
+    for label, frames in (("open", np.nonzero(mid)[0][::5][:3]), ("town", np.nonzero(town)[0][::150][:5])):
+        assert len(frames) >= 2
+        for k in frames:
+            scan = lidar.scan(path.poses[k], rng_sensor)
+            above = scan[:, 2] > -config.sensor_height_m + 0.3
+            # Above the guard rail (0.75 m), which constrains only across the road.
+            near = (scan[:, 2] > -config.sensor_height_m + 1.0) & (np.linalg.norm(scan[:, :2], axis=1) < 20.0)
+            fractions.setdefault(label, []).append(above.mean())
+            near_counts.setdefault(label, []).append(int(near.sum()))
+            # Road-like ground ahead: a plane to a few cm over 4-12 m.
+            road = (scan[:, 0] > 4) & (scan[:, 0] < 12) & (np.abs(scan[:, 1]) < 1.5) & ~above
+            A = np.c_[scan[road, :2], np.ones(road.sum())]
+            resid = scan[road, 2] - A @ np.linalg.lstsq(A, scan[road, 2], rcond=None)[0]
+            assert np.percentile(np.abs(resid), 95) < 0.05, (k, resid)
+    # Town: structure near the road, like a KITTI residential drive; open: little near it.
+    assert min(fractions["town"]) > 0.25 and min(near_counts["town"]) > 12_000, (fractions, near_counts)
+    assert max(fractions["open"]) < 0.2 and max(near_counts["open"]) < 7_000, (fractions, near_counts)

@@ -46,6 +46,7 @@ def _config(tmp_path: Path, **kw) -> TrainConfig:
         checkpoint_every=10,
         out_dir=str(tmp_path / "run"),
         device="cpu",
+        num_threads=1,  # tiny tensors: more threads only spin on this shared CPU
         seed=0,
     )
     base.update(kw)

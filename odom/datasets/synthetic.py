@@ -33,6 +33,7 @@ from odom.trajectory import camera_to_lidar, invert, lidar_to_camera, read_kitti
 
 GENERATOR_VERSION = 2  # 2: dense street frontage, road-like terrain, shorter open stretch
 MANIFEST_NAME = "synthetic.json"
+BEHIND_START_M = 40.0  # street laid out behind the start of an open drive
 
 # Genuine KITTI calibration of sequences 00-02 (velodyne -> cam0 and the four projections).
 KITTI_00_02_CALIB: dict[str, list[float]] = {
@@ -249,7 +250,13 @@ def generate_path(config: SyntheticConfig, rng: np.random.Generator, terrain: Te
     poses = _poses_on_terrain(xy_f, heading_f, terrain, config.sensor_height_m)
     lay = s < layout_len
     centre = xy_s[lay][::2]
-    return DrivePath(poses, centre, _open_mask(s[lay][::2], layout_len, config), np.interp(s_f, s, speed_s))
+    open_mask = _open_mask(s[lay][::2], layout_len, config)
+    if np.linalg.norm(centre[-1] - centre[0]) > 5.0:
+        # An open drive starts mid-street: the street runs on behind the start (heading 0 = +x).
+        back = np.stack([-0.5 * np.arange(int(BEHIND_START_M / 0.5), 0, -1), np.zeros(int(BEHIND_START_M / 0.5))], 1)
+        centre = np.concatenate([back, centre])
+        open_mask = np.concatenate([np.zeros(len(back), bool), open_mask])
+    return DrivePath(poses, centre, open_mask, np.interp(s_f, s, speed_s))
 
 
 def generate_trajectory(config: SyntheticConfig, rng: np.random.Generator) -> np.ndarray:

@@ -1,0 +1,84 @@
+"""The shipped weights on real KITTI pairs, and the accuracy benchmark tool's outputs."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from odom.datasets import get_sequence
+from registration.api import Registrar
+from registration.bench import benchmark_pairs, get_method
+from registration.config import load_rienet_config
+from registration.metrics import pair_errors
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _bench_tool():
+    """tools/bench_registration.py as a module, so its main(argv) runs in this process."""
+    spec = importlib.util.spec_from_file_location("bench_registration_tool", REPO / "tools" / "bench_registration.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+KEYS = {"mae_r_deg", "mae_t_m", "mie_r_deg", "mie_t_m", "ms_per_pair", "pairs", "gap"}
+
+# What registration/weights/fast.pt measured on these 5 pairs (see MODEL_CARD.md), plus a margin.
+MAX_ROT_DEG = 0.2
+MAX_TRANS_M = 0.10
+
+
+def test_shipped_fast_weights_register_kitti_pairs(kitti_root: Path) -> None:
+    seq = get_sequence("kitti/01", kitti_root)
+    gt = seq.gt_poses
+    registrar = Registrar(load_rienet_config("fast").model_copy(update={"device": "cpu"}), weights="default")
+    est, ref = [], []
+    for i, j in benchmark_pairs(len(seq), gap=1, max_pairs=5):
+        est.append(registrar.register(seq[j].points, seq[i].points).transform)
+        ref.append(np.linalg.inv(gt[i]) @ gt[j])
+    err = pair_errors(np.stack(est), np.stack(ref))
+    assert len(err.mie_r_deg) == 5
+    assert err.mie_r_deg.max() < MAX_ROT_DEG, err.mie_r_deg
+    assert err.mie_t_m.max() < MAX_TRANS_M, err.mie_t_m
+
+
+def test_benchmark_pairs_and_methods() -> None:
+    assert benchmark_pairs(40, 10) == [(i, i + 10) for i in range(30)]
+    assert benchmark_pairs(40, 10, max_pairs=3) == [(0, 10), (14, 24), (29, 39)]
+    assert get_method("rienet-fast+icp").name == "rienet-fast+icp"
+    assert get_method("base=rienet-fast").name == "base"
+    from odom.errors import ConfigError
+
+    with pytest.raises(ConfigError):
+        get_method("sift")
+
+
+def test_bench_tool_writes_json_and_table(kitti_root: Path, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "bench"
+    argv = ["kitti/01", "--data-root", str(kitti_root), "--gap", "1", "--max-pairs", "2", "--methods", "rienet-fast,icp", "--json-dir", str(out)]
+    assert _bench_tool().main(argv) == 0
+    stdout = capsys.readouterr().out
+    for method in ("rienet-fast", "icp"):
+        data = json.loads((out / f"{method}.json").read_text())
+        assert KEYS <= data.keys()
+        assert data["pairs"] == 2 and data["gap"] == 1
+        assert 0.0 <= data["mie_r_deg"] < 1.0 and 0.0 <= data["mie_t_m"] < 0.5, data  # consecutive scans: sub-metre
+        assert data["mae_r_deg"] <= data["mie_r_deg"] + 1e-9  # |euler| mean <= the angle for small errors
+    table = (out / "table.md").read_text()
+    assert "| rienet-fast |" in table and "| icp |" in table and "MIE(t) m" in table
+    assert "| icp |" in stdout
+
+
+def test_bench_tool_rejects_a_sequence_without_ground_truth(tmp_path: Path, capsys) -> None:
+    folder = tmp_path / "scans"
+    folder.mkdir()
+    rng = np.random.default_rng(0)
+    for i in range(3):
+        rng.normal(size=(500, 4)).astype(np.float32).tofile(folder / f"{i:06d}.bin")
+    assert _bench_tool().main([str(folder), "--gap", "1", "--methods", "icp"]) == 1
+    assert "ground-truth" in capsys.readouterr().out
