@@ -63,6 +63,12 @@ class LoopClosureConfig(BaseModel):
     min_inlier_ratio: float = Field(0.3, ge=0.0, le=1.0)
     min_mean_weight: float = Field(0.3, ge=0.0, le=1.0)
     max_rmse_m: float = Field(0.5, gt=0.0)
+    # RIENet and the ICP that refines it must agree; repetitive streets fool either one alone.
+    max_consensus_m: float = Field(1.0, gt=0.0)
+    max_consensus_deg: float = Field(3.0, gt=0.0)
+    # A closure may correct the estimate by at most this + drift_frac * path since the candidate.
+    min_correction_bound_m: float = Field(1.0, ge=0.0)
+    max_drift_frac: float = Field(0.03, ge=0.0)
     # Scan-context descriptor: finds revisits that drift has moved outside radius_m.
     use_descriptor: bool = True
     descriptor_rings: int = Field(20, ge=2)

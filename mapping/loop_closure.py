@@ -25,6 +25,12 @@ class LoopCandidateCheck:
     inlier_ratio: float  # fraction of correspondences kept as inliers, 0..1
     mean_weight: float  # mean inlier weight, 0..1
     rmse_m: float  # RMSE of the inlier residuals after alignment, metres
+    # Consensus: how far ICP moved the learned estimate (two methods must agree).
+    consensus_m: float = 0.0
+    consensus_deg: float = 0.0
+    # Plausibility: the correction to the current estimate, and the path driven since the candidate.
+    correction_m: float = 0.0
+    travelled_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -177,6 +183,11 @@ class LoopClosureDetector:
             return f"mean weight {check.mean_weight:.3f} < {c.min_mean_weight}"
         if check.rmse_m > c.max_rmse_m:
             return f"rmse {check.rmse_m:.3f} m > {c.max_rmse_m} m"
+        if check.consensus_m > c.max_consensus_m or check.consensus_deg > c.max_consensus_deg:
+            return f"icp moved the learned estimate {check.consensus_m:.2f} m / {check.consensus_deg:.2f} deg"
+        bound = c.min_correction_bound_m + c.max_drift_frac * check.travelled_m
+        if check.correction_m > bound:
+            return f"correction {check.correction_m:.2f} m exceeds the drift bound {bound:.2f} m"
         return None
 
     def verify(self, check: LoopCandidateCheck) -> bool:

@@ -56,7 +56,8 @@ class FallbackConfig(StrictModel):
     max_prediction_dev_deg: float = 5.0
     max_icp_dev_m: float = 0.5  # ICP refinement moving the RIENet estimate by more than this
     max_icp_dev_deg: float = 2.0
-    downweight: float = 100.0  # covariance scale of a fallback factor
+    downweight: float = 100.0  # covariance scale of a motion-model fallback factor
+    icp_downweight: float = 4.0  # covariance scale when RIENet failed but ICP from the prediction held
 
 
 class OdometryConfig(StrictModel):

@@ -99,30 +99,33 @@ class LearnedFrontend:
         # Frame to frame: RIENet from the constant-velocity prediction, then kiss-icp on its map.
         res = self.registrar.register(current, self._prev, init=predicted_rel)
         check = self._check(res, predicted_rel)
-        guess_rel = res.transform if check.ok else predicted_rel
-        guess = prev_pose @ guess_rel
-        fallback = not check.ok
+        guess = prev_pose @ (res.transform if check.ok else predicted_rel)
+        fallback, scale = not check.ok, fb.icp_downweight if not check.ok else 1.0
         if self.refine:
-            pose = self._refine(scan, source, guess, predicted_rel, check)
-            if pose is not None and check.ok:
+            pose = self._refine(scan, source, guess, predicted_rel)
+            if pose is None:  # ICP left the motion model's bounds: keep the guess
+                check = Check(False, "icp disagrees with the motion model")
+                fallback, scale, pose = True, fb.downweight, guess
+                self.kiss.commit(scan, pose)
+            elif check.ok:
                 dev_m, dev_deg = motion_deviation(guess, pose)
                 if dev_m > fb.max_icp_dev_m or dev_deg > fb.max_icp_dev_deg:
                     # RIENet and ICP disagree: ICP on the local map wins, the factor is trusted less.
-                    fallback, check = True, Check(False, f"icp moved the estimate {dev_m:.2f} m / {dev_deg:.2f} deg")
-            if pose is None:  # ICP diverged from the motion model: keep the guess
-                fallback, check, pose = True, Check(False, "icp disagrees with the motion model"), guess
-                self.kiss.commit(scan, pose)
+                    check = Check(False, f"icp moved the estimate {dev_m:.2f} m / {dev_deg:.2f} deg")
+                    fallback, scale = True, fb.icp_downweight
         else:
             pose = guess
+            if not check.ok:
+                scale = fb.downweight  # the motion model alone
             self.kiss.commit(scan, pose)
         if fallback:
             self._fallbacks += 1
             log.info("frame %d: fallback (%s)", j, check.reason)
         self._odom.append(pose)
         rel = relative(prev_pose, pose)
-        scale = fb.downweight if fallback else 1.0
         self.graph.add_pose(j, self.graph.estimate(j - 1) @ rel)
-        cov = self.registrar.covariance_at(res, rel, current, self._prev)
+        # A failed RIENet match says nothing about the ICP fit: then every correspondence counts alike.
+        cov = self.registrar.covariance_at(res, rel, current, self._prev, trust_weights=check.ok)
         self.graph.add_between(j - 1, j, rel, cov, FactorKind.ODOMETRY, scale=scale)
         self._weights.append(res.fitness.mean_weight)
 
@@ -168,8 +171,8 @@ class LearnedFrontend:
         return FrameEstimate(index, timestamp, self.graph.estimate(index), np.empty((0, 3)), 0.0,
                              fallback=True, bad_scan=True)
 
-    def _refine(self, scan: np.ndarray, source: np.ndarray, guess: np.ndarray, predicted_rel: np.ndarray,
-                check: Check) -> np.ndarray | None:
+    def _refine(self, scan: np.ndarray, source: np.ndarray, guess: np.ndarray,
+                predicted_rel: np.ndarray) -> np.ndarray | None:
         """kiss-icp from the guess; None (and no map update) when ICP leaves the motion model's bounds."""
         fb = self.config.odometry.fallback
         icp = self.kiss.align(source, guess)
@@ -239,18 +242,30 @@ class LearnedFrontend:
             T = res.transform
             for max_distance_m in (3.0, 1.0):  # coarse to fine: the guess carries the drift
                 T = matcher.align(query.points, T, max_distance_m=max_distance_m)
+            consensus_m, consensus_deg = motion_deviation(res.transform, T)
             check = LoopCandidateCheck(
                 inlier_ratio=res.fitness.inlier_ratio,
                 mean_weight=res.fitness.mean_weight,
                 rmse_m=alignment_rmse(query.points, cand.points, T),
+                consensus_m=consensus_m,
+                consensus_deg=consensus_deg,
+                correction_m=motion_deviation(guess, T)[0],
+                travelled_m=self._travelled(cand.frame_index, query.frame_index),
             )
-            if not self.loops.verify(check):
+            reason = self.loops.reject_reason(check)
+            if reason is not None:
+                log.info("loop candidate %d -> %d rejected: %s", cand.frame_index, j, reason)
                 continue
             cov = self.registrar.covariance_at(res, T, query.prepared, cand.prepared)
             self.graph.add_between(cand.frame_index, j, T, cov, FactorKind.LOOP_CLOSURE)
             log.info("loop closure: frame %d -> %d", cand.frame_index, j)
             return cand.frame_index, j
         return None
+
+    def _travelled(self, a: int, b: int) -> float:
+        """Path length of the odometry chain between frames a < b."""
+        steps = np.diff(np.asarray([T[:3, 3] for T in self._odom[a : b + 1]]), axis=0)
+        return float(np.linalg.norm(steps, axis=1).sum())
 
     # -- end of run ------------------------------------------------------------------------------
     def finalize(self) -> np.ndarray:

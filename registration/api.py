@@ -210,6 +210,7 @@ class Registrar:
         source: PreparedCloud,
         target: PreparedCloud,
         max_distance_m: float = 1.0,
+        trust_weights: bool = True,
     ) -> np.ndarray:
         """Covariance of a refined `transform` (e.g. after ICP) from the same inlier weights, with the
         residuals taken to the nearest target voxel points; pairs beyond max_distance_m are dropped."""
@@ -220,7 +221,7 @@ class Registrar:
         close = np.isfinite(dist)
         if close.sum() < 6:
             return result.covariance
-        w = result.inlier_weights * close
+        w = (result.inlier_weights if trust_weights else np.ones(len(close))) * close
         nearest = np.where(close[:, None], target.voxel_points[np.minimum(idx, len(target.voxel_points) - 1)], moved)
         normals = self._normals(source)
         if normals is not None:

@@ -92,3 +92,26 @@ def test_garbage_scan_midway_falls_back(tmp_path: Path) -> None:
     assert m["frames"] == 40
     assert m["fallbacks"] >= 1
     assert m["rpe_trans_m"] < 0.15 and m["rpe_rot_deg"] < 0.5
+
+
+def _end_error(out: Path) -> float:
+    est = read_kitti_poses(out / "poses_kitti.txt")
+    gt = read_kitti_poses(out / "gt_poses_kitti.txt")
+    return float(np.linalg.norm(est[-1][:3, 3] - gt[-1][:3, 3]))
+
+
+@pytest.mark.slow
+def test_loop_closure_lowers_the_end_error(tmp_path: Path) -> None:
+    # A ~350 m circuit that drives past its start again: the smallest loop the generator builds.
+    cfg = tmp_path / "loop.yaml"
+    cfg.write_text(
+        f"data:\n  cache_dir: {tmp_path / 'cache'}\n  synthetic:\n    length_m: 350\n    corner_length_m: 25\n"
+        "    speed_min_mps: 9\n    speed_max_mps: 15\n    azimuth_steps: 1000\n"
+    )
+    with_lc, without = tmp_path / "lc", tmp_path / "no-lc"
+    run_tool("synthetic/loop", "--config", str(cfg), "--output", str(with_lc))
+    run_tool("synthetic/loop", "--config", str(cfg), "--no-loop-closure", "--output", str(without))
+    m_lc, m_no = metrics(with_lc), metrics(without)
+    assert m_lc["loop_closures"] >= 1 and m_no["loop_closures"] == 0
+    assert _end_error(with_lc) < 0.7 * _end_error(without)
+    assert m_lc["ate_rmse_m"] < m_no["ate_rmse_m"]
