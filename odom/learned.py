@@ -27,9 +27,11 @@ class Keyframe:
     kf_id: int
     frame_index: int
     odom_pose: np.ndarray  # (4, 4) pose in the odometry chain when it was created
-    prepared: PreparedCloud  # RIENet input with cached features
-    points: np.ndarray  # (m, 3) down-sampled scan, sensor frame
-    matcher: ScanMatcher | None  # ICP target, kept only for the current keyframe
+    points: np.ndarray  # (m, 3) float32 down-sampled scan, sensor frame: all an old keyframe keeps
+    # Only the current keyframe keeps its RIENet input (features cached) and its ICP map, so memory
+    # grows by the down-sampled scan alone per keyframe on long sequences.
+    prepared: PreparedCloud | None
+    matcher: ScanMatcher | None
 
 
 @dataclass
@@ -221,8 +223,8 @@ class LearnedFrontend:
         kcfg = self.config.odometry.keyframes
         points = voxel_down_sample(scan, kcfg.voxel_size_m)
         if self._keyframe is not None:
-            self._keyframe.matcher = None  # only the current keyframe keeps its ICP map
-        kf = Keyframe(len(self._keyframes), j, self._odom[-1], current, points,
+            self._keyframe.prepared = self._keyframe.matcher = None
+        kf = Keyframe(len(self._keyframes), j, self._odom[-1], points.astype(np.float32), current,
                       ScanMatcher(self.kiss, points) if kcfg.refine else None)
         self._keyframes.append(kf)
         self._keyframe = kf
@@ -237,11 +239,12 @@ class LearnedFrontend:
         for cand_id in self.loops.candidates(query.kf_id, poses):
             cand = self._keyframes[cand_id]
             guess = relative(poses[cand_id], poses[query.kf_id])  # T_cand_query
-            res = self.registrar.register(query.prepared, cand.prepared, init=guess)
-            matcher = ScanMatcher(self.kiss, cand.points)
+            cand_cloud = self.registrar.prepare(cand.points.astype(np.float64))
+            res = self.registrar.register(query.prepared, cand_cloud, init=guess)
+            matcher = ScanMatcher(self.kiss, cand.points.astype(np.float64))
             T = res.transform
             for max_distance_m in (3.0, 1.0):  # coarse to fine: the guess carries the drift
-                T = matcher.align(query.points, T, max_distance_m=max_distance_m)
+                T = matcher.align(query.points.astype(np.float64), T, max_distance_m=max_distance_m)
             consensus_m, consensus_deg = motion_deviation(res.transform, T)
             check = LoopCandidateCheck(
                 inlier_ratio=res.fitness.inlier_ratio,
@@ -256,7 +259,7 @@ class LearnedFrontend:
             if reason is not None:
                 log.info("loop candidate %d -> %d rejected: %s", cand.frame_index, j, reason)
                 continue
-            cov = self.registrar.covariance_at(res, T, query.prepared, cand.prepared)
+            cov = self.registrar.covariance_at(res, T, query.prepared, cand_cloud)
             self.graph.add_between(cand.frame_index, j, T, cov, FactorKind.LOOP_CLOSURE)
             log.info("loop closure: frame %d -> %d", cand.frame_index, j)
             return cand.frame_index, j

@@ -34,6 +34,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--max-minutes", type=float, default=None, help="wall-clock budget; stops cleanly and saves")
     p.add_argument("--out-dir", default=None)
     p.add_argument("--resume", default=None, help="a last.pt training state to continue from")
+    p.add_argument("--reset-best", action="store_true", help="with --resume: forget the stored best (the validation data changed)")
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default=None)
     p.add_argument("--threads", type=int, default=None, help="torch.set_num_threads")
     p.add_argument("--batch-size", type=int, default=None)
@@ -103,6 +104,8 @@ def main() -> int:
     trainer = Trainer(train_config)
     if args.resume:
         trainer.resume(args.resume)
+        if args.reset_best:
+            trainer.best = None
     summary = trainer.fit(progress=not args.no_progress)
     out = Path(trainer.config.out_dir)
     (out / "history.json").write_text(json.dumps(summary.history, indent=1) + "\n")
