@@ -241,15 +241,16 @@ class LearnedFrontend:
             guess = relative(poses[cand_id], poses[query.kf_id])  # T_cand_query
             cand_cloud = self.registrar.prepare(cand.points.astype(np.float64))
             res = self.registrar.register(query.prepared, cand_cloud, init=guess)
-            matcher = ScanMatcher(self.kiss, cand.points.astype(np.float64))
-            T = res.transform
-            for max_distance_m in (3.0, 1.0):  # coarse to fine: the guess carries the drift
-                T = matcher.align(query.points.astype(np.float64), T, max_distance_m=max_distance_m)
+            # Coarse kiss-icp on the stored scan, then point-to-plane ICP of the query's 0.3 m voxels:
+            # a closure must be more precise than the odometry it corrects.
+            coarse = ScanMatcher(self.kiss, cand.points.astype(np.float64))
+            T = coarse.align(query.points.astype(np.float64), res.transform, max_distance_m=3.0)
+            T, rmse = point_to_plane_icp(query.prepared.voxel_points, cand.points, T)
             consensus_m, consensus_deg = motion_deviation(res.transform, T)
             check = LoopCandidateCheck(
                 inlier_ratio=res.fitness.inlier_ratio,
                 mean_weight=res.fitness.mean_weight,
-                rmse_m=alignment_rmse(query.points, cand.points, T),
+                rmse_m=rmse,
                 consensus_m=consensus_m,
                 consensus_deg=consensus_deg,
                 correction_m=motion_deviation(guess, T)[0],
@@ -259,7 +260,7 @@ class LearnedFrontend:
             if reason is not None:
                 log.info("loop candidate %d -> %d rejected: %s", cand.frame_index, j, reason)
                 continue
-            cov = self.registrar.covariance_at(res, T, query.prepared, cand_cloud)
+            cov = self.registrar.covariance_at(res, T, query.prepared, cand_cloud, max_distance_m=0.5)
             self.graph.add_between(cand.frame_index, j, T, cov, FactorKind.LOOP_CLOSURE)
             log.info("loop closure: frame %d -> %d", cand.frame_index, j)
             return cand.frame_index, j
@@ -304,17 +305,24 @@ def weighted_rmse(res: RegistrationResult) -> float:
     return float(np.sqrt(np.sum(w * r2) / max(np.sum(w), 1e-9)))
 
 
-def alignment_rmse(source: np.ndarray, target: np.ndarray, T: np.ndarray, max_dist: float = 1.0) -> float:
-    """RMS nearest-neighbour distance of T @ source to target, over pairs closer than max_dist;
-    infinite when fewer than 30 % of the points find a partner."""
-    from scipy.spatial import cKDTree
+def point_to_plane_icp(
+    source: np.ndarray, target: np.ndarray, T: np.ndarray, min_overlap: float = 0.5
+) -> tuple[np.ndarray, float]:
+    """open3d point-to-plane ICP (1.0 m then 0.5 m correspondences) of source onto target from T.
+    Returns (T_target_source, inlier RMSE in metres); the RMSE is infinite below min_overlap."""
+    import open3d as o3d
 
-    moved = source @ T[:3, :3].T + T[:3, 3]
-    d, _ = cKDTree(target).query(moved, distance_upper_bound=max_dist)
-    close = np.isfinite(d)
-    if close.mean() < 0.3:
-        return float("inf")
-    return float(np.sqrt(np.mean(d[close] ** 2)))
+    reg = o3d.pipelines.registration
+    src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(source, dtype=np.float64)))
+    tgt = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(target, dtype=np.float64)))
+    tgt.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=1.5, max_nn=30))
+    result = None
+    for max_distance in (1.0, 0.5):
+        result = reg.registration_icp(src, tgt, max_distance, T, reg.TransformationEstimationPointToPlane(),
+                                      reg.ICPConvergenceCriteria(max_iteration=30))
+        T = result.transformation
+    rmse = result.inlier_rmse if result.fitness >= min_overlap else float("inf")
+    return np.asarray(T), float(rmse)
 
 
 def voxel_down_sample(points: np.ndarray, voxel: float) -> np.ndarray:

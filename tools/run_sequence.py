@@ -118,6 +118,15 @@ def main() -> int:
                  if t.kitti_t_rel_pct is not None else f"KITTI devkit: n/a ({t.kitti_reason})")
         print(f"  RPE {t.rpe_rot_deg:.4f} deg / {t.rpe_trans_m * 100:.2f} cm, ATE {t.ate_rmse_m:.3f} m, {kitti}")
     print(f"  results: {out}")
+    if config.visualization.mode == "web":
+        # The web viewer lives in this process: keep serving until the user is done.
+        port = config.visualization.web_port or 9090
+        print(f"  web viewer on http://localhost:{port} - Ctrl-C to stop")
+        try:
+            while True:
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            pass
     return 0
 
 
