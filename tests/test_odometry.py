@@ -102,11 +102,12 @@ def _end_error(out: Path) -> float:
 
 @pytest.mark.slow
 def test_loop_closure_lowers_the_end_error(tmp_path: Path) -> None:
-    # A ~350 m circuit that drives past its start again: the smallest loop the generator builds.
+    # A ~350 m circuit that drives past its start again (the smallest loop the generator builds),
+    # seen by a sparse 16-beam sensor so that odometry drifts by metres and closures matter.
     cfg = tmp_path / "loop.yaml"
     cfg.write_text(
         f"data:\n  cache_dir: {tmp_path / 'cache'}\n  synthetic:\n    length_m: 350\n    corner_length_m: 25\n"
-        "    speed_min_mps: 9\n    speed_max_mps: 15\n    azimuth_steps: 1000\n"
+        "    speed_min_mps: 9\n    speed_max_mps: 15\n    azimuth_steps: 1000\n    beams: 16\n"
     )
     with_lc, without = tmp_path / "lc", tmp_path / "no-lc"
     run_tool("synthetic/loop", "--config", str(cfg), "--output", str(with_lc))
