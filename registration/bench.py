@@ -180,9 +180,9 @@ class RefinedMethod:
         from odom.kiss import ScanMatcher
 
         T0 = self.coarse.register(source, target)
-        target_frame, _ = self._kiss.preprocess(target)
-        _, source_icp = self._kiss.preprocess(source)
-        return ScanMatcher(self._kiss, target_frame).align(source_icp, T0, self.max_distance_m)
+        target_map = self._kiss.preprocess(target).map_points
+        source_icp = self._kiss.preprocess(source).source
+        return ScanMatcher(self._kiss, target_map).align(source_icp, T0, self.max_distance_m)
 
 
 def _o3d_cloud(xyz: np.ndarray, voxel: float, normal_radius: float):

@@ -16,7 +16,7 @@ REPO = Path(__file__).resolve().parents[1]
 def recorded(tmp_path_factory) -> tuple[Path, Path]:
     tmp = tmp_path_factory.mktemp("rerun")
     cfg = tmp / "cfg.yaml"
-    cfg.write_text(f"data:\n  cache_dir: {tmp / 'cache'}\n  synthetic:\n    length_m: 40\nodometry:\n  rienet_weights: none\n")
+    cfg.write_text(f"data:\n  cache_dir: {tmp / 'cache'}\n  synthetic:\n    length_m: 40\n")
     rrd = tmp / "run.rrd"
     out = tmp / "out"
     proc = subprocess.run(
