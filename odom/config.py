@@ -11,6 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from mapping.config import MappingConfig
 from odom.datasets.synthetic import SyntheticConfig
 from odom.errors import ConfigError
+from odom.yamlio import read_yaml_mapping
 from odom.visualize import VisualizationConfig
 from registration.config import RIENetConfig, load_rienet_config
 
@@ -94,14 +95,7 @@ def load_config(path: str | Path | None = None) -> PipelineConfig:
     if path is None:
         return PipelineConfig()
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: config file not found")
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: invalid YAML ({exc})") from exc
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: top level must be a mapping")
+    data = read_yaml_mapping(path)
     try:
         return PipelineConfig(**data)
     except ValidationError as exc:

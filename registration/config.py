@@ -5,10 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from odom.errors import ConfigError
+from odom.yamlio import read_yaml_mapping
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
 
@@ -97,14 +97,7 @@ def load_rienet_config(preset_or_path: str | Path = "paper") -> RIENetConfig:
         if not path.is_file():
             known = sorted(p.stem.removeprefix("rienet_") for p in CONFIG_DIR.glob("rienet_*.yaml"))
             raise ConfigError(f"unknown RIENet preset {preset_or_path!r} (known: {', '.join(known)})")
-    if not path.is_file():
-        raise ConfigError(f"{path}: RIENet config file not found")
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: invalid YAML ({exc})") from exc
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a mapping of RIENet options")
+    data = read_yaml_mapping(path, "RIENet config")
     data = data.get("registration", data)  # accept a nested `registration:` section too
     try:
         return RIENetConfig(**data)
