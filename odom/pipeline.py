@@ -202,7 +202,8 @@ class OdometryPipeline:
         if est.loop_closure is not None:
             a, b = est.loop_closure
             self.visualizer.log_loop_closure(self._online[a], self._online[b])
-        if est.map_changed:
+        # Building the map walks every keyframe: only do it when the viewer will send it.
+        if est.map_changed and self.visualizer.map_due():  # log_loop_closure above marks it due
             points = self.frontend.map_points()
             if points is not None:
                 self.visualizer.log_map(points, force=est.loop_closure is not None)

@@ -234,6 +234,9 @@ class RerunVisualizer:
         self.rec.log("world/loop_closures", rr.LineStrips3D(self._loops, colors=[_LOOP_COLOR], radii=[-3.0]))
         self._map_due = True  # the optimised map moved
 
+    def map_due(self) -> bool:
+        return self._map_due
+
     def log_map(self, points_world: np.ndarray, force: bool = False) -> None:
         if not (force or self._map_due):
             return

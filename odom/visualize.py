@@ -80,6 +80,10 @@ class Visualizer(Protocol):
 
     def log_loop_closure(self, pose_a: np.ndarray, pose_b: np.ndarray) -> None: ...
 
+    def map_due(self) -> bool:
+        """Whether the next log_map would send: lets the caller skip building the map."""
+        ...
+
     def log_map(self, points_world: np.ndarray, force: bool = False) -> None:  # (M, 3)
         ...
 
@@ -97,6 +101,9 @@ class NoopVisualizer:
 
     def log_loop_closure(self, pose_a: np.ndarray, pose_b: np.ndarray) -> None:
         pass
+
+    def map_due(self) -> bool:
+        return False
 
     def log_map(self, points_world: np.ndarray, force: bool = False) -> None:
         pass
