@@ -17,6 +17,7 @@ n_iters_with_init: 1
 reextract_features: true
 num_points: 2048
 voxel_size: 0.3
+voxel_method: first  # kiss-icp voxeliser: 3 ms per KITTI scan instead of 9 ms
 coord_scale: 1.0
 top_k_inliers: 1024
 huber_beta: 0.0009

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
 from odom.errors import CheckpointError, ConfigError, RegistrationError
 from registration.checkpoint import load_model_weights
@@ -65,6 +66,15 @@ class PreparedCloud:
     preprocess_ms: float = 0.0
     features: torch.Tensor | None = field(default=None, repr=False)  # (1, n, d)
     features_owner: int | None = field(default=None, repr=False)  # id() of the model that made them
+    # Computed on first use and kept: a cloud serves as source, target and keyframe several times.
+    normals: np.ndarray | None = field(default=None, repr=False)  # (n, 3) planarity-scaled
+    _voxel_tree: cKDTree | None = field(default=None, repr=False)
+
+    def voxel_tree(self) -> cKDTree:
+        """KD-tree of voxel_points (built once)."""
+        if self._voxel_tree is None:
+            self._voxel_tree = cKDTree(self.voxel_points)
+        return self._voxel_tree
 
 
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc mallopt parameters
@@ -121,7 +131,7 @@ class Registrar:
         t0 = time.perf_counter()
         cfg = self.config
         pts = clean_points(xyz, cfg.min_points)
-        voxels = voxel_downsample(pts, cfg.voxel_size)
+        voxels = voxel_downsample(pts, cfg.voxel_size, cfg.voxel_method)
         if len(voxels) < cfg.min_points:
             raise RegistrationError(f"{len(voxels)} points after {cfg.voxel_size} m voxels, need {cfg.min_points}")
         rng = np.random.default_rng([cfg.seed, len(voxels)])
@@ -201,7 +211,9 @@ class Registrar:
     def _normals(self, cloud: PreparedCloud) -> np.ndarray | None:
         if self.config.covariance_model != "point_to_plane":
             return None
-        return estimate_normals(cloud.points, cloud.knn[0, :, :16].cpu().numpy())  # k <= 16 keeps it local
+        if cloud.normals is None:
+            cloud.normals = estimate_normals(cloud.points, cloud.knn[0, :, :16].cpu().numpy())  # k <= 16 keeps it local
+        return cloud.normals
 
     def covariance_at(
         self,
@@ -214,10 +226,8 @@ class Registrar:
     ) -> np.ndarray:
         """Covariance of a refined `transform` (e.g. after ICP) from the same inlier weights, with the
         residuals taken to the nearest target voxel points; pairs beyond max_distance_m are dropped."""
-        from scipy.spatial import cKDTree
-
         moved = source.points @ transform[:3, :3].T + transform[:3, 3]  # (n, 3) target frame
-        dist, idx = cKDTree(target.voxel_points).query(moved, distance_upper_bound=max_distance_m)
+        dist, idx = target.voxel_tree().query(moved, distance_upper_bound=max_distance_m)
         close = np.isfinite(dist)
         if close.sum() < 6:
             return result.covariance

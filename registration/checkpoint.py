@@ -9,7 +9,7 @@ import torch
 from torch import nn
 
 from odom.errors import CheckpointError
-from registration.config import MODEL_FIELDS, RIENetConfig
+from registration.config import MODEL_FIELD_DEFAULTS, MODEL_FIELDS, RIENetConfig
 
 FORMAT = "rienet-checkpoint/1"
 
@@ -29,11 +29,11 @@ def save_checkpoint(path: str | Path, model: nn.Module, config: RIENetConfig, ex
     )
 
 
-def load_checkpoint(path: str | Path, config: RIENetConfig) -> dict[str, Any]:
+def load_checkpoint(path: str | Path, config: RIENetConfig, ignore: tuple[str, ...] = ()) -> dict[str, Any]:
     """Read and check a checkpoint; returns its dict (state_dict, model_config, config, extra).
 
     Raises CheckpointError naming the file when it is missing, not a checkpoint, or was saved
-    with model fields that differ from `config`.
+    with model fields that differ from `config` (other than those in `ignore`).
     """
     path = Path(path)
     if not path.is_file():
@@ -49,15 +49,22 @@ def load_checkpoint(path: str | Path, config: RIENetConfig) -> dict[str, Any]:
         raise CheckpointError(f"{path}: not a RIENet checkpoint (missing keys: {', '.join(missing)})")
     saved = data["model_config"]
     expected = config.model_fields_dict()
-    diffs = [f"{name} (checkpoint {saved.get(name)!r}, config {expected[name]!r})" for name in MODEL_FIELDS if saved.get(name) != expected[name]]
+    saved = {**MODEL_FIELD_DEFAULTS, **saved}
+    diffs = [
+        f"{name} (checkpoint {saved.get(name)!r}, config {expected[name]!r})"
+        for name in MODEL_FIELDS
+        if name not in ignore and saved.get(name) != expected[name]
+    ]
     if diffs:
         raise CheckpointError(f"{path}: checkpoint was trained with another config: {'; '.join(diffs)}")
     return data
 
 
-def load_model_weights(path: str | Path, model: nn.Module, config: RIENetConfig) -> dict[str, Any]:
+def load_model_weights(
+    path: str | Path, model: nn.Module, config: RIENetConfig, ignore: tuple[str, ...] = ()
+) -> dict[str, Any]:
     """load_checkpoint + load_state_dict (strict); key mismatches raise CheckpointError."""
-    data = load_checkpoint(path, config)
+    data = load_checkpoint(path, config, ignore)
     try:
         model.load_state_dict(data["state_dict"], strict=True)
     except RuntimeError as exc:

@@ -27,8 +27,12 @@ MODEL_FIELDS: tuple[str, ...] = (
     "attention_channels",
     "weight_hidden",
     "voxel_size",
+    "voxel_method",
     "coord_scale",
 )
+
+# Model fields added after checkpoints were first shipped: the value a checkpoint without them implies.
+MODEL_FIELD_DEFAULTS: dict[str, object] = {"voxel_method": "centroid"}
 
 
 class RIENetConfig(BaseModel):
@@ -58,6 +62,9 @@ class RIENetConfig(BaseModel):
     # input
     num_points: int = Field(2048, ge=16)
     voxel_size: float = Field(0.3, ge=0.0)  # metres; 0 disables down-sampling
+    # centroid: each voxel's mean (open3d, 9 ms per KITTI scan here); first: its first point
+    # (kiss-icp's C++ voxeliser, 3 ms) -- what the fast preset uses to stay within its time budget
+    voxel_method: Literal["centroid", "first"] = "centroid"
     coord_scale: float = Field(1.0, gt=0.0)  # metres per network unit (clouds are centred on the target)
     min_points: int = Field(32, ge=3)  # fewer valid input points -> RegistrationError
     # unsupervised loss

@@ -122,9 +122,10 @@ def random_rotation(rng: np.random.Generator, aug: AugmentConfig) -> np.ndarray:
 class ScanCache:
     """Voxelised scans of one sequence, computed on first use and kept in memory."""
 
-    def __init__(self, seq: Sequence, voxel_size: float, min_points: int) -> None:
+    def __init__(self, seq: Sequence, voxel_size: float, min_points: int, voxel_method: str = "centroid") -> None:
         self.seq = seq
         self.voxel_size = voxel_size
+        self.voxel_method = voxel_method
         self.min_points = min_points
         self._voxels: dict[int, np.ndarray] = {}
 
@@ -132,10 +133,10 @@ class ScanCache:
         return len(self.seq)
 
     def voxels(self, index: int) -> np.ndarray:
-        """(V, 3) float64 voxel centroids of scan `index` (stored as float32)."""
+        """(V, 3) float64 voxel points of scan `index` (stored as float32)."""
         if index not in self._voxels:
             pts = clean_points(self.seq[index].points, self.min_points)
-            self._voxels[index] = voxel_downsample(pts, self.voxel_size).astype(np.float32)
+            self._voxels[index] = voxel_downsample(pts, self.voxel_size, self.voxel_method).astype(np.float32)
         return self._voxels[index].astype(np.float64)
 
 
@@ -160,11 +161,12 @@ class PairDataset:
         min_points: int = 32,
         base_seed: int = 0,
         weights: list[float] | None = None,
+        voxel_method: str = "centroid",
     ) -> None:
         if not 1 <= min_gap <= max_gap:
             raise DatasetError(f"gap range [{min_gap}, {max_gap}] is empty")
         weights = weights or [1.0] * len(sequences)
-        kept = [(ScanCache(seq, voxel_size, min_points), w) for seq, w in zip(sequences, weights) if len(seq) > min_gap]
+        kept = [(ScanCache(seq, voxel_size, min_points, voxel_method), w) for seq, w in zip(sequences, weights) if len(seq) > min_gap]
         self.caches = [c for c, _ in kept]
         if not self.caches:
             raise DatasetError(f"no sequence has more than {min_gap} scans")

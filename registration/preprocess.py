@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import open3d as o3d
 import torch
+from kiss_icp.voxelization import voxel_down_sample as kiss_voxel_down_sample
 from scipy.spatial import cKDTree
 
 from odom.errors import RegistrationError
@@ -26,10 +27,15 @@ def clean_points(xyz: np.ndarray, min_points: int = 3) -> np.ndarray:
     return xyz
 
 
-def voxel_downsample(xyz: np.ndarray, voxel_size: float) -> np.ndarray:
-    """(V, 3) voxel centroids (open3d); voxel_size <= 0 returns the input."""
+def voxel_downsample(xyz: np.ndarray, voxel_size: float, method: str = "centroid") -> np.ndarray:
+    """(V, 3) one point per occupied voxel: the centroid (open3d) or the first point in scan
+    order (kiss-icp); voxel_size <= 0 returns the input."""
     if voxel_size <= 0:
         return xyz
+    if method == "first":
+        return kiss_voxel_down_sample(xyz, voxel_size)
+    if method != "centroid":
+        raise RegistrationError(f"unknown voxel method {method!r} (known: centroid, first)")
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
     return np.asarray(pcd.voxel_down_sample(voxel_size).points)
 

@@ -19,7 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from odom.errors import CheckpointError, ConfigError
 from registration.api import keep_freed_memory, resolve_device
-from registration.checkpoint import load_checkpoint, save_checkpoint
+from registration.checkpoint import load_checkpoint, load_model_weights, save_checkpoint
 from registration.config import RIENetConfig, load_rienet_config
 from registration.data import AugmentConfig, PairBatch, PairDataset, SourceSpec, collate, open_source
 from registration.losses import LossTerms, get_loss
@@ -28,6 +28,9 @@ from registration.model import get_model, knn_size
 from registration.preprocess import Normalization
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
+
+# Model fields that change what the network sees but not its parameters (fine-tuning may change them).
+INPUT_FIELDS: tuple[str, ...] = ("voxel_method", "voxel_size", "coord_scale")
 
 
 class ValidationConfig(BaseModel):
@@ -165,6 +168,7 @@ class Trainer:
             r.min_points,
             seed,
             [s.weight for s in sources],
+            r.voxel_method,
         )
 
     @property
@@ -260,6 +264,14 @@ class Trainer:
         if val is not None:
             extra["val"] = val.as_dict()
         save_checkpoint(path, self.model, self.rienet, extra=extra)
+
+    def init_weights(self, path: str | Path) -> None:
+        """Start from a checkpoint's weights (fine-tuning): fresh optimiser, step 0.
+
+        Only the input preparation may differ from the checkpoint's config, since it
+        leaves the parameter shapes alone.
+        """
+        load_model_weights(path, self.model, self.rienet, ignore=INPUT_FIELDS)
 
     def resume(self, path: str | Path) -> None:
         data = load_checkpoint(path, self.rienet)

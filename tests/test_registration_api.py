@@ -247,3 +247,58 @@ def test_covariance_at_a_refined_transform_grows_with_misalignment(registrar: Re
     assert np.sqrt(np.diag(at_truth)[3:]).max() < 0.02
     # A 30 cm error inflates the residuals and so the translation variances.
     assert np.trace(at_offset[3:, 3:]) > 10.0 * np.trace(at_truth[3:, 3:])
+
+
+def test_voxel_methods_centroid_and_first_point() -> None:
+    from registration.preprocess import voxel_downsample
+
+    rng = np.random.default_rng(3)
+    cells = np.r_[0, rng.choice(np.arange(1, 1000), 49, replace=False)]
+    centres = np.c_[cells % 10, (cells // 10) % 10, cells // 100] * 1.0 + 0.5  # 50 distinct 1 m voxels
+    pts = np.repeat(centres, 6, axis=0) + rng.uniform(-0.45, 0.45, (300, 3))
+    # open3d's grid starts half a voxel below the minimum corner: put that corner at 0.5 so its
+    # voxel boundaries are the integers, like kiss-icp's floor(x / v)
+    pts = np.maximum(pts, 0.5)
+    cent = voxel_downsample(pts, 1.0, "centroid")
+    first = voxel_downsample(pts, 1.0, "first")
+    assert cent.shape == first.shape == (50, 3)
+    means = pts.reshape(50, 6, 3).mean(axis=1)
+    np.testing.assert_allclose(np.sort(cent, axis=0), np.sort(means, axis=0), atol=1e-9)
+    # kiss-icp keeps the first point of each voxel in scan order: a real input point, not a mean
+    firsts = pts.reshape(50, 6, 3)[:, 0]
+    np.testing.assert_allclose(np.sort(first, axis=0), np.sort(firsts, axis=0), atol=1e-6)
+    with pytest.raises(RegistrationError, match="voxel method"):
+        voxel_downsample(pts, 1.0, "median")
+
+
+def test_checkpoint_without_voxel_method_means_centroid(tmp_path) -> None:
+    from registration.checkpoint import load_model_weights
+
+    cfg = RIENetConfig(**SMALL)
+    path = tmp_path / "old.pt"
+    save_checkpoint(path, get_model(cfg), cfg)
+    data = torch.load(path, weights_only=True)
+    del data["model_config"]["voxel_method"]  # as written before the field existed
+    torch.save(data, path)
+    load_checkpoint(path, cfg)  # centroid: what old checkpoints were trained on
+    first = cfg.model_copy(update={"voxel_method": "first"})
+    with pytest.raises(CheckpointError, match=r"old\.pt.*voxel_method \(checkpoint 'centroid', config 'first'\)"):
+        Registrar(first, weights=path)
+    # fine-tuning may change the input preparation, never the architecture
+    load_model_weights(path, get_model(first), first, ignore=("voxel_method",))
+    wider = first.model_copy(update={"emb_dims": 16})
+    with pytest.raises(CheckpointError, match="emb_dims"):
+        load_model_weights(path, get_model(wider), wider, ignore=("voxel_method",))
+
+
+def test_prepared_cloud_keeps_normals_and_tree(registrar: Registrar) -> None:
+    rng = np.random.default_rng(5)
+    source, target = registrar.prepare(_room(rng)), registrar.prepare(_room(rng))
+    res = registrar.register(source, target)
+    normals = source.normals
+    assert normals is not None and normals.shape == (SMALL["num_points"], 3)
+    tree = target.voxel_tree()
+    again = registrar.register(source, target)
+    assert source.normals is normals and target.voxel_tree() is tree
+    np.testing.assert_array_equal(res.covariance, again.covariance)
+    np.testing.assert_allclose(normals, estimate_normals(source.points, source.knn[0, :, :16].numpy()))

@@ -249,3 +249,15 @@ def test_default_town_is_a_street_with_one_open_stretch() -> None:
     # Town: structure near the road, like a KITTI residential drive; open: little near it.
     assert min(fractions["town"]) > 0.25 and min(near_counts["town"]) > 12_000, (fractions, near_counts)
     assert max(fractions["open"]) < 0.2 and max(near_counts["open"]) < 7_000, (fractions, near_counts)
+
+
+def test_path_tr_follows_the_kitti_sequence_number() -> None:
+    from odom.datasets.synthetic import KITTI_04_10_TR, path_tr_values
+
+    assert path_tr_values(Path("gt/08.txt"), SyntheticConfig()) == KITTI_04_10_TR
+    assert path_tr_values(Path("gt/04.txt"), SyntheticConfig()) == KITTI_04_10_TR
+    assert path_tr_values(Path("gt/01.txt"), SyntheticConfig()) is None  # kitti_tr(None): 00-02
+    own = [1.0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0]
+    assert path_tr_values(Path("gt/08.txt"), SyntheticConfig(path_tr=own)) == own
+    # the two calibrations really differ (by a fraction of a degree)
+    assert np.abs(kitti_tr(KITTI_04_10_TR) - kitti_tr()).max() > 1e-3

@@ -130,3 +130,20 @@ def test_registration_metrics_on_known_cases() -> None:
     # means over pairs
     m = registration_metrics(np.stack([np.eye(4), _T(t=(0.0, 0.0, 1.0))]), np.stack([np.eye(4), np.eye(4)]))
     assert m.mie_t_m == pytest.approx(0.5) and m.mae_t_m == pytest.approx(1.0 / 6) and m.mie_r_deg == pytest.approx(0.0, abs=1e-6)
+
+
+def test_init_weights_fine_tunes_from_a_checkpoint_with_other_voxels(tmp_path: Path) -> None:
+    from odom.errors import CheckpointError
+
+    trainer = Trainer(_config(tmp_path, max_steps=5))
+    trainer.fit(progress=False)
+    weights = tmp_path / "run" / "best.pt"
+    tuned = Trainer(_config(tmp_path, out_dir=str(tmp_path / "ft"), overrides={**SMALL, "voxel_method": "first"}))
+    tuned.init_weights(weights)
+    assert tuned.step == 0 and len(tuned.optimizer.state_dict()["state"]) == 0  # fresh optimiser
+    for a, b in zip(trainer.model.state_dict().values(), tuned.model.state_dict().values()):
+        assert torch.equal(a, b)
+    assert tuned.train_data.caches[0].voxel_method == "first"
+    wider = Trainer(_config(tmp_path, out_dir=str(tmp_path / "w"), overrides={**SMALL, "emb_dims": 48}))
+    with pytest.raises(CheckpointError, match="emb_dims"):
+        wider.init_weights(weights)

@@ -36,6 +36,8 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--data-root", type=Path, default=None)
     p.add_argument("--frames", default=None)
     p.add_argument("--config", type=Path, default=None)
+    p.add_argument("--path-from", type=Path, default=None,
+                   help="synthetic specs: drive the sensor along this KITTI poses file (e.g. kitti-gt-poses/08.txt)")
     p.add_argument("--output", type=Path, default=REPO_ROOT / "results" / "bench")
     return p.parse_args()
 
@@ -65,7 +67,8 @@ def main() -> int:
             out = args.output / spec.replace("/", "_") / name
             cmd = [sys.executable, str(REPO_ROOT / "tools" / "run_sequence.py"), spec, *VARIANTS[name],
                    "--output", str(out), "--no-progress"]
-            for flag, value in (("--data-root", args.data_root), ("--frames", args.frames), ("--config", args.config)):
+            for flag, value in (("--data-root", args.data_root), ("--frames", args.frames), ("--config", args.config),
+                                ("--path-from", args.path_from if spec.startswith("synthetic/") else None)):
                 if value is not None:
                     cmd += [flag, str(value)]
             print(f"[bench] {spec} {name}", flush=True)

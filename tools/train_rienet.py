@@ -34,6 +34,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--max-minutes", type=float, default=None, help="wall-clock budget; stops cleanly and saves")
     p.add_argument("--out-dir", default=None)
     p.add_argument("--resume", default=None, help="a last.pt training state to continue from")
+    p.add_argument("--init-weights", default=None, help="fine-tune: start from this checkpoint's weights (fresh optimiser, step 0)")
     p.add_argument("--reset-best", action="store_true", help="with --resume: forget the stored best (the validation data changed)")
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default=None)
     p.add_argument("--threads", type=int, default=None, help="torch.set_num_threads")
@@ -102,6 +103,10 @@ def main() -> int:
     except (ValidationError, KeyError, TypeError) as exc:
         raise ConfigError(f"invalid training options: {exc}") from exc
     trainer = Trainer(train_config)
+    if args.init_weights and args.resume:
+        raise ConfigError("give --init-weights or --resume, not both")
+    if args.init_weights:
+        trainer.init_weights(args.init_weights)
     if args.resume:
         trainer.resume(args.resume)
         if args.reset_best:

@@ -49,6 +49,25 @@ KITTI_00_02_CALIB: dict[str, list[float]] = {
 }
 
 
+# Tr (velodyne -> cam0) of KITTI odometry sequences 04-10 (shared data README); 00-02 use the one above.
+KITTI_04_10_TR: list[float] = [
+    -1.857739385241e-03, -9.999659513510e-01, -8.039975204516e-03, -4.784029760483e-03,
+    -6.481465826011e-03, 8.051860151134e-03, -9.999466081774e-01, -7.337429464231e-02,
+    9.999773098287e-01, -1.805528627661e-03, -6.496203536139e-03, -3.339968064433e-01,
+]
+
+
+def path_tr_values(path: Path, config: "SyntheticConfig") -> list[float] | None:
+    """Tr to read a KITTI poses file with: config.path_tr, else by the file's sequence number.
+
+    A wrong Tr tilts the whole path (a fraction of a degree climbs tens of metres over 08's 3 km),
+    so 04.txt-10.txt get the 04-10 calibration; other names get 00-02's.
+    """
+    if config.path_tr is not None:
+        return config.path_tr
+    return KITTI_04_10_TR if Path(path).stem in {f"{i:02d}" for i in range(4, 11)} else None
+
+
 def kitti_tr(values: list[float] | None = None) -> np.ndarray:
     """(4, 4) T_cam0_velo from 12 row-major values (default: KITTI 00-02)."""
     Tr = np.eye(4)
@@ -80,7 +99,7 @@ class SyntheticConfig(BaseModel):
     road_half_width_m: float = 4.5
     open_stretch_m: float = 70.0  # degenerate stretch (guard rail, sparse poles, open field); 0 disables
     open_stretch_at: float = 0.45  # where it starts, as a fraction of the laid-out path
-    path_tr: list[float] | None = None  # 12 values of Tr for path_from; None -> KITTI 00-02
+    path_tr: list[float] | None = None  # 12 values of Tr for path_from; None -> by its name (04-10.txt: 04-10, else 00-02)
     ground_cell_m: float = 1.0
     threads: int = 0  # ray casting threads (0 = all); not part of the cache key
 
@@ -275,7 +294,7 @@ def path_from_poses(path: Path, config: SyntheticConfig) -> tuple[DrivePath, Ter
         cam = cam[: config.max_frames]
     if len(cam) < 2:
         raise DatasetError(f"{path}: need at least 2 poses, got {len(cam)}")
-    lidar = camera_to_lidar(cam, kitti_tr(config.path_tr))
+    lidar = camera_to_lidar(cam, kitti_tr(path_tr_values(path, config)))
     poses = invert(lidar[0]) @ lidar  # town frame = first scan
     ground = poses[:, :3, 3] - config.sensor_height_m * poses[:, :3, 2]
     terrain = Terrain(anchor_xy=ground[:, :2].copy(), anchor_z=ground[:, 2].copy())
@@ -767,7 +786,7 @@ def _manifest(name: str, config: SyntheticConfig, path_from: Path | None) -> dic
             digest = hashlib.sha1(Path(path_from).read_bytes()).hexdigest()
         except OSError as exc:
             raise DatasetError(f"{path_from}: cannot read path_from ({exc})") from exc
-        src = {"path": str(path_from), "sha1": digest}
+        src = {"path": str(path_from), "sha1": digest, "tr": path_tr_values(Path(path_from), config)}
     return {"generator_version": GENERATOR_VERSION, "name": name, "seed": derive_seed(name, config),
             "config": config.model_dump(exclude={"threads"}), "path_from": src}
 
