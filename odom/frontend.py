@@ -11,6 +11,7 @@ import numpy as np
 from odom.config import PipelineConfig
 from odom.datasets.base import Frame
 from odom.kiss import KissOdometry
+from odom.metrics import StageTimes
 
 
 @dataclass
@@ -44,6 +45,7 @@ class FrontendSummary:
     loop_pairs: list[tuple[int, int]] = field(default_factory=list)
     graph_error_before: float | None = None
     graph_error_after: float | None = None
+    stage_ms: StageTimes | None = None
 
 
 class Frontend(Protocol):

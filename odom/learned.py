@@ -5,7 +5,10 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
+from collections import defaultdict
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -16,6 +19,7 @@ from odom.config import PipelineConfig
 from odom.datasets.base import Frame
 from odom.frontend import FrameEstimate, FrontendSummary
 from odom.kiss import KissOdometry, ScanMatcher
+from odom.metrics import StageTimes
 from odom.trajectory import relative, rotation_angle_deg
 from registration.api import PreparedCloud, RegistrationResult, get_registrar
 
@@ -31,7 +35,7 @@ class Keyframe:
     # Only the current keyframe keeps its RIENet input (features cached) and its ICP map, so memory
     # grows by the down-sampled scan alone per keyframe on long sequences.
     prepared: PreparedCloud | None
-    matcher: ScanMatcher | None
+    matcher: ScanMatcher | PlaneTarget | None
 
 
 @dataclass
@@ -66,6 +70,16 @@ class LearnedFrontend:
         self._fallbacks = 0
         self._weights: list[float] = []
         self._graph_errors: tuple[float | None, float | None] = (None, None)
+        self._stage_s: defaultdict[str, float] = defaultdict(float)  # StageTimes field -> seconds
+        self._frames = 0
+
+    @contextmanager
+    def _timed(self, stage: str) -> Iterator[None]:
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self._stage_s[stage] += time.perf_counter() - t0
 
     # -- per frame -------------------------------------------------------------------------------
     def process(self, frame: Frame) -> FrameEstimate:
@@ -73,13 +87,16 @@ class LearnedFrontend:
         j = frame.index
         pre = self.kiss.preprocess(frame.points)
         scan, source = pre.map_points, pre.source
-        current = self.registrar.prepare(pre.full)  # RIENet's own 0.3 m voxels, as in training
+        with self._timed("prepare_ms"):
+            current = self.registrar.prepare(pre.full)  # RIENet's own 0.3 m voxels, as in training
         if not self._odom:
             est = self._first_frame(frame, scan, source, current)
         else:
             est = self._next_frame(frame, scan, source, current)
         self._prev = current
         est.runtime_ms = (time.perf_counter() - t0) * 1e3
+        self._frames += 1
+        self._stage_s["total"] += est.runtime_ms / 1e3
         return est
 
     def _first_frame(self, frame: Frame, scan: np.ndarray, source: np.ndarray, current: PreparedCloud) -> FrameEstimate:
@@ -99,12 +116,14 @@ class LearnedFrontend:
         predicted_rel = relative(prev_pose, self.kiss.prediction)  # T_{j-1, j}
 
         # Frame to frame: RIENet from the constant-velocity prediction, then kiss-icp on its map.
-        res = self.registrar.register(current, self._prev, init=predicted_rel)
+        with self._timed("rienet_ms"):
+            res = self.registrar.register(current, self._prev, init=predicted_rel)
         check = self._check(res, predicted_rel)
         guess = prev_pose @ (res.transform if check.ok else predicted_rel)
         fallback, scale = not check.ok, fb.icp_downweight if not check.ok else 1.0
         if self.refine:
-            pose = self._refine(scan, source, guess, predicted_rel)
+            with self._timed("refine_ms"):
+                pose = self._refine(scan, source, guess, predicted_rel)
             if pose is None:  # ICP left the motion model's bounds: keep the guess
                 check = Check(False, "icp disagrees with the motion model")
                 fallback, scale, pose = True, fb.downweight, guess
@@ -127,14 +146,16 @@ class LearnedFrontend:
         rel = relative(prev_pose, pose)
         self.graph.add_pose(j, self.graph.estimate(j - 1) @ rel)
         # A failed RIENet match says nothing about the ICP fit: then every correspondence counts alike.
-        cov = self.registrar.covariance_at(res, rel, current, self._prev, trust_weights=check.ok)
+        with self._timed("covariance_ms"):
+            cov = self.registrar.covariance_at(res, rel, current, self._prev, trust_weights=check.ok)
         self.graph.add_between(j - 1, j, rel, cov, FactorKind.ODOMETRY, scale=scale)
         self._weights.append(res.fitness.mean_weight)
 
         is_kf, loop = False, None
         if self.use_keyframes:
             is_kf, loop = self._keyframe_step(j, frame.timestamp, scan, source, current)
-        self.graph.update()
+        with self._timed("graph_ms"):
+            self.graph.update()
         est_pose = self.graph.estimate(j)
         return FrameEstimate(
             index=j,
@@ -201,31 +222,66 @@ class LearnedFrontend:
     def _keyframe_step(
         self, j: int, stamp: float, scan: np.ndarray, source: np.ndarray, current: PreparedCloud
     ) -> tuple[bool, tuple[int, int] | None]:
+        t0 = time.perf_counter()
+        loop_s = self._stage_s["loop_closure_ms"]
+        try:
+            return self._keyframe_match(j, stamp, scan, source, current)
+        finally:  # loop closure has its own stage
+            self._stage_s["keyframe_ms"] += time.perf_counter() - t0 - (self._stage_s["loop_closure_ms"] - loop_s)
+
+    def _keyframe_match(
+        self, j: int, stamp: float, scan: np.ndarray, source: np.ndarray, current: PreparedCloud
+    ) -> tuple[bool, tuple[int, int] | None]:
         kf = self._keyframe
         kcfg = self.config.odometry.keyframes
         guess = relative(kf.odom_pose, self._odom[-1])  # T_kf_j from odometry
-        res = self.registrar.register(current, kf.prepared, init=guess)
-        ok = self._check(res, guess).ok
-        T = res.transform if ok else guess
-        if kcfg.refine and kf.matcher is not None:
-            T = kf.matcher.align(source, T, max_distance_m=3 * self.kiss.threshold)
         dist_m, rot_deg = np.linalg.norm(guess[:3, 3]), float(rotation_angle_deg(guess[:3, :3]))
-        if ok and not (dist_m < 1e-3 and rot_deg < 1e-3):
-            cov = self.registrar.covariance_at(res, T, current, kf.prepared)
-            self.graph.add_between(kf.frame_index, j, T, cov, FactorKind.KEYFRAME)
-        new_kf = dist_m > kcfg.distance_m or rot_deg > kcfg.rotation_deg or res.fitness.inlier_ratio < kcfg.min_inlier_ratio
+        moved_on = dist_m > kcfg.distance_m or rot_deg > kcfg.rotation_deg
+        new_kf = moved_on
+        if moved_on or (j - kf.frame_index) % kcfg.match_every == 0:
+            res = self.registrar.register(current, kf.prepared, init=guess)
+            ok = self._check(res, guess).ok
+            T = res.transform if ok else guess
+            refined = kcfg.refine and kf.matcher is not None
+            if refined:
+                T = self._refine_to_keyframe(kf, current, source, T)
+            if T is None:  # ICP failed or left the odometry's bounds: no factor
+                refined, ok, T = False, False, guess
+            use = ok or (kcfg.icp_fallback and refined)
+            if use and not (dist_m < 1e-3 and rot_deg < 1e-3):
+                cov = self.registrar.covariance_at(res, T, current, kf.prepared, trust_weights=ok)
+                scale = 1.0 if ok else self.config.odometry.fallback.icp_downweight
+                self.graph.add_between(kf.frame_index, j, T, cov, FactorKind.KEYFRAME, scale=scale)
+            new_kf = moved_on or res.fitness.inlier_ratio < kcfg.min_inlier_ratio
         if not new_kf:
             return False, None
         self._new_keyframe(j, stamp, scan, current)
-        return True, self._close_loops(j)
+        with self._timed("loop_closure_ms"):
+            return True, self._close_loops(j)
+
+    def _refine_to_keyframe(self, kf: Keyframe, current: PreparedCloud, source: np.ndarray, T: np.ndarray) -> np.ndarray | None:
+        """T_kf_j refined by ICP from T; None when ICP fails or moves the guess beyond the bounds."""
+        kcfg = self.config.odometry.keyframes
+        if isinstance(kf.matcher, PlaneTarget):
+            refined, rmse = kf.matcher.align(current.voxel_points, T)
+            if not np.isfinite(rmse):
+                return None
+        else:
+            refined = kf.matcher.align(source, T, max_distance_m=3 * self.kiss.threshold)
+        dev_m, dev_deg = motion_deviation(T, refined)
+        if dev_m > kcfg.max_icp_dev_m or dev_deg > kcfg.max_icp_dev_deg:
+            return None
+        return refined
 
     def _new_keyframe(self, j: int, stamp: float, scan: np.ndarray, current: PreparedCloud) -> None:
         kcfg = self.config.odometry.keyframes
         points = voxel_down_sample(scan, kcfg.voxel_size_m)
         if self._keyframe is not None:
             self._keyframe.prepared = self._keyframe.matcher = None
-        kf = Keyframe(len(self._keyframes), j, self._odom[-1], points.astype(np.float32), current,
-                      ScanMatcher(self.kiss, points) if kcfg.refine else None)
+        matcher: ScanMatcher | PlaneTarget | None = None
+        if kcfg.refine:
+            matcher = PlaneTarget(points) if kcfg.refine_method == "point_to_plane" else ScanMatcher(self.kiss, points)
+        kf = Keyframe(len(self._keyframes), j, self._odom[-1], points.astype(np.float32), current, matcher)
         self._keyframes.append(kf)
         self._keyframe = kf
         self.map.add_keyframe(kf.kf_id, points)
@@ -290,7 +346,14 @@ class LearnedFrontend:
             loop_pairs=self.graph.loop_closure_pairs(),
             graph_error_before=before,
             graph_error_after=after,
+            stage_ms=self.stage_times(),
         )
+
+    def stage_times(self) -> StageTimes:
+        n = max(self._frames, 1)
+        per_frame = {f.name: self._stage_s[f.name] * 1e3 / n for f in fields(StageTimes) if f.name != "other_ms"}
+        other = self._stage_s["total"] * 1e3 / n - sum(per_frame.values())
+        return StageTimes(**per_frame, other_ms=max(other, 0.0))
 
     def map_points(self) -> np.ndarray | None:
         poses = {kf.kf_id: self.graph.estimate(kf.frame_index) for kf in self._keyframes}
@@ -305,8 +368,23 @@ def weighted_rmse(res: RegistrationResult) -> float:
     return float(np.sqrt(np.sum(w * r2) / max(np.sum(w), 1e-9)))
 
 
+class PlaneTarget:
+    """A target cloud with its normals (computed once) for repeated point-to-plane ICP."""
+
+    def __init__(self, points: np.ndarray) -> None:
+        import open3d as o3d
+
+        self.cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+        self.cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=1.5, max_nn=30))
+
+    def align(self, source: np.ndarray, T: np.ndarray, min_overlap: float = 0.5,
+              distances_m: tuple[float, ...] = (1.0, 0.5)) -> tuple[np.ndarray, float]:
+        return point_to_plane_icp(source, self, T, min_overlap, distances_m)
+
+
 def point_to_plane_icp(
-    source: np.ndarray, target: np.ndarray, T: np.ndarray, min_overlap: float = 0.5
+    source: np.ndarray, target: np.ndarray | PlaneTarget, T: np.ndarray, min_overlap: float = 0.5,
+    distances_m: tuple[float, ...] = (1.0, 0.5),
 ) -> tuple[np.ndarray, float]:
     """open3d point-to-plane ICP (1.0 m then 0.5 m correspondences) of source onto target from T.
     Returns (T_target_source, inlier RMSE in metres); the RMSE is infinite below min_overlap."""
@@ -314,10 +392,9 @@ def point_to_plane_icp(
 
     reg = o3d.pipelines.registration
     src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(source, dtype=np.float64)))
-    tgt = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(target, dtype=np.float64)))
-    tgt.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=1.5, max_nn=30))
+    tgt = (target if isinstance(target, PlaneTarget) else PlaneTarget(target)).cloud
     result = None
-    for max_distance in (1.0, 0.5):
+    for max_distance in distances_m:
         result = reg.registration_icp(src, tgt, max_distance, T, reg.TransformationEstimationPointToPlane(),
                                       reg.ICPConvergenceCriteria(max_iteration=30))
         T = result.transformation

@@ -207,6 +207,20 @@ def peak_rss_mb() -> float:
 
 
 @dataclass
+class StageTimes:
+    """Mean wall time per frame [ms] of the learned front end's stages (they add up to its frame time)."""
+
+    prepare_ms: float = 0.0  # RIENet input of the new scan: voxels, sampling, kNN, target features
+    rienet_ms: float = 0.0  # frame-to-frame RIENet
+    refine_ms: float = 0.0  # kiss-icp refinement on its local map, map update
+    covariance_ms: float = 0.0  # frame-to-frame factor covariance
+    keyframe_ms: float = 0.0  # frame-to-keyframe registration and keyframe creation
+    loop_closure_ms: float = 0.0  # candidate search and verification
+    graph_ms: float = 0.0  # ISAM2 updates
+    other_ms: float = 0.0  # kiss-icp preprocessing, checks, bookkeeping
+
+
+@dataclass
 class RunMetrics:
     """The summary written to a results folder's metrics.json. None = not applicable."""
 
@@ -226,6 +240,7 @@ class RunMetrics:
     mean_inlier_weight: float | None = None
     kitti_reason: str | None = None
     segments: list[SegmentError] = field(default_factory=list)
+    stage_ms: StageTimes | None = None  # learned front end only
 
     @classmethod
     def from_trajectory_metrics(
@@ -239,8 +254,10 @@ class RunMetrics:
         loop_closures: int | None = None,
         fallbacks: int | None = None,
         mean_inlier_weight: float | None = None,
+        stage_ms: StageTimes | None = None,
     ) -> RunMetrics:
         counts = dict(
+            stage_ms=stage_ms,
             seconds_per_frame=seconds_per_frame,
             peak_rss_mb=peak_rss_mb,
             keyframes=keyframes,
@@ -285,6 +302,8 @@ class RunMetrics:
         try:
             kwargs = {k: v for k, v in data.items() if k in known}
             kwargs["segments"] = [SegmentError(**s) for s in data.get("segments", [])]
+            if data.get("stage_ms") is not None:
+                kwargs["stage_ms"] = StageTimes(**data["stage_ms"])
             return cls(**kwargs)
         except TypeError as exc:  # a required key missing or a segment malformed
             raise DatasetError(f"{path}: not a metrics file ({exc})") from exc

@@ -132,6 +132,7 @@ class OdometryPipeline:
             loop_closures=s.loop_closures,
             fallbacks=s.fallbacks,
             mean_inlier_weight=mean_w,
+            stage_ms=s.stage_ms,
         )
         metrics.to_json(self.output_dir / "metrics.json")
         return metrics, traj

@@ -113,3 +113,47 @@ def test_loop_closure_lowers_the_end_error(tmp_path: Path) -> None:
     assert m_lc["loop_closures"] >= 1 and m_no["loop_closures"] == 0
     assert _end_error(with_lc) < 0.7 * _end_error(without)
     assert m_lc["ate_rmse_m"] < m_no["ate_rmse_m"]
+
+
+def test_stage_times_add_up_to_the_frame_time(kitti_runs: dict[str, Path]) -> None:
+    m = metrics(kitti_runs["rienet"])
+    stages = m["stage_ms"]
+    assert set(stages) == {"prepare_ms", "rienet_ms", "refine_ms", "covariance_ms", "keyframe_ms",
+                           "loop_closure_ms", "graph_ms", "other_ms"}
+    assert stages["rienet_ms"] > 0 and stages["refine_ms"] > 0 and stages["prepare_ms"] > 0
+    assert metrics(kitti_runs["rienet-only"])["stage_ms"]["refine_ms"] == 0.0  # no ICP refinement
+    total = sum(stages.values())
+    # the front end's own time, a little under the loop's (scan reading, pose writing)
+    assert 0.6 * m["seconds_per_frame"] * 1e3 < total <= 1.01 * m["seconds_per_frame"] * 1e3
+    assert metrics(kitti_runs["kiss-icp"])["stage_ms"] is None
+
+
+def _keyframe_factor_count(kitti_root: Path, frames: int, **keyframes) -> tuple[int, int]:
+    from odom.config import load_config
+    from odom.datasets import get_sequence
+    from odom.learned import LearnedFrontend
+
+    cfg = load_config(None)
+    cfg.odometry.rienet_weights = "none"  # random init: every RIENet estimate fails the checks
+    cfg.mapping.loop_closure.enabled = False
+    for key, value in keyframes.items():
+        setattr(cfg.odometry.keyframes, key, value)
+    seq = get_sequence("kitti/01", kitti_root)
+    fe = LearnedFrontend(cfg)
+    for k in range(frames):
+        fe.process(seq[k])
+    return fe.graph.factor_counts().keyframe, fe.summary().keyframes
+
+
+def test_keyframe_factors_cadence_and_icp_fallback(kitti_root: Path) -> None:
+    every, kfs = _keyframe_factor_count(kitti_root, 14, match_every=1, icp_fallback=True)
+    sparse, kfs_sparse = _keyframe_factor_count(kitti_root, 14, match_every=3, icp_fallback=True)
+    plane, _ = _keyframe_factor_count(kitti_root, 14, match_every=1, icp_fallback=True, refine_method="point_to_plane")
+    none, _ = _keyframe_factor_count(kitti_root, 14, match_every=1, icp_fallback=False)
+    # ~1.3 m per frame, a keyframe every 4 m: every non-keyframe frame matches its keyframe
+    assert kfs >= 3 and every == 13
+    # every third frame, plus each frame that becomes a keyframe (the keyframe-to-keyframe factor)
+    assert kfs_sparse == kfs and kfs - 1 <= sparse < every
+    # point-to-plane ICP from the odometry guess converges on real scans: all but a few kept
+    assert every - 2 <= plane <= every
+    assert none == 0  # RIENet failed everywhere and ICP-only factors were turned off
