@@ -17,7 +17,10 @@ n_iters_with_init: 1
 reextract_features: true
 num_points: 2048
 voxel_size: 0.3
-voxel_method: first  # kiss-icp voxeliser: 3 ms per KITTI scan instead of 9 ms
+# centroid (open3d, ~9 ms per KITTI scan), as the weights were trained. kiss-icp's first-point
+# voxels take ~3 ms but, with these weights, raised the gap-1 translation error on KITTI 01
+# (MODEL_CARD.md); a 300-step fine-tune on them did not recover it.
+voxel_method: centroid
 coord_scale: 1.0
 top_k_inliers: 1024
 huber_beta: 0.0009
