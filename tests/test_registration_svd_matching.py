@@ -79,6 +79,18 @@ def test_knn_numpy_and_torch_agree() -> None:
     np.testing.assert_array_equal(np.sort(a, 1), np.sort(np.argsort(d, 1)[:, :6], 1))
 
 
+def test_knn_numpy_never_lists_a_point_as_its_own_neighbour() -> None:
+    # sampling pads small clouds by repetition: exact twins must not break the k columns
+    rng = np.random.default_rng(4)
+    xyz = rng.normal(size=(40, 3))
+    xyz = np.concatenate([xyz, xyz[:10]])  # (50, 3), points 40..49 twin 0..9
+    idx = knn_numpy(xyz, 5)
+    assert idx.shape == (50, 5)
+    assert not (idx == np.arange(50)[:, None]).any()
+    twins = np.concatenate([np.arange(40, 50), np.arange(10)])
+    assert all(twins[i] in idx[i if i < 10 else i + 30] for i in range(20))
+
+
 def test_sample_indices_pads_by_repetition() -> None:
     rng = np.random.default_rng(0)
     idx = sample_indices(10, 25, rng)
