@@ -70,7 +70,12 @@ class FallbackConfig(StrictModel):
     max_prediction_dev_deg: float = 5.0
     max_icp_dev_m: float = 0.5  # ICP refinement moving the RIENet estimate by more than this
     max_icp_dev_deg: float = 2.0
-    downweight: float = 100.0  # covariance scale of a motion-model fallback factor
+    # A motion-model fallback factor gets the constant-velocity model's own per-frame
+    # uncertainty, not a scaled registration covariance: scaling an already clamped
+    # covariance by 100 gave radians of rotation sigma and an indeterminate ISAM2 system
+    # (synthetic/08, frame 26).
+    motion_sigma_rot_rad: float = 0.05
+    motion_sigma_trans_m: float = 0.5
     icp_downweight: float = 4.0  # covariance scale when RIENet failed but ICP from the prediction held
 
 

@@ -121,23 +121,27 @@ class LearnedFrontend:
         check = self._check(res, predicted_rel)
         guess = prev_pose @ (res.transform if check.ok else predicted_rel)
         fallback, scale = not check.ok, fb.icp_downweight if not check.ok else 1.0
+        motion_only = False  # the pose is the constant-velocity prediction alone
+        weights_fit = check.ok  # the inlier weights describe the final pose's fit
         if self.refine:
             with self._timed("refine_ms"):
                 pose = self._refine(scan, source, guess, predicted_rel)
             if pose is None:  # ICP left the motion model's bounds: keep the guess
+                motion_only = not check.ok
+                if check.ok:  # RIENet's estimate stands, trusted less
+                    weights_fit, scale = True, fb.icp_downweight
                 check = Check(False, "icp disagrees with the motion model")
-                fallback, scale, pose = True, fb.downweight, guess
+                fallback, pose = True, guess
                 self.kiss.commit(scan, pose)
             elif check.ok:
                 dev_m, dev_deg = motion_deviation(guess, pose)
                 if dev_m > fb.max_icp_dev_m or dev_deg > fb.max_icp_dev_deg:
                     # RIENet and ICP disagree: ICP on the local map wins, the factor is trusted less.
                     check = Check(False, f"icp moved the estimate {dev_m:.2f} m / {dev_deg:.2f} deg")
-                    fallback, scale = True, fb.icp_downweight
+                    fallback, scale, weights_fit = True, fb.icp_downweight, False
         else:
             pose = guess
-            if not check.ok:
-                scale = fb.downweight  # the motion model alone
+            motion_only = not check.ok
             self.kiss.commit(scan, pose)
         if fallback:
             self._fallbacks += 1
@@ -145,9 +149,11 @@ class LearnedFrontend:
         self._odom.append(pose)
         rel = relative(prev_pose, pose)
         self.graph.add_pose(j, self.graph.estimate(j - 1) @ rel)
-        # A failed RIENet match says nothing about the ICP fit: then every correspondence counts alike.
         with self._timed("covariance_ms"):
-            cov = self.registrar.covariance_at(res, rel, current, self._prev, trust_weights=check.ok)
+            if motion_only:
+                cov, scale = self._motion_model_covariance(), 1.0
+            else:  # a failed RIENet match says nothing about the ICP fit: then every correspondence counts alike
+                cov = self.registrar.covariance_at(res, rel, current, self._prev, trust_weights=weights_fit)
         self.graph.add_between(j - 1, j, rel, cov, FactorKind.ODOMETRY, scale=scale)
         self._weights.append(res.fitness.mean_weight)
 
@@ -187,12 +193,16 @@ class LearnedFrontend:
             rel = relative(self._odom[-1], pose)
             self.kiss.skip(pose)
             self._odom.append(pose)
-            cov = np.diag([0.05**2] * 3 + [0.5**2] * 3)
+            cov = self._motion_model_covariance()
             self.graph.add_pose(index, self.graph.estimate(index - 1) @ rel)
             self.graph.add_between(index - 1, index, rel, cov, FactorKind.ODOMETRY, scale=1.0)
         self.graph.update()
         return FrameEstimate(index, timestamp, self.graph.estimate(index), np.empty((0, 3)), 0.0,
                              fallback=True, bad_scan=True)
+
+    def _motion_model_covariance(self) -> np.ndarray:
+        fb = self.config.odometry.fallback
+        return np.diag([fb.motion_sigma_rot_rad**2] * 3 + [fb.motion_sigma_trans_m**2] * 3)
 
     def _refine(self, scan: np.ndarray, source: np.ndarray, guess: np.ndarray,
                 predicted_rel: np.ndarray) -> np.ndarray | None:

@@ -157,3 +157,31 @@ def test_keyframe_factors_cadence_and_icp_fallback(kitti_root: Path) -> None:
     # point-to-plane ICP from the odometry guess converges on real scans: all but a few kept
     assert every - 2 <= plane <= every
     assert none == 0  # RIENet failed everywhere and ICP-only factors were turned off
+
+
+def test_motion_model_fallback_gets_the_motion_model_covariance(kitti_root: Path) -> None:
+    """When ICP leaves the motion model's bounds and RIENet failed too, the pose is the prediction and
+    its factor carries the configured motion-model sigmas, not a 100x-scaled registration covariance
+    (which once gave radians of rotation sigma and an indeterminate ISAM2 system)."""
+    from odom.config import load_config
+    from odom.datasets import get_sequence
+    from odom.learned import LearnedFrontend
+
+    cfg = load_config(None)
+    cfg.odometry.rienet_weights = "none"  # random init: RIENet fails the checks
+    cfg.odometry.fallback.max_prediction_dev_m = 0.0  # and every ICP result is "too far" from the prediction
+    cfg.odometry.keyframes.enabled = False
+    seq = get_sequence("kitti/01", kitti_root)
+    fe = LearnedFrontend(cfg)
+    factors = []
+    add = fe.graph.add_between
+    fe.graph.add_between = lambda i, j, T, cov, kind, scale=1.0: (factors.append((cov, scale)), add(i, j, T, cov, kind, scale))
+    for k in range(6):
+        fe.process(seq[k])
+    assert fe.summary().fallbacks == 5 and len(factors) == 5
+    expected = np.diag([0.05**2] * 3 + [0.5**2] * 3)
+    for cov, scale in factors:
+        np.testing.assert_array_equal(cov, expected)
+        assert scale == 1.0
+    # zero velocity to start with: the motion model keeps the first pose
+    np.testing.assert_allclose(fe.finalize()[-1], np.eye(4), atol=1e-9)
