@@ -72,6 +72,7 @@ class PoseGraph:
         self._counts = {kind: 0 for kind in FactorKind}
         self._n_priors = 0
         self._loop_pairs: list[tuple[int, int]] = []
+        self.recoveries = 0  # ISAM2 failures absorbed by a batch re-solve
 
     # ---- building -------------------------------------------------------------------
 
@@ -133,7 +134,7 @@ class PoseGraph:
                     self._isam.update()
             self._estimate = self._isam.calculateEstimate()
         except RuntimeError as exc:  # gtsam raises e.g. IndeterminantLinearSystemException
-            raise MappingError(f"ISAM2 update failed: {exc}") from exc
+            self._recover(exc)
         self._new_factors = gtsam.NonlinearFactorGraph()
         self._new_values = gtsam.Values()
         self._new_has_loop = False
@@ -161,13 +162,33 @@ class PoseGraph:
         if after > before:  # LM never accepts a worse step; keep the estimate if it did
             logger.warning("batch optimisation increased the error; keeping the ISAM2 estimate")
             return GraphErrors(before, before)
-        params_isam = gtsam.ISAM2Params()
-        params_isam.setRelinearizeThreshold(self.config.isam_relinearize_threshold)
-        params_isam.relinearizeSkip = self.config.isam_relinearize_skip
-        self._isam = gtsam.ISAM2(params_isam)
-        self._isam.update(self._graph, result)
-        self._estimate = result
+        self._reseed(result)
         return GraphErrors(float(before), float(after))
+
+    def _reseed(self, values: gtsam.Values) -> None:
+        """A fresh ISAM2 holding the full graph, linearised at `values`."""
+        params = gtsam.ISAM2Params()
+        params.setRelinearizeThreshold(self.config.isam_relinearize_threshold)
+        params.relinearizeSkip = self.config.isam_relinearize_skip
+        self._isam = gtsam.ISAM2(params)
+        self._isam.update(self._graph, values)
+        self._estimate = values
+
+    def _recover(self, exc: RuntimeError) -> None:
+        """ISAM2 failed on an ill-conditioned update: solve the full graph with damped
+        Levenberg-Marquardt from the current values and restart ISAM2 from its result, so
+        that one bad factor does not end the run. MappingError when that fails as well."""
+        logger.warning("ISAM2 update failed (%s); re-solving the full graph", str(exc).strip().splitlines()[0])
+        initial = gtsam.Values(self._estimate)
+        initial.insert(self._new_values)
+        params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(self.config.batch_max_iterations)
+        try:
+            result = gtsam.LevenbergMarquardtOptimizer(self._graph, initial, params).optimize()
+            self._reseed(result)
+        except RuntimeError as exc2:
+            raise MappingError(f"ISAM2 update failed: {exc}; batch re-solve failed too: {exc2}") from exc2
+        self.recoveries += 1
 
     # ---- reading --------------------------------------------------------------------
 

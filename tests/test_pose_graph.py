@@ -283,3 +283,32 @@ def test_disconnected_pose_raises_mapping_error() -> None:
     graph.add_between(1, 2, np.eye(4), np.eye(6) * 1e-2, FactorKind.ODOMETRY)  # not tied to 0
     with pytest.raises(MappingError, match="ISAM2"):
         graph.update()
+
+
+def test_failed_isam2_update_is_recovered_by_a_batch_resolve(caplog: pytest.LogCaptureFixture) -> None:
+    """An ISAM2 exception on one update (ill-conditioned factors) re-solves the full graph and restarts
+    ISAM2 from it instead of ending the run; the estimate is then the same as an undisturbed graph's."""
+    gt = hexagon()
+    ref = chain_graph(gt, PoseGraphConfig())
+    graph = chain_graph(gt[:5], PoseGraphConfig())
+    T45 = rel(gt[4], gt[5])
+    ref.add_between(5, 0, rel(gt[5], gt[0]), np.diag(LOOP_SIG**2), FactorKind.LOOP_CLOSURE)
+
+    class FailingISAM2:
+        def update(self, *args):
+            raise RuntimeError("Indeterminant linear system detected while working near variable x5")
+
+    graph._isam = FailingISAM2()  # the next update fails inside ISAM2
+    graph.add_pose(5, graph.estimate(4) @ T45)
+    graph.add_between(4, 5, T45, np.diag(ODO_SIG**2), FactorKind.ODOMETRY)
+    graph.add_between(5, 0, rel(gt[5], gt[0]), np.diag(LOOP_SIG**2), FactorKind.LOOP_CLOSURE)
+    with caplog.at_level(logging.WARNING, logger="mapping.pose_graph"):
+        graph.update()
+    assert graph.recoveries == 1 and "re-solving the full graph" in caplog.text
+    ref.update()
+    np.testing.assert_allclose(graph.estimates(), ref.estimates(), atol=1e-6)
+    # ISAM2 works again afterwards: a new pose is added incrementally
+    graph.add_pose(6, graph.estimate(5) @ T45)
+    graph.add_between(5, 6, T45, np.diag(ODO_SIG**2), FactorKind.ODOMETRY)
+    graph.update()
+    np.testing.assert_allclose(graph.estimate(6), graph.estimate(5) @ T45, atol=1e-9)
