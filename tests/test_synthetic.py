@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -202,6 +203,13 @@ def test_path_from_kitti_poses(tmp_path: Path, kitti_gt_poses_dir: Path) -> None
     scan = _scan(tmp_path, "k00", 20)  # mid-path: the ground follows the driven path
     front = (scan[:, 0] > 4) & (scan[:, 0] < 8) & (np.abs(scan[:, 1]) < 1.5)
     assert len(scan) > 10_000 and abs(np.median(scan[front, 2]) + 1.73) < 0.15
+    # the cache is keyed by the file's content: the same poses under another path are not regenerated
+    stamp = (tmp_path / "sequences" / "k00" / "velodyne" / "000020.bin").stat().st_mtime_ns
+    copy = tmp_path / "elsewhere" / "00.txt"
+    copy.parent.mkdir()
+    shutil.copy(src, copy)
+    ensure_synthetic(tmp_path, "k00", config, path_from=copy)
+    assert (tmp_path / "sequences" / "k00" / "velodyne" / "000020.bin").stat().st_mtime_ns == stamp
 
 
 def test_bad_path_from_raises(tmp_path: Path) -> None:

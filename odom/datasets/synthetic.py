@@ -786,7 +786,9 @@ def _manifest(name: str, config: SyntheticConfig, path_from: Path | None) -> dic
             digest = hashlib.sha1(Path(path_from).read_bytes()).hexdigest()
         except OSError as exc:
             raise DatasetError(f"{path_from}: cannot read path_from ({exc})") from exc
-        src = {"path": str(path_from), "sha1": digest, "tr": path_tr_values(Path(path_from), config)}
+        # By content, not by path: ../x/08.txt and /abs/x/08.txt are the same drive (the name
+        # only matters through Tr, which is listed).
+        src = {"sha1": digest, "tr": path_tr_values(Path(path_from), config)}
     return {"generator_version": GENERATOR_VERSION, "name": name, "seed": derive_seed(name, config),
             "config": config.model_dump(exclude={"threads"}), "path_from": src}
 
@@ -797,6 +799,8 @@ def _is_fresh(root: Path, name: str, expected: dict) -> bool:
         stored = json.loads(mpath.read_text())
     except (OSError, ValueError):
         return False
+    if isinstance(stored.get("path_from"), dict):
+        stored["path_from"].pop("path", None)  # caches written before the path left the key
     frames = stored.get("frames")
     if {k: stored.get(k) for k in expected} != expected or not isinstance(frames, int):
         return False
@@ -846,7 +850,8 @@ def ensure_synthetic(root: Path, name: str, config: SyntheticConfig, path_from: 
     with (root / "poses" / f"{name}.txt").open("w") as fh:
         for P in cam:
             fh.write(" ".join(f"{v:.12e}" for v in P[:3, :4].reshape(-1)) + "\n")
-    manifest = dict(expected, frames=n, objects=scene.counts, triangles=int(len(scene.triangles)))
+    manifest = dict(expected, frames=n, objects=scene.counts, triangles=int(len(scene.triangles)),
+                    path_from_file=None if path_from is None else str(path_from))
     # Written last: a generation that was interrupted has no manifest and is regenerated.
     manifest_path(root, name).write_text(json.dumps(manifest, indent=2))
     return root
