@@ -252,7 +252,8 @@ class LearnedFrontend:
             res = self.registrar.register(current, kf.prepared, init=guess)
             ok = self._check(res, guess).ok
             T = res.transform if ok else guess
-            refined = kcfg.refine and kf.matcher is not None
+            # ICP from a failed match is only worth its time when it may become a factor
+            refined = kcfg.refine and kf.matcher is not None and (ok or kcfg.icp_fallback)
             if refined:
                 T = self._refine_to_keyframe(kf, current, source, T)
             if T is None:  # ICP failed or left the odometry's bounds: no factor
