@@ -39,6 +39,9 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--path-from", type=Path, default=None,
                    help="synthetic specs: drive the sensor along this KITTI poses file (e.g. kitti-gt-poses/08.txt)")
     p.add_argument("--output", type=Path, default=REPO_ROOT / "results" / "bench")
+    p.add_argument("--reuse", action="store_true",
+                   help="keep (method, sequence) runs that already finished under --output (their metrics.json "
+                        "exists) instead of running them again, e.g. to finish an interrupted benchmark")
     return p.parse_args()
 
 
@@ -60,7 +63,7 @@ def main() -> int:
         raise ConfigError(f"--methods: unknown {unknown}; known: {', '.join(VARIANTS)}")
     if "kiss-icp" in methods:  # the baseline first, for the time ratio
         methods = ["kiss-icp"] + [m for m in methods if m != "kiss-icp"]
-    rows = []
+    rows, failed = [], []
     for spec in args.specs:
         base_spf = None
         for name in methods:
@@ -71,12 +74,20 @@ def main() -> int:
                                 ("--path-from", args.path_from if spec.startswith("synthetic/") else None)):
                 if value is not None:
                     cmd += [flag, str(value)]
-            print(f"[bench] {spec} {name}", flush=True)
-            proc = subprocess.run(cmd, capture_output=True, text=True)
-            if proc.returncode != 0:
-                print(f"[bench] {spec} {name} failed: {proc.stderr.strip().splitlines()[-1:]}", file=sys.stderr)
-                continue
             metrics_file = out / "metrics.json"
+            if args.reuse and metrics_file.is_file():
+                print(f"[bench] {spec} {name}: reusing {metrics_file}", flush=True)
+            else:
+                print(f"[bench] {spec} {name}", flush=True)
+                proc = subprocess.run(cmd, capture_output=True, text=True)
+                if proc.returncode != 0:
+                    out.mkdir(parents=True, exist_ok=True)
+                    (out / "stderr.txt").write_text(proc.stderr)
+                    tail = "\n    ".join(proc.stderr.strip().splitlines()[-8:])
+                    print(f"[bench] {spec} {name} failed (exit {proc.returncode}; {out / 'stderr.txt'}):\n    {tail}",
+                          file=sys.stderr)
+                    failed.append(f"{spec} {name}")
+                    continue
             if not metrics_file.is_file():
                 print(f"[bench] {spec} {name}: no ground truth, no metrics", file=sys.stderr)
                 continue
@@ -96,6 +107,9 @@ def main() -> int:
     (args.output / "odometry.md").write_text(table)
     print(table)
     print(f"written: {args.output / 'odometry.md'}, {args.output / 'odometry.json'}")
+    if failed:
+        print(f"[bench] failed runs: {', '.join(failed)}", file=sys.stderr)
+        return 1
     return 0
 
 
