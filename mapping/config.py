@@ -33,6 +33,10 @@ class PoseGraphConfig(BaseModel):
     max_sigma_rot: float = Field(0.5, gt=0.0)  # rad (~29 deg)
     min_sigma_trans: float = Field(1e-3, gt=0.0)  # m
     max_sigma_trans: float = Field(5.0, gt=0.0)  # m
+    # QR (not ISAM2's default Cholesky): a 395-frame chain of RIENet point-to-plane factors on
+    # synthetic/08 (Hessian condition ~7e13) made Cholesky report an indeterminate system at
+    # zero error; QR solved it and 2000-frame chains at the same speed.
+    factorization: Literal["qr", "cholesky"] = "qr"
     isam_relinearize_threshold: float = Field(0.01, gt=0.0)
     isam_relinearize_skip: int = Field(1, ge=1)
     # Extra ISAM2 iterations after an update that carried a loop closure: one Gauss-Newton

@@ -59,10 +59,7 @@ class PoseGraph:
 
     def __init__(self, config: PoseGraphConfig | None = None) -> None:
         self.config = config or PoseGraphConfig()
-        params = gtsam.ISAM2Params()
-        params.setRelinearizeThreshold(self.config.isam_relinearize_threshold)
-        params.relinearizeSkip = self.config.isam_relinearize_skip
-        self._isam = gtsam.ISAM2(params)
+        self._isam = self._new_isam()
         self._graph = gtsam.NonlinearFactorGraph()  # every factor, for batch optimisation
         self._new_factors = gtsam.NonlinearFactorGraph()  # since the last update()
         self._new_values = gtsam.Values()
@@ -148,10 +145,8 @@ class PoseGraph:
         if self._graph.size() == 0:
             return GraphErrors(0.0, 0.0)
         before = self._graph.error(self._estimate)
-        params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(self.config.batch_max_iterations)
         try:
-            result = gtsam.LevenbergMarquardtOptimizer(self._graph, self._estimate, params).optimize()
+            result = gtsam.LevenbergMarquardtOptimizer(self._graph, self._estimate, self._lm_params()).optimize()
         except RuntimeError as exc:
             raise MappingError(f"batch optimisation failed: {exc}") from exc
         after = self._graph.error(result)
@@ -165,12 +160,22 @@ class PoseGraph:
         self._reseed(result)
         return GraphErrors(float(before), float(after))
 
-    def _reseed(self, values: gtsam.Values) -> None:
-        """A fresh ISAM2 holding the full graph, linearised at `values`."""
+    def _new_isam(self) -> gtsam.ISAM2:
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(self.config.isam_relinearize_threshold)
         params.relinearizeSkip = self.config.isam_relinearize_skip
-        self._isam = gtsam.ISAM2(params)
+        params.setFactorization(self.config.factorization.upper())
+        return gtsam.ISAM2(params)
+
+    def _lm_params(self) -> gtsam.LevenbergMarquardtParams:
+        params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(self.config.batch_max_iterations)
+        params.setLinearSolverType("MULTIFRONTAL_QR" if self.config.factorization == "qr" else "MULTIFRONTAL_CHOLESKY")
+        return params
+
+    def _reseed(self, values: gtsam.Values) -> None:
+        """A fresh ISAM2 holding the full graph, linearised at `values`."""
+        self._isam = self._new_isam()
         self._isam.update(self._graph, values)
         self._estimate = values
 
@@ -181,10 +186,8 @@ class PoseGraph:
         logger.warning("ISAM2 update failed (%s); re-solving the full graph", str(exc).strip().splitlines()[0])
         initial = gtsam.Values(self._estimate)
         initial.insert(self._new_values)
-        params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(self.config.batch_max_iterations)
         try:
-            result = gtsam.LevenbergMarquardtOptimizer(self._graph, initial, params).optimize()
+            result = gtsam.LevenbergMarquardtOptimizer(self._graph, initial, self._lm_params()).optimize()
             self._reseed(result)
         except RuntimeError as exc2:
             raise MappingError(f"ISAM2 update failed: {exc}; batch re-solve failed too: {exc2}") from exc2

@@ -4,6 +4,7 @@ robust kernels, noise model clamping."""
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 import gtsam
 import numpy as np
@@ -312,3 +313,30 @@ def test_failed_isam2_update_is_recovered_by_a_batch_resolve(caplog: pytest.LogC
     graph.add_between(5, 6, T45, np.diag(ODO_SIG**2), FactorKind.ODOMETRY)
     graph.update()
     np.testing.assert_allclose(graph.estimate(6), graph.estimate(5) @ T45, atol=1e-9)
+
+
+def _recorded_chain(config: PoseGraphConfig) -> tuple[PoseGraph, np.ndarray]:
+    """The first 395 odometry factors of the learned front end on synthetic/08 (its relative poses and
+    scaled covariances, tests/data/synthetic08_chain395.npz), added and updated frame by frame."""
+    data = np.load(Path(__file__).parent / "data" / "synthetic08_chain395.npz")
+    graph = PoseGraph(config)
+    graph.add_pose(0, np.eye(4))
+    graph.add_prior(0, np.eye(4))
+    graph.update()
+    chain = [np.eye(4)]
+    for k, (T, cov) in enumerate(zip(data["T"], data["cov"]), start=1):
+        chain.append(chain[-1] @ T)
+        graph.add_pose(k, chain[-1])
+        graph.add_between(k - 1, k, T, cov, FactorKind.ODOMETRY)
+        graph.update()
+    return graph, np.stack(chain)
+
+
+def test_qr_factorisation_solves_the_chain_that_broke_cholesky() -> None:
+    # With ISAM2's Cholesky this chain (Hessian condition ~7e13) is "indeterminate" at its last
+    # factor, at zero error, and the batch re-solve cannot restart a Cholesky ISAM2 either.
+    with pytest.raises(MappingError, match="Indeterminate"):
+        _recorded_chain(PoseGraphConfig(factorization="cholesky"))
+    graph, chain = _recorded_chain(PoseGraphConfig())  # QR, the default
+    assert graph.recoveries == 0 and len(graph) == 396
+    np.testing.assert_allclose(graph.estimates(), chain, atol=1e-6)  # a tree: the estimate is the chain
