@@ -12,7 +12,7 @@ from odom.errors import CheckpointError, ConfigError, RegistrationError
 from registration import RIENetConfig, Registrar, get_registrar, load_rienet_config
 from registration.checkpoint import load_checkpoint, save_checkpoint
 from registration.covariance import estimate_normals, point_jacobians, registration_covariance
-from registration.preprocess import knn_numpy
+from registration.preprocess import clean_points, knn_numpy
 from registration.model import get_model
 from registration.synthetic import random_transform, synthetic_pair
 
@@ -201,8 +201,11 @@ def test_ablations_run(ablation, pair) -> None:
 def test_prepare_drops_non_finite_points(registrar: Registrar) -> None:
     pts = np.random.default_rng(4).uniform(-20, 20, (3000, 3))
     pts[::7] = np.nan
+    pts[3::7, 1] = np.inf
+    pts[5::7, 2] = -np.inf
     cloud = registrar.prepare(pts, features=False)
     assert np.isfinite(cloud.points).all() and cloud.points.shape == (SMALL["num_points"], 3)
+    np.testing.assert_array_equal(clean_points(pts), pts[np.isfinite(pts).all(axis=1)])
 
 
 def test_prepare_real_kitti_scan(kitti_root) -> None:
