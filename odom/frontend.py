@@ -46,6 +46,7 @@ class FrontendSummary:
     graph_error_before: float | None = None
     graph_error_after: float | None = None
     stage_ms: StageTimes | None = None
+    graph_recoveries: int | None = None
 
 
 class Frontend(Protocol):

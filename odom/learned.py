@@ -358,6 +358,7 @@ class LearnedFrontend:
             graph_error_before=before,
             graph_error_after=after,
             stage_ms=self.stage_times(),
+            graph_recoveries=self.graph.recoveries,
         )
 
     def stage_times(self) -> StageTimes:

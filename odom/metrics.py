@@ -237,6 +237,7 @@ class RunMetrics:
     keyframes: int | None = None
     loop_closures: int | None = None
     fallbacks: int | None = None
+    graph_recoveries: int | None = None  # ISAM2 failures absorbed by a batch re-solve (learned methods)
     mean_inlier_weight: float | None = None
     kitti_reason: str | None = None
     segments: list[SegmentError] = field(default_factory=list)
@@ -255,8 +256,10 @@ class RunMetrics:
         fallbacks: int | None = None,
         mean_inlier_weight: float | None = None,
         stage_ms: StageTimes | None = None,
+        graph_recoveries: int | None = None,
     ) -> RunMetrics:
         counts = dict(
+            graph_recoveries=graph_recoveries,
             stage_ms=stage_ms,
             seconds_per_frame=seconds_per_frame,
             peak_rss_mb=peak_rss_mb,
@@ -331,6 +334,7 @@ def format_metrics_table(run: RunMetrics) -> str:
         ("keyframes", run.keyframes, "d"),
         ("loop closures", run.loop_closures, "d"),
         ("fallbacks", run.fallbacks, "d"),
+        ("pose graph recoveries", run.graph_recoveries, "d"),
         ("mean inlier weight", run.mean_inlier_weight, ".3f"),
     ]
     rows += [(name, num(value, fmt)) for name, value, fmt in optional if value is not None]

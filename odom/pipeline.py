@@ -133,6 +133,7 @@ class OdometryPipeline:
             fallbacks=s.fallbacks,
             mean_inlier_weight=mean_w,
             stage_ms=s.stage_ms,
+            graph_recoveries=s.graph_recoveries,
         )
         metrics.to_json(self.output_dir / "metrics.json")
         return metrics, traj

@@ -29,7 +29,7 @@ EVALUATE = REPO / "tools" / "evaluate.py"
 RUN_METRICS_KEYS = {
     "method", "frames", "path_m", "kitti_t_rel_pct", "kitti_r_rel_deg_per_100m", "ate_rmse_m",
     "rpe_rot_deg", "rpe_trans_m", "seconds_per_frame", "peak_rss_mb", "keyframes", "loop_closures",
-    "fallbacks", "mean_inlier_weight", "kitti_reason",
+    "fallbacks", "graph_recoveries", "mean_inlier_weight", "kitti_reason",
 }  # fmt: skip
 
 

@@ -126,6 +126,8 @@ def test_stage_times_add_up_to_the_frame_time(kitti_runs: dict[str, Path]) -> No
     # the front end's own time, a little under the loop's (scan reading, pose writing)
     assert 0.6 * m["seconds_per_frame"] * 1e3 < total <= 1.01 * m["seconds_per_frame"] * 1e3
     assert metrics(kitti_runs["kiss-icp"])["stage_ms"] is None
+    # ISAM2 never needed a batch re-solve on these frames; kiss-icp has no graph
+    assert m["graph_recoveries"] == 0 and metrics(kitti_runs["kiss-icp"])["graph_recoveries"] is None
 
 
 def _keyframe_factor_count(kitti_root: Path, frames: int, **keyframes) -> tuple[int, int]:
