@@ -52,10 +52,7 @@ def knn_numpy(xyz: np.ndarray, k: int) -> np.ndarray:
     """(N, k) int64 indices of the k nearest neighbours of each point, the point itself excluded."""
     # One worker: for a few thousand points, thread start-up costs more than it saves (3.7 vs 4.0 ms).
     _, idx = cKDTree(xyz).query(xyz, k=k + 1)
-    idx = idx.astype(np.int64, copy=False)
-    is_self = idx == np.arange(len(idx))[:, None]  # (N, k+1)
-    is_self[~is_self.any(axis=1), -1] = True  # a twin came first: drop the farthest instead (as _drop_self)
-    return idx[~is_self].reshape(len(idx), k)
+    return _drop_self(torch.from_numpy(idx.astype(np.int64))[None])[0].numpy()
 
 
 def knn_graph(xyz: torch.Tensor, k: int) -> torch.Tensor:
