@@ -59,6 +59,7 @@ class TrajectoryMetrics:
     ate_rmse_m: float
     rpe_rot_deg: float
     rpe_trans_m: float
+    end_error_m: float  # position error of the last frame, first poses coincident (no alignment)
     path_lengths_m: np.ndarray  # (F,) cumulative GT distance
     ate_per_frame_m: np.ndarray  # (F,) position error after alignment
     rpe_rot_deg_per_frame: np.ndarray  # (F-1,) error of the motion frame i -> i+1
@@ -165,6 +166,14 @@ def absolute_trajectory_error(gt_poses: np.ndarray, est_poses: np.ndarray) -> tu
     return float(np.sqrt(np.mean(per_frame**2))), per_frame, T
 
 
+def end_position_error(gt_poses: np.ndarray, est_poses: np.ndarray) -> float:
+    """Position error (m) of the last frame once the estimate's first pose is put on the ground
+    truth's: the drift accumulated over the run, which ATE's alignment spreads out."""
+    gt, est = _check_pair(gt_poses, est_poses)
+    anchored = gt[0] @ invert(est[0]) @ est[-1]
+    return float(np.linalg.norm(anchored[:3, 3] - gt[-1][:3, 3]))
+
+
 def relative_pose_errors(gt_poses: np.ndarray, est_poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per-frame RPE of the motions i -> i+1: rotation (F-1,) in degrees and translation (F-1,) in m.
 
@@ -192,6 +201,7 @@ def evaluate_trajectory(gt_poses: np.ndarray, est_poses: np.ndarray) -> Trajecto
         ate_rmse_m=ate,
         rpe_rot_deg=float(rpe_rot.mean()),
         rpe_trans_m=float(rpe_trans.mean()),
+        end_error_m=end_position_error(gt, est),
         path_lengths_m=path,
         ate_per_frame_m=ate_per_frame,
         rpe_rot_deg_per_frame=rpe_rot,
@@ -242,6 +252,7 @@ class RunMetrics:
     kitti_reason: str | None = None
     segments: list[SegmentError] = field(default_factory=list)
     stage_ms: StageTimes | None = None  # learned front end only
+    end_error_m: float | None = None  # last frame's position error, first poses coincident
 
     @classmethod
     def from_trajectory_metrics(
@@ -282,6 +293,7 @@ class RunMetrics:
             ate_rmse_m=metrics.ate_rmse_m,
             rpe_rot_deg=metrics.rpe_rot_deg,
             rpe_trans_m=metrics.rpe_trans_m,
+            end_error_m=metrics.end_error_m,
             kitti_reason=metrics.kitti_reason,
             segments=list(metrics.segments),
             **counts,
@@ -325,6 +337,7 @@ def format_metrics_table(run: RunMetrics) -> str:
         ("KITTI t_rel [%]", num(run.kitti_t_rel_pct, ".4f")),
         ("KITTI r_rel [deg/100 m]", num(run.kitti_r_rel_deg_per_100m, ".4f")),
         ("ATE RMSE [m]", num(run.ate_rmse_m, ".4f")),
+        ("end position error [m]", num(run.end_error_m, ".4f")),
         ("RPE rotation [deg/frame]", num(run.rpe_rot_deg, ".5f")),
         ("RPE translation [m/frame]", num(run.rpe_trans_m, ".5f")),
     ]

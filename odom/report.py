@@ -222,6 +222,7 @@ def _metrics_table(data: ReportData) -> list[str]:
             ("KITTI t_rel [%]", _fmt(m.kitti_t_rel_pct)),
             ("KITTI r_rel [deg/100 m]", _fmt(m.kitti_r_rel_deg_per_100m)),
             ("ATE RMSE [m]", _fmt(m.ate_rmse_m)),
+            ("end position error [m]", _fmt(m.end_error_m)),
             ("RPE rotation [deg/frame]", _fmt(m.rpe_rot_deg, 4)),
             ("RPE translation [m/frame]", _fmt(m.rpe_trans_m, 4)),
         ]
@@ -328,7 +329,7 @@ def _label(run: ResultRun, runs: Sequence[ResultRun]) -> str:
 def comparison_table(runs: Sequence[ResultRun]) -> str:
     """Markdown table, one row per run."""
     header = [
-        "method", "result", "frames", "path [m]", "t_rel [%]", "r_rel [deg/100 m]", "ATE RMSE [m]",
+        "method", "result", "frames", "path [m]", "t_rel [%]", "r_rel [deg/100 m]", "ATE RMSE [m]", "end error [m]",
         "RPE rot [deg]", "RPE trans [m]", "s/frame", "peak RSS [MiB]", "keyframes", "loop closures",
         "fallbacks", "mean inlier weight",
     ]  # fmt: skip
@@ -337,7 +338,7 @@ def comparison_table(runs: Sequence[ResultRun]) -> str:
         m = run.metrics
         cells = [
             m.method, run.name, str(m.frames), _fmt(m.path_m, 1), _fmt(m.kitti_t_rel_pct),
-            _fmt(m.kitti_r_rel_deg_per_100m), _fmt(m.ate_rmse_m), _fmt(m.rpe_rot_deg, 4), _fmt(m.rpe_trans_m, 4),
+            _fmt(m.kitti_r_rel_deg_per_100m), _fmt(m.ate_rmse_m), _fmt(m.end_error_m), _fmt(m.rpe_rot_deg, 4), _fmt(m.rpe_trans_m, 4),
             _fmt(m.seconds_per_frame, 4), _fmt(m.peak_rss_mb, 0), _fmt(m.keyframes), _fmt(m.loop_closures),
             _fmt(m.fallbacks), _fmt(m.mean_inlier_weight),
         ]  # fmt: skip

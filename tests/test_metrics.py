@@ -17,6 +17,7 @@ from odom.metrics import (
     KITTI_LENGTHS_M,
     RunMetrics,
     absolute_trajectory_error,
+    end_position_error,
     evaluate_trajectory,
     kitti_devkit_errors,
     peak_rss_mb,
@@ -142,6 +143,26 @@ def test_ate_of_known_offset_survives_alignment() -> None:
     ate, per_frame, _ = absolute_trajectory_error(gt, A @ est)
     assert ate == pytest.approx(d, rel=1e-9)
     np.testing.assert_allclose(per_frame, d, rtol=1e-9)
+
+
+def test_end_error_is_the_drift_with_first_poses_coincident() -> None:
+    n = 101  # 100 m along x, 1 m per frame
+    yaw_deg = 0.01
+    gt = straight_line(n)
+    step = pose(Rotation.from_euler("z", yaw_deg, degrees=True).as_matrix(), (1.0, 0.0, 0.0))
+    est = integrate(np.repeat(step[None], n - 1, axis=0))
+    # Chord of an arc of 100 m with total turn 1 deg (heading after step k is k * yaw).
+    heading = np.radians(yaw_deg) * np.arange(n - 1)
+    end = np.array([np.cos(heading).sum(), np.sin(heading).sum()])
+    expected = np.hypot(end[0] - 100.0, end[1])
+    assert expected == pytest.approx(0.864, abs=1e-3)
+    # Expressed in any other world frame the anchored end error is the same.
+    A = pose(Rotation.from_euler("zyx", [70.0, 3.0, -2.0], degrees=True).as_matrix(), (9.0, -4.0, 1.0))
+    assert end_position_error(gt, est) == pytest.approx(expected, rel=1e-9)
+    assert end_position_error(gt, A @ est) == pytest.approx(expected, rel=1e-9)
+    assert evaluate_trajectory(gt, A @ est).end_error_m == pytest.approx(expected, rel=1e-9)
+    # ATE's alignment spreads the same drift out: well below the end error.
+    assert absolute_trajectory_error(gt, est)[0] < 0.5 * expected
 
 
 def test_rpe_per_frame_known_values() -> None:

@@ -54,7 +54,11 @@ def _config(tmp_path: Path, **kw) -> TrainConfig:
 
 
 def test_short_training_lowers_the_loss_and_resumes(tmp_path: Path) -> None:
-    trainer = Trainer(_config(tmp_path))
+    # lr 3e-3 and 9 validation pairs: over seeds 0-5 the loss fell to 0.64-0.77x of its start
+    # (at lr 1e-2 and 2 pairs it ranged 0.65-0.92x: too noisy to assert on).
+    cfg = _config(tmp_path, lr=3e-3)
+    cfg = cfg.model_copy(update={"validation": cfg.validation.model_copy(update={"gaps": [1, 2, 3], "pairs_per_gap": 3})})
+    trainer = Trainer(cfg)
     before = trainer.validate()
     summary = trainer.fit(progress=False)
     after = trainer.validate()
@@ -67,7 +71,7 @@ def test_short_training_lowers_the_loss_and_resumes(tmp_path: Path) -> None:
     assert (tmp_path / "run" / "best.pt").is_file()
 
     # resume into a fresh trainer with a longer budget: same step, same optimiser state
-    resumed = Trainer(_config(tmp_path, max_steps=35))
+    resumed = Trainer(cfg.model_copy(update={"max_steps": 35}))
     resumed.resume(last)
     assert resumed.step == 30
     assert resumed.scheduler.last_epoch == trainer.scheduler.last_epoch == 30
@@ -141,8 +145,11 @@ def test_init_weights_fine_tunes_from_a_checkpoint_with_other_voxels(tmp_path: P
     tuned = Trainer(_config(tmp_path, out_dir=str(tmp_path / "ft"), overrides={**SMALL, "voxel_method": "first"}))
     tuned.init_weights(weights)
     assert tuned.step == 0 and len(tuned.optimizer.state_dict()["state"]) == 0  # fresh optimiser
-    for a, b in zip(trainer.model.state_dict().values(), tuned.model.state_dict().values()):
-        assert torch.equal(a, b)
+    saved = torch.load(weights, map_location="cpu", weights_only=True)["state_dict"]  # best, maybe step 0
+    tuned_state = tuned.model.state_dict()
+    assert saved.keys() == tuned_state.keys()
+    for name, value in saved.items():
+        assert torch.equal(value, tuned_state[name]), name
     assert tuned.train_data.caches[0].voxel_method == "first"
     wider = Trainer(_config(tmp_path, out_dir=str(tmp_path / "w"), overrides={**SMALL, "emb_dims": 48}))
     with pytest.raises(CheckpointError, match="emb_dims"):
