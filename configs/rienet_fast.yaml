@@ -17,9 +17,9 @@ n_iters_with_init: 1
 reextract_features: true
 num_points: 2048
 voxel_size: 0.3
-# centroid (open3d, ~9 ms per KITTI scan), as the weights were trained. kiss-icp's first-point
-# voxels take ~3 ms but, with these weights, raised the gap-1 translation error on KITTI 01
-# (MODEL_CARD.md); a 300-step fine-tune on them did not recover it.
+# centroid (open3d's grid, ~3.7 ms per KITTI scan), as the weights were trained. kiss-icp's
+# first-point voxels take ~3 ms but, with these weights, raised the gap-1 translation error on
+# KITTI 01 (MODEL_CARD.md); a 300-step fine-tune on them did not recover it.
 voxel_method: centroid
 coord_scale: 1.0
 top_k_inliers: 1024

@@ -62,7 +62,7 @@ class RIENetConfig(BaseModel):
     # input
     num_points: int = Field(2048, ge=16)
     voxel_size: float = Field(0.3, ge=0.0)  # metres; 0 disables down-sampling
-    # centroid: each voxel's mean (open3d, 9 ms per KITTI scan here; both presets and the shipped
+    # centroid: each voxel's mean on open3d's grid (3.7 ms per KITTI scan here; both presets and the shipped
     # weights); first: its first point (kiss-icp's C++ voxeliser, 3 ms), which needs weights trained on it
     voxel_method: Literal["centroid", "first"] = "centroid"
     coord_scale: float = Field(1.0, gt=0.0)  # metres per network unit (clouds are centred on the target)
