@@ -9,6 +9,7 @@ from kiss_icp.config import load_config as kiss_load_config
 from kiss_icp.kiss_icp import KissICP
 
 from odom.config import KissIcpConfig
+from odom.trajectory import orthonormalize
 
 
 def get_kiss_config(config: KissIcpConfig):
@@ -99,13 +100,14 @@ class KissOdometry:
         return k.registration.align_points_to_map(
             points=source,
             voxel_map=k.local_map,
-            initial_guess=guess,
+            initial_guess=orthonormalize(guess),  # Sophus aborts the process on a 1e-8 deviation
             max_correspondance_distance=3 * sigma,
             kernel=sigma,
         )
 
     def _commit(self, frame: np.ndarray, pose: np.ndarray) -> None:
         k = self._kiss
+        pose = orthonormalize(pose)  # Sophus aborts the process on a non-orthonormal rotation
         # The threshold models deviation from kiss-icp's own prediction, not from ours.
         k.adaptive_threshold.update_model_deviation(np.linalg.inv(self.prediction) @ pose)
         k.local_map.update(frame, pose)
@@ -135,7 +137,7 @@ class ScanMatcher:
         return self._registration.align_points_to_map(
             points=source,
             voxel_map=self._map,
-            initial_guess=initial_guess,
+            initial_guess=orthonormalize(initial_guess),
             max_correspondance_distance=max_distance_m,
             kernel=max_distance_m / 3.0,
         )

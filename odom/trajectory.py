@@ -66,6 +66,20 @@ def invert(T: np.ndarray) -> np.ndarray:
     return out
 
 
+def orthonormalize(T: np.ndarray) -> np.ndarray:
+    """(4, 4) copy of T with its rotation projected onto SO(3) (nearest in Frobenius norm).
+
+    Poses read from text files or composed in float32 are orthonormal only to ~1e-8, and
+    kiss-icp (Sophus) aborts the process on such a matrix. Already orthonormal (to 1e-12): unchanged."""
+    out = np.array(T, dtype=np.float64)
+    R = out[:3, :3]
+    if np.abs(R.T @ R - np.eye(3)).max() < 1e-12 and np.linalg.det(R) > 0:
+        return out
+    U, _, Vt = np.linalg.svd(R)
+    out[:3, :3] = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    return out
+
+
 def rotation_angle_deg(R: np.ndarray) -> np.ndarray:
     """Angle of rotation matrices (..., 3, 3) in degrees; atan2 keeps tiny angles accurate."""
     cos = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0

@@ -16,6 +16,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from odom.errors import CheckpointError, ConfigError, RegistrationError
+from odom.trajectory import orthonormalize
 from registration.checkpoint import load_model_weights
 from registration.config import RIENetConfig
 from registration.covariance import estimate_normals, registration_covariance
@@ -176,6 +177,7 @@ class Registrar:
         T0 = np.eye(4) if init is None else np.asarray(init, dtype=np.float64)
         if T0.shape != (4, 4) or not np.isfinite(T0).all():
             raise RegistrationError(f"init must be a finite 4x4 matrix, got shape {T0.shape}")
+        T0 = orthonormalize(T0)
         n_iters = self.config.n_iters if init is None else self.config.n_iters_with_init
         norm = Normalization(tgt.centroid, self.config.coord_scale)
         p0 = src.points @ T0[:3, :3].T + T0[:3, 3]
@@ -196,7 +198,7 @@ class Registrar:
             w = last.weights[0].double().cpu().numpy()
         t3 = time.perf_counter()
 
-        transform = norm.to_metric(_orthonormalise(T_n)) @ T0
+        transform = orthonormalize(norm.to_metric(orthonormalize(T_n)) @ T0)
         cov = registration_covariance(transform, src.points, pseudo, w, self.config.sigma_floor, self._normals(src))
         fitness = Fitness(float(w.mean()), float((w > self.config.inlier_threshold).mean()))
         t4 = time.perf_counter()
@@ -242,14 +244,6 @@ class Registrar:
             r = moved - nearest
             nearest = moved - np.sum(r * n_t, axis=1, keepdims=True) * n_t
         return registration_covariance(transform, source.points, nearest, w, self.config.sigma_floor, normals)
-
-
-def _orthonormalise(T: np.ndarray) -> np.ndarray:
-    """Project the (float32-computed) rotation onto SO(3) in float64."""
-    U, _, Vt = np.linalg.svd(T[:3, :3])
-    out = T.copy()
-    out[:3, :3] = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
-    return out
 
 
 def get_registrar(config: RIENetConfig, weights: str | Path | None = "default") -> Registrar:

@@ -143,12 +143,25 @@ def run_speed(preset: str, data_root: Path | None, repeats: int = 5, weights: st
 DEFAULT_METHODS = ("rienet-fast", "rienet-paper", "rienet-fast+icp", "fpfh-ransac", "icp")
 
 
+INITS = ("none", "constant-velocity")
+
+
 class Method(Protocol):
     name: str
 
-    def register(self, source: np.ndarray, target: np.ndarray) -> np.ndarray:
-        """(4, 4) T with T @ source ~ target, from raw (N, 3) scans, no initial guess."""
+    def register(self, source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None) -> np.ndarray:
+        """(4, 4) T with T @ source ~ target, from raw (N, 3) scans; `init` a 4x4 guess or None."""
         ...
+
+
+class GuessMethod:
+    """The initial guess itself (identity without one): what a method must improve on."""
+
+    def __init__(self, name: str = "init") -> None:
+        self.name = name
+
+    def register(self, source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None) -> np.ndarray:
+        return np.eye(4) if init is None else np.asarray(init, dtype=np.float64).copy()
 
 
 class RIENetMethod:
@@ -158,8 +171,8 @@ class RIENetMethod:
         self.name = name
         self.registrar = Registrar(config, weights=weights)
 
-    def register(self, source: np.ndarray, target: np.ndarray) -> np.ndarray:
-        return self.registrar.register(source, target).transform
+    def register(self, source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None) -> np.ndarray:
+        return self.registrar.register(source, target, init=init).transform
 
 
 class RefinedMethod:
@@ -176,10 +189,10 @@ class RefinedMethod:
         self._kiss_config = KissIcpConfig()
         self._kiss = KissOdometry(self._kiss_config)
 
-    def register(self, source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    def register(self, source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None) -> np.ndarray:
         from odom.kiss import ScanMatcher
 
-        T0 = self.coarse.register(source, target)
+        T0 = self.coarse.register(source, target, init)
         target_map = self._kiss.preprocess(target).map_points
         source_icp = self._kiss.preprocess(source).source
         return ScanMatcher(self._kiss, target_map).align(source_icp, T0, self.max_distance_m)
@@ -217,7 +230,8 @@ class FPFHRansacMethod:
             pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=self.feature_radius, max_nn=100))
         return pcd, fpfh
 
-    def register(self, source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    def register(self, source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None) -> np.ndarray:
+        """Global: `init` is not used."""
         import open3d as o3d
 
         reg = o3d.pipelines.registration
@@ -235,18 +249,19 @@ class FPFHRansacMethod:
 
 
 class ICPMethod:
-    """open3d point-to-plane ICP from the identity on the 0.3 m voxel clouds."""
+    """open3d point-to-plane ICP on the 0.3 m voxel clouds, from `init` (default the identity)."""
 
     def __init__(self, name: str = "icp", voxel: float = 0.3, max_distance_m: float = 1.5, max_iterations: int = 60) -> None:
         self.name, self.voxel, self.max_distance_m, self.max_iterations = name, voxel, max_distance_m, max_iterations
 
-    def register(self, source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    def register(self, source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None) -> np.ndarray:
         import open3d as o3d
 
         reg = o3d.pipelines.registration
         src = _o3d_cloud(source, self.voxel, 3.0 * self.voxel)
         tgt = _o3d_cloud(target, self.voxel, 3.0 * self.voxel)
-        result = reg.registration_icp(src, tgt, self.max_distance_m, np.eye(4), reg.TransformationEstimationPointToPlane(),
+        start = np.eye(4) if init is None else np.asarray(init, dtype=np.float64)
+        result = reg.registration_icp(src, tgt, self.max_distance_m, start, reg.TransformationEstimationPointToPlane(),
                                       reg.ICPConvergenceCriteria(max_iteration=self.max_iterations))
         return np.asarray(result.transformation, dtype=np.float64).copy()
 
@@ -265,7 +280,8 @@ def rienet_from_checkpoint(name: str, path: str | Path) -> RIENetMethod:
 
 
 def get_method(spec: str) -> Method:
-    """`rienet-PRESET`, `rienet-PRESET+icp`, `[LABEL=]rienet@CHECKPOINT[+icp]`, `fpfh-ransac`, `icp`."""
+    """`rienet-PRESET`, `rienet-PRESET+icp`, `[LABEL=]rienet@CHECKPOINT[+icp]`, `fpfh-ransac`, `icp`,
+    `init` (the initial guess unchanged)."""
     label, _, body = spec.rpartition("=") if "=" in spec else ("", "", spec)
     refine = body.endswith("+icp")
     base = body.removesuffix("+icp")
@@ -280,6 +296,8 @@ def get_method(spec: str) -> Method:
         return FPFHRansacMethod(label or base)
     elif base == "icp" and not refine:
         return ICPMethod(label or base)
+    elif base == "init" and not refine:
+        return GuessMethod(label or base)
     else:
         raise ConfigError(f"unknown method {spec!r} (known: {', '.join(DEFAULT_METHODS)}, rienet@CHECKPOINT)")
     return RefinedMethod(name, coarse) if refine else coarse
@@ -296,6 +314,7 @@ class AccuracyResult:
     pairs: int
     gap: int
     data: str
+    init: str = "none"  # the initial guess every method started from (INITS)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -318,8 +337,15 @@ def run_accuracy(
     gap: int = 10,
     max_pairs: int | None = None,
     progress=None,
+    init: str = "none",
 ) -> list[AccuracyResult]:
-    """Every method on the same pairs of `spec`; the sequence must have ground truth."""
+    """Every method on the same pairs of `spec`; the sequence must have ground truth.
+
+    init "constant-velocity": each pair starts from the previous pair's true motion, as odometry's
+    motion model would predict it (pairs whose target i < gap have no previous pair and are left out).
+    """
+    if init not in INITS:
+        raise ConfigError(f"unknown init {init!r} (known: {', '.join(INITS)})")
     from odom.datasets import get_sequence
 
     seq = get_sequence(spec, data_root)
@@ -327,6 +353,11 @@ def run_accuracy(
     if gt is None:
         raise DatasetError(f"{spec}: no ground-truth poses; the accuracy benchmark needs them")
     pairs = benchmark_pairs(len(seq), gap, max_pairs)
+    if init == "constant-velocity":
+        pairs = [(i, j) for i, j in pairs if i >= gap]
+        if not pairs:
+            raise DatasetError(f"{spec}: no pair (i, i+{gap}) with a previous pair for the constant-velocity guess")
+    guesses = [np.linalg.inv(gt[i - gap]) @ gt[i] if init == "constant-velocity" else None for i, _ in pairs]
     scans: dict[int, np.ndarray] = {}
     for i, j in pairs:
         for k in (i, j):
@@ -339,13 +370,13 @@ def run_accuracy(
         estimates, times = [], []
         for n, (i, j) in enumerate(pairs):
             t0 = time.perf_counter()
-            estimates.append(method.register(scans[j], scans[i]))
+            estimates.append(method.register(scans[j], scans[i], guesses[n]))
             times.append((time.perf_counter() - t0) * 1e3)
             if progress is not None:
                 progress(method.name, n + 1, len(pairs))
         m = registration_metrics(np.stack(estimates), T_gt)
         results.append(AccuracyResult(method.name, m.mae_r_deg, m.mae_t_m, m.mie_r_deg, m.mie_t_m,
-                                      float(np.median(times)), len(pairs), gap, f"{spec}, pairs (i, i+{gap})"))
+                                      float(np.median(times)), len(pairs), gap, f"{spec}, pairs (i, i+{gap})", init))
     return results
 
 

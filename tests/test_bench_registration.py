@@ -89,6 +89,29 @@ def test_bench_tool_writes_json_and_table(kitti_root: Path, tmp_path: Path, caps
     assert "| icp |" in stdout
 
 
+def test_bench_constant_velocity_init_scores_the_guess_and_icp_from_it(kitti_root: Path, tmp_path: Path) -> None:
+    out = tmp_path / "bench"
+    argv = ["kitti/01", "--data-root", str(kitti_root), "--gap", "1", "--max-pairs", "4", "--init", "constant-velocity",
+            "--methods", "init,icp", "--json-dir", str(out)]
+    assert _bench_tool().main(argv) == 0
+    guess, icp = (json.loads((out / f"{m}.json").read_text()) for m in ("init", "icp"))
+    # max-pairs 4 spreads over i = 0, 13, 25, 38; i = 0 has no previous pair for the guess
+    pairs = [(13, 14), (25, 26), (38, 39)]
+    assert guess["pairs"] == icp["pairs"] == 3 and guess["init"] == "constant-velocity"
+    gt = get_sequence("kitti/01", kitti_root).gt_poses
+    cv = np.stack([np.linalg.inv(gt[i - 1]) @ gt[i] for i, _ in pairs])
+    truth = np.stack([np.linalg.inv(gt[i]) @ gt[j] for i, j in pairs])
+    expected = pair_errors(cv, truth)
+    assert guess["mie_t_m"] == pytest.approx(expected.mie_t_m.mean(), rel=1e-9)
+    assert guess["mie_r_deg"] == pytest.approx(expected.mie_r_deg.mean(), rel=1e-6)
+    assert guess["mie_t_m"] > 0.005  # the car's speed changes a little between frames
+    # ICP from the prediction halves its rotation error (measured 0.18 -> 0.088 deg); along this
+    # highway its translation does not improve on a guess that is already within 1 cm (-> 1.6 cm).
+    assert icp["mie_r_deg"] < 0.7 * guess["mie_r_deg"]
+    assert icp["mie_t_m"] < 0.05
+    assert "constant velocity" in (out / "table.md").read_text()
+
+
 def test_bench_tool_rejects_a_sequence_without_ground_truth(tmp_path: Path, capsys) -> None:
     folder = tmp_path / "scans"
     folder.mkdir()

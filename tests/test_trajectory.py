@@ -144,3 +144,40 @@ def test_pose_writer_without_calibration_writes_lidar_poses(tmp_path: Path) -> N
         writer.write(float(i), T)
     writer.close()
     np.testing.assert_allclose(read_kitti_poses(kitti), poses, atol=1e-6)
+
+
+def test_orthonormalize_projects_near_rotations_and_keeps_exact_ones() -> None:
+    from scipy.spatial.transform import Rotation
+
+    from odom.trajectory import orthonormalize
+
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_euler("zyx", [30.0, -5.0, 2.0], degrees=True).as_matrix()
+    T[:3, 3] = [1.0, 2.0, 3.0]
+    exact = orthonormalize(T)
+    np.testing.assert_array_equal(exact, T)  # already orthonormal: bit-identical
+    noisy = T.copy()
+    noisy[:3, :3] += np.array([[0.0, 8e-9, -1e-9], [8e-9, 0.0, 1.3e-9], [-1e-9, 1.3e-9, 0.0]])  # a KITTI GT product
+    fixed = orthonormalize(noisy)
+    assert np.abs(fixed[:3, :3].T @ fixed[:3, :3] - np.eye(3)).max() < 1e-14
+    assert np.abs(fixed - T).max() < 1e-8 and np.abs(noisy[:3, :3].T @ noisy[:3, :3] - np.eye(3)).max() > 1e-9
+    np.testing.assert_array_equal(fixed[:3, 3], T[:3, 3])
+
+
+def test_kiss_refinement_accepts_a_slightly_non_orthonormal_guess() -> None:
+    # Sophus (inside kiss-icp) aborts the whole process on such a matrix; the wrapper projects it.
+    from odom.config import KissIcpConfig
+    from odom.kiss import KissOdometry, ScanMatcher
+
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-20, 20, (5000, 3))
+    kiss = KissOdometry(KissIcpConfig())
+    guess = np.eye(4)
+    guess[:3, :3] += np.array([[0.0, 8e-9, 0.0], [8e-9, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    guess[0, 3] = 0.05
+    kiss.commit(pts, np.eye(4))
+    pose = kiss.align(pts, guess)
+    assert np.abs(pose[:3, 3]).max() < 0.05  # ICP pulled the 5 cm offset back towards zero
+    kiss.commit(pts, guess)
+    T = ScanMatcher(kiss, pts).align(pts, guess, max_distance_m=1.0)
+    assert np.abs(T[:3, 3]).max() < 0.05

@@ -5,9 +5,9 @@
     tools/bench_registration.py --speed [--preset fast|paper] [--json FILE] [--repeats N]
 
 Accuracy: pairs (i, i + gap) of a sequence with ground truth (e.g. kitti/01), voxel 0.3 m,
-2048 points, no initial guess; MAE(R) deg, MAE(t) m, MIE(R) deg, MIE(t) m and median ms per
+2048 points, no initial guess (or --init constant-velocity); MAE(R) deg, MAE(t) m, MIE(R) deg, MIE(t) m and median ms per
 pair for each method on the same pairs. Methods: rienet-fast, rienet-paper, rienet-fast+icp,
-fpfh-ransac, icp, and [LABEL=]rienet@CHECKPOINT[+icp] for any trained checkpoint.
+fpfh-ransac, icp, init (the guess itself), and [LABEL=]rienet@CHECKPOINT[+icp] for any trained checkpoint.
 --json-dir writes OUT/<method>.json and OUT/table.md.
 """
 
@@ -30,6 +30,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--gap", type=int, default=10, help="pairs (i, i + gap) (default 10, as in the paper)")
     p.add_argument("--methods", default=None, help="comma-separated subset (default: rienet-fast,rienet-paper,rienet-fast+icp,fpfh-ransac,icp)")
     p.add_argument("--max-pairs", type=int, default=None, help="at most this many pairs, spread evenly")
+    p.add_argument("--init", default="none", choices=["none", "constant-velocity"],
+                   help="initial guess: none (the paper's protocol), or the previous pair's true motion, "
+                        "as odometry's motion model predicts it; add the method 'init' to score the guess itself")
     p.add_argument("--json-dir", type=Path, default=None, help="write OUT/<method>.json and OUT/table.md")
     p.add_argument("--speed", action="store_true", help="time register() with cached target features")
     p.add_argument("--preset", default="fast", help="RIENet preset name or YAML path (default: fast)")
@@ -60,14 +63,15 @@ def run_accuracy(args: argparse.Namespace) -> None:
     from registration.bench import run_accuracy as bench_accuracy
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()] if args.methods else list(DEFAULT_METHODS)
-    results = bench_accuracy(args.spec, args.data_root, methods, gap=args.gap, max_pairs=args.max_pairs)
+    results = bench_accuracy(args.spec, args.data_root, methods, gap=args.gap, max_pairs=args.max_pairs, init=args.init)
     table = markdown_table(results)
-    print(f"{results[0].data}, no initial guess\n{table}", end="")
+    guess = "no initial guess" if args.init == "none" else "initial guess: the previous pair's true motion (constant velocity)"
+    print(f"{results[0].data}, {guess}\n{table}", end="")
     if args.json_dir is not None:
         args.json_dir.mkdir(parents=True, exist_ok=True)
         for r in results:
             (args.json_dir / f"{r.method}.json").write_text(json.dumps(r.as_dict(), indent=2) + "\n")
-        (args.json_dir / "table.md").write_text(f"{results[0].data}, no initial guess\n\n{table}")
+        (args.json_dir / "table.md").write_text(f"{results[0].data}, {guess}\n\n{table}")
 
 
 def main(argv: list[str] | None = None) -> int:
