@@ -74,7 +74,9 @@ class PreparedCloud:
     def voxel_tree(self) -> cKDTree:
         """KD-tree of voxel_points (built once)."""
         if self._voxel_tree is None:
-            self._voxel_tree = cKDTree(self.voxel_points)
+            # Built once per cloud and queried with ~2048 points: an unbalanced build is 2.5x faster
+            # (2.8 vs 7.1 ms at 34k points) for a slightly slower query (1.2 vs 1.0 ms).
+            self._voxel_tree = cKDTree(self.voxel_points, balanced_tree=False, compact_nodes=False)
         return self._voxel_tree
 
 
