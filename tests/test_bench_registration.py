@@ -29,14 +29,16 @@ def _bench_tool():
 KEYS = {"mae_r_deg", "mae_t_m", "mie_r_deg", "mie_t_m", "ms_per_pair", "pairs", "gap"}
 
 # registration/weights/fast.pt on these 5 pairs, each registered with 4 sampling seeds (20
-# registrations; the true motion is ~1.0 m per pair): see MODEL_CARD.md. One seed alone is not a
-# measurement: the 2048 sampled points moved the 5-pair mean translation error from 0.55 to 1.35 m.
+# registrations; the true motion is ~1.0 m per pair), measured 2026-12-14 (MODEL_CARD.md): rotation
+# mean 1.40 deg, max 3.86 deg; translation mean 0.89 m, max 1.99 m. One seed alone is not a
+# measurement: the 2048 sampled points moved the previous weights' 5-pair mean from 0.55 to 1.35 m.
 # The issue's target (0.2 deg, 10 cm) is MISSED by these under-trained CPU weights.
 SEEDS = (0, 1, 2, 3)
-MAX_ROT_DEG = 8.0  # any single registration
-MAX_TRANS_M = 2.5
-MEAN_ROT_DEG = 2.5  # over all 20
-MEAN_TRANS_M = 1.4
+MAX_ROT_DEG = 5.0  # any single registration
+MAX_TRANS_M = 2.3
+MEAN_ROT_DEG = 1.7  # over all 20
+MEAN_TRANS_M = 1.05
+MEAN_TRANS_VS_MOTION = 0.95  # and better than no motion estimate at all (the previous weights were not)
 
 
 def test_shipped_fast_weights_register_kitti_pairs(kitti_root: Path) -> None:
@@ -56,6 +58,8 @@ def test_shipped_fast_weights_register_kitti_pairs(kitti_root: Path) -> None:
     assert err.mie_t_m.max() < MAX_TRANS_M, err.mie_t_m
     assert err.mie_r_deg.mean() < MEAN_ROT_DEG, err.mie_r_deg
     assert err.mie_t_m.mean() < MEAN_TRANS_M, err.mie_t_m
+    motion = np.linalg.norm(np.stack(ref)[:, :3, 3], axis=1)
+    assert err.mie_t_m.mean() < MEAN_TRANS_VS_MOTION * motion.mean(), (err.mie_t_m.mean(), motion.mean())
 
 
 def test_benchmark_pairs_and_methods() -> None:
