@@ -269,3 +269,19 @@ def test_path_tr_follows_the_kitti_sequence_number() -> None:
     assert path_tr_values(Path("gt/08.txt"), SyntheticConfig(path_tr=own)) == own
     # the two calibrations really differ (by a fraction of a degree)
     assert np.abs(kitti_tr(KITTI_04_10_TR) - kitti_tr()).max() > 1e-3
+
+
+def test_sparse16_preset_gives_16_beam_scans(tmp_path: Path) -> None:
+    from odom.config import load_config
+
+    repo = Path(__file__).resolve().parents[1]
+    cfg = load_config(repo / "configs" / "sparse16.yaml")
+    assert cfg.data.synthetic.beams == 16 and cfg.data.synthetic.azimuth_steps == 1000
+    config = cfg.data.synthetic.model_copy(update={"length_m": 30.0, "max_frames": 2})
+    ensure_synthetic(tmp_path, "town16", config)
+    scan = _scan(tmp_path, "town16", 0)
+    r = np.linalg.norm(scan[:, :3], axis=1)
+    el = np.degrees(np.arcsin(scan[:, 2] / r))
+    rings = np.abs(el[:, None] - beam_elevations_deg(config)[None]).argmin(axis=1)
+    assert len(np.unique(rings)) <= 16 and len(np.unique(rings)) >= 12
+    assert len(scan) <= 16 * 1000
