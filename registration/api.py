@@ -200,7 +200,7 @@ class Registrar:
             w = last.weights[0].double().cpu().numpy()
         t3 = time.perf_counter()
 
-        transform = orthonormalize(norm.to_metric(orthonormalize(T_n)) @ T0)
+        transform = norm.to_metric(orthonormalize(T_n)) @ T0  # both factors on SO(3)
         cov = registration_covariance(transform, src.points, pseudo, w, self.config.sigma_floor, self._normals(src))
         fitness = Fitness(float(w.mean()), float((w > self.config.inlier_threshold).mean()))
         t4 = time.perf_counter()

@@ -57,10 +57,11 @@ class CentroidVoxelizer:
         origin = xt.min(axis=1) - 0.5 * voxel_size
         rel = xt - origin[:, None]
         rel /= voxel_size  # divide, not multiply by 1/v: open3d's rounding at cell borders
-        if rel.max() >= 2.0**62:
+        top = rel.max(axis=1)  # (3,)
+        if top.max() >= 2.0**62:
             raise RegistrationError(f"points span {np.ptp(xt, axis=1).max():.3g} m: too many {voxel_size} m voxels to index")
         ijk = rel.astype(np.int64)  # rel > 0, so truncation is floor; (3, N)
-        dims = [int(d) + 1 for d in ijk.max(axis=1)]
+        dims = [int(d) + 1 for d in top]  # truncation is monotone: the largest index per axis
         cells = dims[0] * dims[1] * dims[2]  # Python int: no overflow
         if cells <= self.max_cells and xt.shape[1] < 1 << 31:  # int32 point indices
             voxel_of = self._ids_dense(self._linear(ijk, dims), cells)

@@ -30,8 +30,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--gap", type=int, default=10, help="pairs (i, i + gap) (default 10, as in the paper)")
     p.add_argument("--methods", default=None, help="comma-separated subset (default: rienet-fast,rienet-paper,rienet-fast+icp,fpfh-ransac,icp)")
     p.add_argument("--max-pairs", type=int, default=None, help="at most this many pairs, spread evenly")
-    p.add_argument("--init", default="none", choices=["none", "constant-velocity"],
-                   help="initial guess: none (the paper's protocol), or the previous pair's true motion, "
+    p.add_argument("--init", default="none",
+                   help="initial guess: none (the paper's protocol), or constant-velocity: the previous pair's true motion, "
                         "as odometry's motion model predicts it; add the method 'init' to score the guess itself")
     p.add_argument("--json-dir", type=Path, default=None, help="write OUT/<method>.json and OUT/table.md")
     p.add_argument("--speed", action="store_true", help="time register() with cached target features")
