@@ -84,6 +84,11 @@ class OdometryConfig(StrictModel):
     refine: bool = True
     # "default": the shipped registration/weights/<preset>.pt; a path; or "none" (random init, tests only)
     rienet_weights: str = "default"
+    # Frame-to-frame and frame-to-keyframe RIENet matches each point among only its this many
+    # nearest target points once the motion-model guess is applied (guided matching; None: all
+    # 2048). On validation pairs from a 0.25 m / 0.8 deg guess: 0.21 m / 0.40 deg against the dense
+    # map's 2.5 m / 2.3 deg, at 16 against 44 ms (docs/results.md).
+    guided_candidates: int | None = Field(8, ge=1)
     kiss_icp: KissIcpConfig = Field(default_factory=KissIcpConfig)
     keyframes: KeyframeConfig = Field(default_factory=KeyframeConfig)
     fallback: FallbackConfig = Field(default_factory=FallbackConfig)

@@ -56,6 +56,7 @@ class LearnedFrontend:
         odo = config.odometry
         self.refine = odo.refine
         self.use_keyframes = odo.keyframes.enabled
+        self._candidates = odo.guided_candidates  # loop closures match densely: their guess carries the drift
         weights = None if odo.rienet_weights == "none" else odo.rienet_weights
         self.registrar = get_registrar(config.registration, weights=weights)
         self.kiss = KissOdometry(odo.kiss_icp)
@@ -117,7 +118,7 @@ class LearnedFrontend:
 
         # Frame to frame: RIENet from the constant-velocity prediction, then kiss-icp on its map.
         with self._timed("rienet_ms"):
-            res = self.registrar.register(current, self._prev, init=predicted_rel)
+            res = self.registrar.register(current, self._prev, init=predicted_rel, candidates=self._candidates)
         check = self._check(res, predicted_rel)
         guess = prev_pose @ (res.transform if check.ok else predicted_rel)
         fallback, scale = not check.ok, fb.icp_downweight if not check.ok else 1.0
@@ -249,7 +250,7 @@ class LearnedFrontend:
         moved_on = dist_m > kcfg.distance_m or rot_deg > kcfg.rotation_deg
         new_kf = moved_on
         if moved_on or (j - kf.frame_index) % kcfg.match_every == 0:
-            res = self.registrar.register(current, kf.prepared, init=guess)
+            res = self.registrar.register(current, kf.prepared, init=guess, candidates=self._candidates)
             ok = self._check(res, guess).ok
             T = res.transform if ok else guess
             # ICP from a failed match is only worth its time when it may become a factor

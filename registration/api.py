@@ -166,8 +166,15 @@ class Registrar:
         source: np.ndarray | PreparedCloud,
         target: np.ndarray | PreparedCloud,
         init: np.ndarray | None = None,
+        candidates: int | None = None,
     ) -> RegistrationResult:
-        """T with T @ source ~ target; `init` (4x4) is applied to the source first and composed in."""
+        """T with T @ source ~ target; `init` (4x4) is applied to the source first and composed in.
+
+        `candidates`: guided matching, each source point matched among only its that many nearest
+        target points once `init` is applied (RIENet.forward); None matches against every point.
+        """
+        if candidates is not None and candidates < 1:
+            raise RegistrationError(f"candidates must be a positive number of points, got {candidates}")
         t0 = time.perf_counter()
         src = source if isinstance(source, PreparedCloud) else self.prepare(source, features=False)
         tgt = target if isinstance(target, PreparedCloud) else self.prepare(target, features=False)
@@ -191,6 +198,7 @@ class Registrar:
                 tgt.knn,
                 target_features=phi_q,
                 n_iters=n_iters,
+                candidates=candidates,
             )
             last = out.iterations[-1]
             T_n = np.eye(4)

@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import re
+
 import resource
 import time
 from dataclasses import asdict, dataclass
@@ -167,12 +169,14 @@ class GuessMethod:
 class RIENetMethod:
     """RIENet from raw scans (voxels, sampling, kNN and both feature passes are timed)."""
 
-    def __init__(self, name: str, config: RIENetConfig, weights: str | Path = "default") -> None:
+    def __init__(self, name: str, config: RIENetConfig, weights: str | Path = "default",
+                 candidates: int | None = None) -> None:
         self.name = name
         self.registrar = Registrar(config, weights=weights)
+        self.candidates = candidates  # guided matching (Registrar.register)
 
     def register(self, source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None) -> np.ndarray:
-        return self.registrar.register(source, target, init=init).transform
+        return self.registrar.register(source, target, init=init, candidates=self.candidates).transform
 
 
 class RefinedMethod:
@@ -266,7 +270,7 @@ class ICPMethod:
         return np.asarray(result.transformation, dtype=np.float64).copy()
 
 
-def rienet_from_checkpoint(name: str, path: str | Path) -> RIENetMethod:
+def rienet_from_checkpoint(name: str, path: str | Path, candidates: int | None = None) -> RIENetMethod:
     """RIENet with the config stored in a checkpoint (ablations, runs not shipped as a preset)."""
     import torch
 
@@ -276,22 +280,39 @@ def rienet_from_checkpoint(name: str, path: str | Path) -> RIENetMethod:
     data = torch.load(path, map_location="cpu", weights_only=True)
     if not isinstance(data, dict) or "config" not in data:
         raise ConfigError(f"{path}: not a RIENet checkpoint with a stored config")
-    return RIENetMethod(name, RIENetConfig(**{**data["config"], "device": "cpu"}), weights=path)
+    return RIENetMethod(name, RIENetConfig(**{**data["config"], "device": "cpu"}), weights=path, candidates=candidates)
+
+
+GUIDED_DEFAULT = 8  # odometry.guided_candidates' default
+
+
+def _guided(base: str) -> tuple[str, int | None]:
+    """`X-guided[K]` -> (X, K or GUIDED_DEFAULT); anything else -> (base, None)."""
+    m = re.fullmatch(r"(.+)-guided(\d*)", base)
+    if m is None:
+        return base, None
+    k = int(m.group(2)) if m.group(2) else GUIDED_DEFAULT
+    if k < 1:
+        raise ConfigError(f"{base!r}: guided matching needs at least 1 candidate")
+    return m.group(1), k
 
 
 def get_method(spec: str) -> Method:
     """`rienet-PRESET`, `rienet-PRESET+icp`, `[LABEL=]rienet@CHECKPOINT[+icp]`, `fpfh-ransac`, `icp`,
-    `init` (the initial guess unchanged)."""
+    `init` (the initial guess unchanged). A RIENet base ending in `-guided[K]` matches each point
+    among its K (default 8) nearest target points once the guess is applied (`--init`)."""
     label, _, body = spec.rpartition("=") if "=" in spec else ("", "", spec)
     refine = body.endswith("+icp")
-    base = body.removesuffix("+icp")
+    base, candidates = _guided(body.removesuffix("+icp")) if body.startswith("rienet") else (body.removesuffix("+icp"), None)
     if base.startswith("rienet@"):
         path = Path(base.split("@", 1)[1])
-        name = label or f"rienet-{path.parent.name if path.stem in ('best', 'last') else path.stem}" + ("+icp" if refine else "")
-        coarse: Method = rienet_from_checkpoint(name.removesuffix("+icp"), path)
+        name = label or f"rienet-{path.parent.name if path.stem in ('best', 'last') else path.stem}" + (
+            f"-guided{candidates}" if candidates else "") + ("+icp" if refine else "")
+        coarse: Method = rienet_from_checkpoint(name.removesuffix("+icp"), path, candidates)
     elif base.startswith("rienet-"):
         name = label or body
-        coarse = RIENetMethod(base if refine else name, load_rienet_config(base.removeprefix("rienet-")).model_copy(update={"device": "cpu"}))
+        config = load_rienet_config(base.removeprefix("rienet-")).model_copy(update={"device": "cpu"})
+        coarse = RIENetMethod(name.removesuffix("+icp"), config, candidates=candidates)
     elif base == "fpfh-ransac" and not refine:
         return FPFHRansacMethod(label or base)
     elif base == "icp" and not refine:

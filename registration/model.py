@@ -10,7 +10,7 @@ from torch import nn
 from registration.config import RIENetConfig
 from registration.features import DGCNN
 from registration.inlier import GraphInlierEvaluator, MLPInlierEvaluator
-from registration.matching import MatchingMap, MatchingRefinement, NeighbourhoodScore, PointPredictor
+from registration.matching import GuidedMatching, MatchingMap, MatchingRefinement, NeighbourhoodScore, PointPredictor
 from registration.svd import WeightedSVD
 
 
@@ -25,7 +25,8 @@ class IterationOutput:
     source: torch.Tensor  # (B, N, 3)
     pseudo_target: torch.Tensor  # (B, N, 3) Q' = M' Q
     weights: torch.Tensor  # (B, N) inlier weights w
-    matching: torch.Tensor  # (B, N, M) refined map M' (M when refinement is off)
+    matching: torch.Tensor  # (B, N, M) refined map M' (M when refinement is off); (B, N, K) when guided
+    candidates: torch.Tensor | None = None  # (B, N, K) target indices of `matching`'s columns when guided
 
 
 @dataclass
@@ -56,6 +57,7 @@ class RIENet(nn.Module):
         svd: WeightedSVD,
         n_iters: int = 3,
         reextract_features: bool = True,
+        guided: GuidedMatching | None = None,
     ) -> None:
         super().__init__()
         self.features = features
@@ -67,6 +69,7 @@ class RIENet(nn.Module):
         self.svd = svd
         self.n_iters = n_iters
         self.reextract_features = reextract_features
+        self.guided = guided  # parameter-free: the same weights serve dense and guided matching
 
     def extract(self, xyz: torch.Tensor, knn: torch.Tensor) -> torch.Tensor:
         """(B, N, 3), (B, N, K) -> (B, N, d). Cache this for a target reused across calls."""
@@ -80,11 +83,16 @@ class RIENet(nn.Module):
         target_knn: torch.Tensor,
         target_features: torch.Tensor | None = None,
         n_iters: int | None = None,
+        candidates: int | None = None,
     ) -> RIENetOutput:
         """source (B, N, 3), target (B, M, 3), kNN (B, *, K) without self (K >= k, k2).
 
         The kNN graph of the source is rigid-invariant, so it is reused at every iteration.
+        `candidates`: match each source point only among its that many nearest target points at
+        the current estimate (GuidedMatching), for a source already placed by an initial guess.
         """
+        if candidates is not None and self.guided is None:
+            raise ValueError("this model was built without guided matching")
         phi_q = self.extract(target, target_knn) if target_features is None else target_features
         B = source.shape[0]
         R_tot = torch.eye(3, dtype=source.dtype, device=source.device).expand(B, 3, 3)
@@ -95,15 +103,19 @@ class RIENet(nn.Module):
             src = source if it == 0 else source @ R_tot.transpose(1, 2) + t_tot.unsqueeze(1)
             if phi_p is None or self.reextract_features:
                 phi_p = self.extract(src, source_knn)  # DGCNN is not rotation invariant
-            D, M = self.matching(phi_p, phi_q)
-            if self.score is not None:
-                M = self.refinement(D, self.score(M, source_knn, target_knn))
-            pseudo = self.predictor(M, target)
+            cand = None
+            if candidates is not None:
+                pseudo, M, cand = self.guided(phi_p, phi_q, src, target, source_knn, target_knn, candidates)
+            else:
+                D, M = self.matching(phi_p, phi_q)
+                if self.score is not None:
+                    M = self.refinement(D, self.score(M, source_knn, target_knn))
+                pseudo = self.predictor(M, target)
             w = self.inlier(src, pseudo, source_knn)
             R, t = self.svd(src, pseudo, w)
             R_tot = R @ R_tot
             t_tot = (R @ t_tot.unsqueeze(-1)).squeeze(-1) + t
-            iterations.append(IterationOutput(R, t, R_tot, t_tot, src, pseudo, w, M))
+            iterations.append(IterationOutput(R, t, R_tot, t_tot, src, pseudo, w, M, cand))
         return RIENetOutput(iterations, target, source_knn, target_knn)
 
 
@@ -124,6 +136,7 @@ def get_model(config: RIENetConfig) -> RIENet:
         svd=WeightedSVD(),
         n_iters=config.n_iters,
         reextract_features=config.reextract_features,
+        guided=GuidedMatching(config.k2, config.alpha, refine=config.refine_matching),
     )
 
 

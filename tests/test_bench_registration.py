@@ -61,11 +61,40 @@ def test_shipped_fast_weights_register_kitti_pairs(kitti_root: Path) -> None:
     assert err.mie_t_m.mean() < MEAN_TRANS_M, err.mie_t_m
 
 
+# The same weights from the odometry's situation: a constant-velocity guess (the previous pair's
+# true motion, within 8 mm / 0.16 deg here) and guided matching among each point's 8 nearest target
+# points. Measured 2026-12-14 over 4 seeds x 5 pairs: rotation mean 0.125 deg, max 0.229 deg;
+# translation mean 6.7 cm, max 11.5 cm. Rotation improves on the guess; translation does not (the
+# guess is better than 2048 sampled points resolve). Dense matching from the same guess: 1.23 deg / 0.78 m.
+GUIDED_PAIRS = ((5, 6), (13, 14), (21, 22), (29, 30), (37, 38))
+
+
+def test_shipped_fast_weights_guided_from_a_constant_velocity_guess(kitti_root: Path) -> None:
+    seq = get_sequence("kitti/01", kitti_root)
+    gt = seq.gt_poses
+    est, ref = [], []
+    for seed in SEEDS:
+        cfg = load_rienet_config("fast").model_copy(update={"device": "cpu", "seed": seed})
+        registrar = Registrar(cfg, weights="default")
+        for i, j in GUIDED_PAIRS:
+            guess = np.linalg.inv(gt[i - 1]) @ gt[i]
+            est.append(registrar.register(seq[j].points, seq[i].points, init=guess, candidates=8).transform)
+            ref.append(np.linalg.inv(gt[i]) @ gt[j])
+    err = pair_errors(np.stack(est), np.stack(ref))
+    assert err.mie_r_deg.max() < 0.35 and err.mie_r_deg.mean() < 0.17, err.mie_r_deg
+    assert err.mie_t_m.max() < 0.16 and err.mie_t_m.mean() < 0.09, err.mie_t_m
+
+
 def test_benchmark_pairs_and_methods() -> None:
     assert benchmark_pairs(40, 10) == [(i, i + 10) for i in range(30)]
     assert benchmark_pairs(40, 10, max_pairs=3) == [(0, 10), (14, 24), (29, 39)]
     assert get_method("rienet-fast+icp").name == "rienet-fast+icp"
     assert get_method("base=rienet-fast").name == "base"
+    guided = get_method("rienet-fast-guided")
+    assert guided.name == "rienet-fast-guided" and guided.candidates == 8
+    assert get_method("rienet-paper-guided16").candidates == 16 and get_method("rienet-fast").candidates is None
+    refined = get_method("rienet-fast-guided4+icp")
+    assert refined.name == "rienet-fast-guided4+icp" and refined.coarse.candidates == 4
     from odom.errors import ConfigError
 
     with pytest.raises(ConfigError):

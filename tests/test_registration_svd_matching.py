@@ -3,10 +3,18 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from registration.matching import NeighbourhoodScore, neighbourhood_score_bruteforce
+from registration.matching import (
+    GuidedMatching,
+    MatchingMap,
+    MatchingRefinement,
+    NeighbourhoodScore,
+    PointPredictor,
+    neighbourhood_score_bruteforce,
+)
 from registration.preprocess import Normalization, knn_graph, knn_numpy, sample_indices
 from registration.svd import weighted_procrustes
 
@@ -109,3 +117,44 @@ def test_metric_transform_recovered_exactly_after_normalisation() -> None:
     y_n = norm.apply(x) @ R.T + T_n[:3, 3]  # what the network sees and predicts
     T = norm.to_metric(T_n)
     np.testing.assert_allclose(x @ T[:3, :3].T + T[:3, 3], norm.points_to_metric(y_n), atol=1e-9, rtol=0)
+
+
+def _guided_inputs(seed: int, B: int = 2, N: int = 40, Mq: int = 33, d: int = 6, k2: int = 4):
+    g = torch.Generator().manual_seed(seed)
+    src = torch.randn(B, N, 3, generator=g, dtype=torch.float64)
+    tgt = torch.randn(B, Mq, 3, generator=g, dtype=torch.float64)
+    phi_p = torch.randn(B, N, d, generator=g, dtype=torch.float64)
+    phi_q = torch.randn(B, Mq, d, generator=g, dtype=torch.float64)
+    return phi_p, phi_q, src, tgt, knn_graph(src, k2), knn_graph(tgt, k2)
+
+
+@pytest.mark.parametrize("refine", [True, False])
+def test_guided_matching_with_every_candidate_is_the_dense_map(refine: bool) -> None:
+    phi_p, phi_q, src, tgt, knn_p, knn_q = _guided_inputs(3)
+    k2, Mq = 4, tgt.shape[1]
+    pseudo, M_c, cand = GuidedMatching(k2, alpha=0.5, refine=refine)(phi_p, phi_q, src, tgt, knn_p, knn_q, candidates=Mq)
+    D, M = MatchingMap()(phi_p, phi_q)
+    if refine:
+        M = MatchingRefinement(0.5)(D.clone(), NeighbourhoodScore(k2)(M, knn_p, knn_q))
+    dense_from_guided = torch.zeros_like(M).scatter_(2, cand, M_c)
+    torch.testing.assert_close(dense_from_guided, M, atol=1e-12, rtol=0)
+    torch.testing.assert_close(pseudo, PointPredictor()(M, tgt), atol=1e-12, rtol=0)
+
+
+def test_guided_matching_scores_the_dense_map_zeroed_off_the_candidates() -> None:
+    phi_p, phi_q, src, tgt, knn_p, knn_q = _guided_inputs(4)
+    k2, K = 4, 6
+    pseudo, M_ref, cand = GuidedMatching(k2, 0.5, refine=True)(phi_p, phi_q, src, tgt, knn_p, knn_q, candidates=K)
+    _, M_raw, cand2 = GuidedMatching(k2, 0.5, refine=False)(phi_p, phi_q, src, tgt, knn_p, knn_q, candidates=K)
+    assert cand.shape == (2, 40, K) and torch.equal(torch.sort(cand, -1).values, torch.sort(cand2, -1).values)
+    # the candidates are exactly the K nearest target points
+    nearest = torch.cdist(src, tgt).topk(K, largest=False).indices
+    assert torch.equal(torch.sort(cand, -1).values, torch.sort(nearest, -1).values)
+    # Eq. 2 by brute force on the masked map, then Eq. 3 restricted to the candidates
+    masked = torch.zeros(2, 40, tgt.shape[1], dtype=torch.float64).scatter_(2, cand2, M_raw)
+    S = neighbourhood_score_bruteforce(masked, knn_p, knn_q).gather(2, cand)
+    D = torch.cdist(phi_p, phi_q).gather(2, cand)
+    expected = torch.softmax(-torch.exp(0.5 - S) * D, dim=-1)
+    torch.testing.assert_close(M_ref, expected, atol=1e-10, rtol=0)
+    q_c = tgt[torch.arange(2).view(2, 1, 1), cand]  # (B, N, K, 3)
+    torch.testing.assert_close(pseudo, (expected.unsqueeze(-1) * q_c).sum(2), atol=1e-10, rtol=0)
