@@ -56,7 +56,7 @@ class KeyframeConfig(StrictModel):
     max_icp_dev_deg: float = 1.0
     # Register to the keyframe every n-th frame after it, and always on the frame that becomes
     # the next keyframe (the keyframe-to-keyframe factor); 1 = every frame.
-    match_every: int = Field(2, ge=1)
+    match_every: int = Field(4, ge=1)
     # When RIENet fails the checks, still add the ICP result (from the odometry guess) as a
     # keyframe factor, down-weighted by fallback.icp_downweight. Off by default: these factors
     # made the trajectory worse on a calibration town (docs/results.md).
@@ -65,7 +65,15 @@ class KeyframeConfig(StrictModel):
 
 class FallbackConfig(StrictModel):
     min_mean_weight: float = 0.15
-    max_rmse_m: float = 0.6
+    # Weighted RMS of RIENet's own residuals ||T p_i - q'_i||: a sanity bound. Guided pseudo-targets
+    # average a point's 8 nearest sampled target points, so the residual is about the sample spacing
+    # (1.1-1.8 m on KITTI 01 and the synthetic town); 0.6 m rejected every guided estimate.
+    max_rmse_m: float = 2.5
+    # Use RIENet's estimate only when its point-to-plane fit to the target scan's voxels
+    # (Registrar.fit_error) is below this fraction of the fit of the guess it started from: on
+    # smooth motion ICP keeps starting from the motion model, and RIENet replaces the guess where
+    # the motion model breaks. 0.8 was set a priori, not tuned on a benchmark. None: no fit check.
+    better_fit_ratio: float | None = Field(0.8, gt=0.0)
     max_prediction_dev_m: float = 1.5  # RIENet vs constant-velocity prediction
     max_prediction_dev_deg: float = 5.0
     max_icp_dev_m: float = 0.5  # ICP refinement moving the RIENet estimate by more than this

@@ -119,7 +119,7 @@ class LearnedFrontend:
         # Frame to frame: RIENet from the constant-velocity prediction, then kiss-icp on its map.
         with self._timed("rienet_ms"):
             res = self.registrar.register(current, self._prev, init=predicted_rel, candidates=self._candidates)
-        check = self._check(res, predicted_rel)
+            check = self._check(res, predicted_rel, current, self._prev)
         guess = prev_pose @ (res.transform if check.ok else predicted_rel)
         fallback, scale = not check.ok, fb.icp_downweight if not check.ok else 1.0
         motion_only = False  # the pose is the constant-velocity prediction alone
@@ -217,16 +217,21 @@ class LearnedFrontend:
         return icp
 
     # -- checks ----------------------------------------------------------------------------------
-    def _check(self, res: RegistrationResult, predicted_rel: np.ndarray) -> Check:
+    def _check(self, res: RegistrationResult, guess: np.ndarray, source: PreparedCloud, target: PreparedCloud) -> Check:
+        """Whether RIENet's estimate (from `guess`, source -> target) may replace the guess."""
         fb = self.config.odometry.fallback
         if res.fitness.mean_weight < fb.min_mean_weight:
             return Check(False, f"mean inlier weight {res.fitness.mean_weight:.2f} < {fb.min_mean_weight}")
         rmse = weighted_rmse(res)
         if rmse > fb.max_rmse_m:
             return Check(False, f"weighted residual {rmse:.2f} m > {fb.max_rmse_m}")
-        dev_m, dev_deg = motion_deviation(predicted_rel, res.transform)
+        dev_m, dev_deg = motion_deviation(guess, res.transform)
         if dev_m > fb.max_prediction_dev_m or dev_deg > fb.max_prediction_dev_deg:
             return Check(False, f"disagrees with the motion model by {dev_m:.2f} m / {dev_deg:.2f} deg")
+        if fb.better_fit_ratio is not None:
+            fit_rienet, fit_guess = self.registrar.fit_error([res.transform, guess], source, target)
+            if fit_rienet >= fb.better_fit_ratio * fit_guess:
+                return Check(False, f"fit {fit_rienet:.3f} m, not below {fb.better_fit_ratio} x its guess's {fit_guess:.3f} m")
         return Check(True)
 
     # -- keyframes and loop closure --------------------------------------------------------------
@@ -251,7 +256,7 @@ class LearnedFrontend:
         new_kf = moved_on
         if moved_on or (j - kf.frame_index) % kcfg.match_every == 0:
             res = self.registrar.register(current, kf.prepared, init=guess, candidates=self._candidates)
-            ok = self._check(res, guess).ok
+            ok = self._check(res, guess, current, kf.prepared).ok
             T = res.transform if ok else guess
             # ICP from a failed match is only worth its time when it may become a factor
             refined = kcfg.refine and kf.matcher is not None and (ok or kcfg.icp_fallback)

@@ -221,7 +221,7 @@ class StageTimes:
     """Mean wall time per frame [ms] of the learned front end's stages (they add up to its frame time)."""
 
     prepare_ms: float = 0.0  # RIENet input of the new scan: voxels, sampling, kNN, target features
-    rienet_ms: float = 0.0  # frame-to-frame RIENet
+    rienet_ms: float = 0.0  # frame-to-frame RIENet and its checks
     refine_ms: float = 0.0  # kiss-icp refinement on its local map, map update
     covariance_ms: float = 0.0  # frame-to-frame factor covariance
     keyframe_ms: float = 0.0  # frame-to-keyframe registration and keyframe creation

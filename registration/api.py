@@ -228,6 +228,30 @@ class Registrar:
             cloud.normals = estimate_normals(cloud.points, cloud.knn[0, :, :16].cpu().numpy())  # k <= 16 keeps it local
         return cloud.normals
 
+    def fit_error(
+        self, transforms: list[np.ndarray], source: PreparedCloud, target: PreparedCloud, max_distance_m: float = 1.0
+    ) -> list[float]:
+        """Point-to-plane fit of `source` moved by each transform to `target`'s voxels, in metres: the
+        mean |n_i . (T p_i - v_i)| to the nearest voxel v_i, each term capped at max_distance_m (a
+        point without a voxel that close scores the cap). Lower is better; compares guesses on one cloud."""
+        normals = self._normals(source)
+        if normals is None:  # point-to-point covariance model: fall back to the full distance
+            normals = np.zeros_like(source.points)
+        scale = np.linalg.norm(normals, axis=1)
+        plane = scale > 0.1  # points on a surface; edges and corners carry no normal direction
+        if plane.sum() < 6:
+            plane[:] = True
+        p, n = source.points[plane], normals[plane] / np.maximum(scale[plane, None], 1e-12)
+        out = []
+        for T in transforms:
+            moved = p @ T[:3, :3].T + T[:3, 3]
+            dist, idx = target.voxel_tree().query(moved, distance_upper_bound=max_distance_m)
+            near = np.isfinite(dist)
+            r = moved[near] - target.voxel_points[idx[near]]
+            along = np.abs(np.sum(r * (n[near] @ T[:3, :3].T), axis=1)) if normals.any() else dist[near]
+            out.append(float((np.minimum(along, max_distance_m).sum() + max_distance_m * (~near).sum()) / len(p)))
+        return out
+
     def covariance_at(
         self,
         result: RegistrationResult,

@@ -335,3 +335,38 @@ def test_prepared_cloud_keeps_normals_and_tree(registrar: Registrar) -> None:
     assert source.normals is normals and target.voxel_tree() is tree
     np.testing.assert_array_equal(res.covariance, again.covariance)
     np.testing.assert_allclose(normals, estimate_normals(source.points, source.knn[0, :, :16].numpy()))
+
+
+def test_fit_error_ranks_the_true_transform_first(registrar: Registrar, pair) -> None:
+    src, tgt, T = pair
+    source, target = registrar.prepare(src, features=False), registrar.prepare(tgt, features=False)
+    fits = []
+    for shift in (0.0, 0.1, 0.3):
+        moved = T.copy()
+        moved[:3, 3] += shift * np.array([1.0, -1.0, 1.0]) / np.sqrt(3)
+        fits.append(registrar.fit_error([moved], source, target, max_distance_m=1.0)[0])
+    far = random_transform(np.random.default_rng(7), 10.0, 3.0) @ T
+    far_fit = registrar.fit_error([far], source, target, max_distance_m=1.0)[0]
+    assert fits[0] < 0.8 * fits[1] < 0.8 * fits[2], fits  # the fit degrades with the offset
+    assert fits[2] < far_fit <= 1.0  # capped at max_distance_m per point
+
+
+def test_guided_pseudo_targets_stay_among_the_nearest_target_points(pair) -> None:
+    from scipy.spatial import cKDTree
+
+    src, tgt, T = pair
+    registrar = Registrar(RIENetConfig(**{**SMALL, "n_iters_with_init": 1}), weights=None)
+    source, target = registrar.prepare(src, features=False), registrar.prepare(tgt)
+    guess = T.copy()
+    guess[:3, 3] += [0.1, 0.1, 0.0]
+    res = registrar.register(source, target, init=guess, candidates=4)
+    assert np.isfinite(res.transform).all() and res.pseudo_targets.shape == (SMALL["num_points"], 3)
+    # a pseudo target is a convex combination of the 4 target points nearest the moved source point:
+    # it lies no farther from that point than the 4th of them
+    moved = source.points @ guess[:3, :3].T + guess[:3, 3]
+    d4 = cKDTree(target.points).query(moved, k=4)[0][:, -1]
+    assert (np.linalg.norm(res.pseudo_targets - moved, axis=1) <= d4 + 1e-4).all()
+    dense = registrar.register(source, target, init=guess)
+    assert (np.linalg.norm(dense.pseudo_targets - moved, axis=1) > d4 + 1e-4).any()  # the bound is not trivial
+    with pytest.raises(RegistrationError, match="candidates"):
+        registrar.register(source, target, init=guess, candidates=0)
