@@ -16,7 +16,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from odom.errors import CheckpointError, ConfigError, RegistrationError
-from odom.trajectory import orthonormalize
+from odom.trajectory import orthonormalize, rotation_angle_deg
 from registration.checkpoint import load_model_weights
 from registration.config import RIENetConfig
 from registration.covariance import estimate_normals, registration_covariance
@@ -189,6 +189,11 @@ class Registrar:
         T0 = orthonormalize(T0)
         n_iters = self.config.n_iters if init is None else self.config.n_iters_with_init
         norm = Normalization(tgt.centroid, self.config.coord_scale)
+        phi_p = None  # (1, n, d): the source's cached features, when the guess barely rotates it
+        if src.features is not None and src.features_owner == id(self.model) and (
+            rotation_angle_deg(T0[:3, :3]) <= self.config.feature_reuse_max_deg
+        ):
+            phi_p = src.features
         p0 = src.points @ T0[:3, :3].T + T0[:3, 3]
         with torch.inference_mode():
             out = self.model(
@@ -199,6 +204,7 @@ class Registrar:
                 target_features=phi_q,
                 n_iters=n_iters,
                 candidates=candidates,
+                source_features=phi_p,
             )
             last = out.iterations[-1]
             T_n = np.eye(4)

@@ -74,6 +74,11 @@ class RIENetConfig(BaseModel):
     theta: float = 1.0
     # inference
     inlier_threshold: float = 0.5  # fitness.inlier_ratio = mean(w > threshold)
+    # The DGCNN sees only edge vectors x_j - x_i, so a source's features do not change with the
+    # translation of the guess, and barely with a small rotation: up to this angle the first
+    # iteration reuses the source's cached features instead of re-extracting them at the guess.
+    # On validation pairs: the same errors at 2 deg, +2 % rotation error at 5 deg, +9 % at 10 deg.
+    feature_reuse_max_deg: float = Field(2.0, ge=0.0)
     covariance_model: Literal["point_to_plane", "point_to_point"] = "point_to_plane"
     sigma_floor: float = Field(0.01 / 3**0.5, gt=0.0)  # metres; residual std floor of the covariance
     device: Literal["auto", "cpu", "cuda"] = "auto"

@@ -84,6 +84,7 @@ class RIENet(nn.Module):
         target_features: torch.Tensor | None = None,
         n_iters: int | None = None,
         candidates: int | None = None,
+        source_features: torch.Tensor | None = None,
     ) -> RIENetOutput:
         """source (B, N, 3), target (B, M, 3), kNN (B, *, K) without self (K >= k, k2).
 
@@ -97,11 +98,11 @@ class RIENet(nn.Module):
         B = source.shape[0]
         R_tot = torch.eye(3, dtype=source.dtype, device=source.device).expand(B, 3, 3)
         t_tot = torch.zeros(B, 3, dtype=source.dtype, device=source.device)
-        phi_p = None
+        phi_p = source_features  # (B, N, d) for the first iteration, when given
         iterations = []
         for it in range(n_iters or self.n_iters):
             src = source if it == 0 else source @ R_tot.transpose(1, 2) + t_tot.unsqueeze(1)
-            if phi_p is None or self.reextract_features:
+            if phi_p is None or (self.reextract_features and it > 0):
                 phi_p = self.extract(src, source_knn)  # DGCNN is not rotation invariant
             cand = None
             if candidates is not None:

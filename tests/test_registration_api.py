@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
+from scipy.spatial.transform import Rotation
 
 from odom.errors import CheckpointError, ConfigError, RegistrationError
 from registration import RIENetConfig, Registrar, get_registrar, load_rienet_config
@@ -370,3 +371,26 @@ def test_guided_pseudo_targets_stay_among_the_nearest_target_points(pair) -> Non
     assert (np.linalg.norm(dense.pseudo_targets - moved, axis=1) > d4 + 1e-4).any()  # the bound is not trivial
     with pytest.raises(RegistrationError, match="candidates"):
         registrar.register(source, target, init=guess, candidates=0)
+
+
+def test_source_feature_reuse_is_exact_for_a_translation_and_bounded_by_the_angle(pair) -> None:
+    src, tgt, _ = pair
+    registrar = Registrar(RIENetConfig(**SMALL), weights=None)
+    target = registrar.prepare(tgt)
+    cached, fresh = registrar.prepare(src), registrar.prepare(src, features=False)
+    shift = np.eye(4)
+    shift[:3, 3] = [0.7, -0.4, 0.1]
+    # the DGCNN sees only edge vectors: a translated source has exactly its cached features
+    a = registrar.register(cached, target, init=shift, candidates=8)
+    b = registrar.register(fresh, target, init=shift, candidates=8)
+    np.testing.assert_allclose(a.transform, b.transform, atol=1e-5)
+    np.testing.assert_allclose(a.pseudo_targets, b.pseudo_targets, atol=1e-4)
+    turn = random_transform(np.random.default_rng(3), 10.0, 0.5)
+    turn[:3, :3] = Rotation.from_euler("z", 10.0, degrees=True).as_matrix()
+    # beyond feature_reuse_max_deg (2 deg) the features are re-extracted at the guess
+    a, b = (registrar.register(c, target, init=turn, candidates=8) for c in (cached, fresh))
+    np.testing.assert_allclose(a.transform, b.transform, atol=1e-5)
+    loose = Registrar(RIENetConfig(**{**SMALL, "feature_reuse_max_deg": 20.0}), weights=None)
+    cached_l, fresh_l, target_l = loose.prepare(src), loose.prepare(src, features=False), loose.prepare(tgt)
+    a, b = (loose.register(c, target_l, init=turn, candidates=8) for c in (cached_l, fresh_l))
+    assert np.abs(a.pseudo_targets - b.pseudo_targets).max() > 1e-3  # reused unrotated features differ
