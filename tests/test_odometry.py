@@ -62,6 +62,46 @@ def test_rienet_no_worse_than_kiss_icp_on_kitti01(kitti_runs: dict[str, Path]) -
     assert ours["ate_rmse_m"] < 0.1
 
 
+def test_rienet_only_tracks_kitti01_with_guided_matching(kitti_runs: dict[str, Path]) -> None:
+    m = metrics(kitti_runs["rienet-only"])
+    # Measured 2026-12-14: RPE 0.253 deg / 9.4 cm per frame, ATE 0.443 m, 29 motion-model frames.
+    # With dense matching every estimate was rejected: RPE 0.995 m, ATE 10.8 m (zero velocity kept).
+    assert m["rpe_trans_m"] < 0.13 and m["rpe_rot_deg"] < 0.35
+    assert m["ate_rmse_m"] < 0.6
+    assert m["fallbacks"] < 39  # RIENet's estimate was used on some frames
+
+
+def test_the_fit_check_decides_when_rienet_replaces_the_prediction(kitti_root: Path) -> None:
+    from odom.config import load_config
+    from odom.datasets import get_sequence
+    from odom.frontend import KissIcpFrontend
+    from odom.learned import LearnedFrontend
+
+    seq = get_sequence("kitti/01", kitti_root)
+    frames = [seq[k] for k in range(10)]
+
+    def run(ratio: float) -> tuple[np.ndarray, int]:
+        cfg = load_config(None)
+        cfg.odometry.fallback.better_fit_ratio = ratio
+        cfg.odometry.keyframes.enabled = False
+        cfg.mapping.loop_closure.enabled = False
+        fe = LearnedFrontend(cfg)
+        for f in frames:
+            fe.process(f)
+        return fe.finalize(), fe.summary().fallbacks
+
+    kiss = KissIcpFrontend(load_config(None))
+    for f in frames:
+        kiss.process(f)
+    never, never_fallbacks = run(1e-9)  # RIENet would need a 1e9 times better fit: ICP always starts from the prediction
+    assert never_fallbacks == 9
+    np.testing.assert_allclose(never, kiss.finalize(), atol=1e-6)  # then the chain is kiss-icp's
+    default, default_fallbacks = run(0.8)
+    # the prediction of frame 1 is zero motion: RIENet fits ~1.3 m of driving far better
+    assert default_fallbacks < 9
+    assert np.abs(default - never).max() > 1e-7  # and ICP started from it
+
+
 def _short_synthetic(tmp: Path, name: str, yaml_extra: str = "") -> Path:
     cfg = tmp / f"{name}.yaml"
     # correct_kitti_scan off: the copy below is synthetic data in the KITTI layout, not a real HDL-64E.
