@@ -240,22 +240,24 @@ class Registrar:
         """Point-to-plane fit of `source` moved by each transform to `target`'s voxels, in metres: the
         mean |n_i . (T p_i - v_i)| to the nearest voxel v_i, each term capped at max_distance_m (a
         point without a voxel that close scores the cap). Lower is better; compares guesses on one cloud."""
-        normals = self._normals(source)
-        if normals is None:  # point-to-point covariance model: fall back to the full distance
-            normals = np.zeros_like(source.points)
-        scale = np.linalg.norm(normals, axis=1)
-        plane = scale > 0.1  # points on a surface; edges and corners carry no normal direction
-        if plane.sum() < 6:
-            plane[:] = True
-        p, n = source.points[plane], normals[plane] / np.maximum(scale[plane, None], 1e-12)
+        normals = self._normals(source)  # None for the point-to-point covariance model: full distances
+        p, n = source.points, None
+        if normals is not None:
+            scale = np.linalg.norm(normals, axis=1)
+            plane = scale > 0.1  # points on a surface; edges and corners carry no normal direction
+            if plane.sum() >= 6:
+                p, n = p[plane], normals[plane] / scale[plane, None]
         out = []
         for T in transforms:
             moved = p @ T[:3, :3].T + T[:3, 3]
             dist, idx = target.voxel_tree().query(moved, distance_upper_bound=max_distance_m)
             near = np.isfinite(dist)
-            r = moved[near] - target.voxel_points[idx[near]]
-            along = np.abs(np.sum(r * (n[near] @ T[:3, :3].T), axis=1)) if normals.any() else dist[near]
-            out.append(float((np.minimum(along, max_distance_m).sum() + max_distance_m * (~near).sum()) / len(p)))
+            if n is None:
+                resid = dist[near]
+            else:
+                r = moved[near] - target.voxel_points[idx[near]]
+                resid = np.abs(np.sum(r * (n[near] @ T[:3, :3].T), axis=1))
+            out.append(float((np.minimum(resid, max_distance_m).sum() + max_distance_m * (~near).sum()) / len(p)))
         return out
 
     def covariance_at(

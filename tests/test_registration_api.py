@@ -338,8 +338,10 @@ def test_prepared_cloud_keeps_normals_and_tree(registrar: Registrar) -> None:
     np.testing.assert_allclose(normals, estimate_normals(source.points, source.knn[0, :, :16].numpy()))
 
 
-def test_fit_error_ranks_the_true_transform_first(registrar: Registrar, pair) -> None:
+@pytest.mark.parametrize("model", ["point_to_plane", "point_to_point"])
+def test_fit_error_ranks_the_true_transform_first(model: str, pair) -> None:
     src, tgt, T = pair
+    registrar = Registrar(RIENetConfig(**{**SMALL, "covariance_model": model}), weights=None)
     source, target = registrar.prepare(src, features=False), registrar.prepare(tgt, features=False)
     fits = []
     for shift in (0.0, 0.1, 0.3):
@@ -348,7 +350,9 @@ def test_fit_error_ranks_the_true_transform_first(registrar: Registrar, pair) ->
         fits.append(registrar.fit_error([moved], source, target, max_distance_m=1.0)[0])
     far = random_transform(np.random.default_rng(7), 10.0, 3.0) @ T
     far_fit = registrar.fit_error([far], source, target, max_distance_m=1.0)[0]
-    assert fits[0] < 0.8 * fits[1] < 0.8 * fits[2], fits  # the fit degrades with the offset
+    # the fit degrades with the offset; point-to-point distances also carry the 0.2 m sample spacing
+    f = 0.8 if model == "point_to_plane" else 0.9
+    assert fits[0] < f * fits[1] < f * fits[2], fits
     assert fits[2] < far_fit <= 1.0  # capped at max_distance_m per point
 
 
