@@ -17,6 +17,7 @@ from gtsam.symbol_shorthand import X
 from mapping.config import PoseGraphConfig
 from mapping.noise import between_noise, prior_noise
 from odom.errors import MappingError
+from odom.trajectory import orthonormalize
 
 logger = logging.getLogger(__name__)
 
@@ -51,7 +52,8 @@ def _as_pose3(T: np.ndarray, what: str) -> gtsam.Pose3:
     T = np.asarray(T, dtype=np.float64)
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
         raise MappingError(f"{what} must be a finite (4, 4) transform, got shape {T.shape}")
-    return gtsam.Pose3(T)
+    # gtsam keeps a non-orthonormal rotation as given, and every retract compounds it
+    return gtsam.Pose3(orthonormalize(T))
 
 
 class PoseGraph:

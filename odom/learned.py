@@ -20,7 +20,7 @@ from odom.datasets.base import Frame
 from odom.frontend import FrameEstimate, FrontendSummary
 from odom.kiss import KissOdometry, ScanMatcher
 from odom.metrics import StageTimes
-from odom.trajectory import relative, rotation_angle_deg
+from odom.trajectory import orthonormalize, relative, rotation_angle_deg
 from registration.api import PreparedCloud, RegistrationResult, get_registrar
 
 log = logging.getLogger(__name__)
@@ -147,6 +147,9 @@ class LearnedFrontend:
         if fallback:
             self._fallbacks += 1
             log.info("frame %d: fallback (%s)", j, check.reason)
+        # The chain composes with rigid inverses (R^T): a rotation off SO(3) by e is off by 2e a frame
+        # later. synthetic/08 rienet-only reached a singular rotation at frame 121.
+        pose = orthonormalize(pose)
         self._odom.append(pose)
         rel = relative(prev_pose, pose)
         self.graph.add_pose(j, self.graph.estimate(j - 1) @ rel)
@@ -190,7 +193,7 @@ class LearnedFrontend:
             self.graph.add_pose(index, pose)
             self.graph.add_prior(index, pose)
         else:
-            pose = self.kiss.prediction
+            pose = orthonormalize(self.kiss.prediction)
             rel = relative(self._odom[-1], pose)
             self.kiss.skip(pose)
             self._odom.append(pose)

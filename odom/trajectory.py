@@ -163,7 +163,9 @@ def read_tum(path: str | Path) -> Trajectory:
 def rotation_to_quaternion_xyzw(R: np.ndarray) -> np.ndarray:
     from scipy.spatial.transform import Rotation
 
-    return Rotation.from_matrix(R).as_quat()
+    T = np.eye(4)
+    T[:3, :3] = R
+    return Rotation.from_matrix(orthonormalize(T)[:3, :3]).as_quat()  # scipy rejects det <= 0
 
 
 def quaternion_xyzw_to_rotation(q: np.ndarray) -> np.ndarray:

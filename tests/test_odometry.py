@@ -102,6 +102,36 @@ def test_the_fit_check_decides_when_rienet_replaces_the_prediction(kitti_root: P
     assert np.abs(default - never).max() > 1e-7  # and ICP started from it
 
 
+def test_the_odometry_chain_stays_on_so3(kitti_root: Path) -> None:
+    """synthetic/08 rienet-only crashed at frame 121 on a singular rotation: the chain composes with
+    rigid inverses (R^T), which double a rotation's deviation from SO(3) every motion-model frame."""
+    from odom.config import load_config
+    from odom.datasets import get_sequence
+    from odom.learned import LearnedFrontend
+
+    cfg = load_config(None)
+    cfg.odometry.refine = False  # rienet-only
+    cfg.odometry.fallback.better_fit_ratio = 1e-9  # the motion model on every frame
+    cfg.odometry.keyframes.enabled = False
+    cfg.mapping.loop_closure.enabled = False
+    seq = get_sequence("kitti/01", kitti_root)
+    fe = LearnedFrontend(cfg)
+    for k in range(3):
+        fe.process(seq[k])
+    seeded = fe._odom[-1].copy()
+    seeded[:3, :3] *= 1 + 1e-7  # off SO(3) by 2e-7, as a composed float32 estimate can be
+    fe._odom[-1] = seeded
+    estimates = [fe.process(seq[k]).pose for k in range(3, 15)]
+
+    def off_so3(T: np.ndarray) -> float:
+        return float(np.abs(T[:3, :3].T @ T[:3, :3] - np.eye(3)).max())
+
+    # without the projection: 2e-7 * 2^12 = 8e-4 after these 12 frames
+    assert max(off_so3(T) for T in fe._odom[3:]) < 1e-12
+    assert max(off_so3(T) for T in estimates) < 1e-9
+    assert max(off_so3(T) for T in fe.finalize()) < 1e-9
+
+
 def _short_synthetic(tmp: Path, name: str, yaml_extra: str = "") -> Path:
     cfg = tmp / f"{name}.yaml"
     # correct_kitti_scan off: the copy below is synthetic data in the KITTI layout, not a real HDL-64E.

@@ -181,3 +181,21 @@ def test_kiss_refinement_accepts_a_slightly_non_orthonormal_guess() -> None:
     kiss.commit(pts, guess)
     T = ScanMatcher(kiss, pts).align(pts, guess, max_distance_m=1.0)
     assert np.abs(T[:3, 3]).max() < 0.05
+
+
+def test_quaternion_of_a_degraded_rotation_is_that_of_its_nearest_rotation() -> None:
+    from scipy.spatial.transform import Rotation
+
+    from odom.trajectory import rotation_to_quaternion_xyzw
+
+    R = Rotation.from_euler("zyx", [30.0, 5.0, -3.0], degrees=True).as_matrix()
+    q = Rotation.from_matrix(R).as_quat()
+    # a pose written while far off SO(3) (here scaled to 1e-3) is written as its rotation, not a crash
+    for bad in (R * 1e-3, R * (1 + 1e-6)):
+        np.testing.assert_allclose(np.abs(rotation_to_quaternion_xyzw(bad)), np.abs(q), atol=1e-9)
+    # the (near-singular) rotation that crashed the synthetic/08 rienet-only run before the chain was projected
+    crashed = np.array([[-3.34266276e-06, 2.93445183e-05, 1.55815594e-06],
+                        [-9.65426530e-05, 8.47528856e-04, 4.50026626e-05],
+                        [-3.95970584e-07, 3.47693289e-06, 1.84609774e-07]])
+    assert np.linalg.det(crashed) <= 0 or np.linalg.det(crashed) < 1e-15
+    assert abs(np.linalg.norm(rotation_to_quaternion_xyzw(crashed)) - 1.0) < 1e-9
