@@ -95,7 +95,7 @@ class OdometryConfig(StrictModel):
     # Frame-to-frame and frame-to-keyframe RIENet matches each point among only its this many
     # nearest target points once the motion-model guess is applied (guided matching; None: all
     # 2048). On validation pairs from a 0.25 m / 0.8 deg guess: 0.21 m / 0.40 deg against the dense
-    # map's 2.5 m / 2.3 deg, at 16 against 44 ms (docs/results.md).
+    # map's 2.5 m / 2.3 deg, at 16 against 44 ms (registration/weights/MODEL_CARD.md).
     guided_candidates: int | None = Field(8, ge=1)
     kiss_icp: KissIcpConfig = Field(default_factory=KissIcpConfig)
     keyframes: KeyframeConfig = Field(default_factory=KeyframeConfig)

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import re
-
 import resource
 import time
 from dataclasses import asdict, dataclass
@@ -13,6 +12,7 @@ from typing import Protocol
 
 import numpy as np
 
+from odom.config import OdometryConfig
 from odom.errors import ConfigError, DatasetError
 from registration.api import Registrar
 from registration.config import RIENetConfig, load_rienet_config
@@ -283,7 +283,7 @@ def rienet_from_checkpoint(name: str, path: str | Path, candidates: int | None =
     return RIENetMethod(name, RIENetConfig(**{**data["config"], "device": "cpu"}), weights=path, candidates=candidates)
 
 
-GUIDED_DEFAULT = 8  # odometry.guided_candidates' default
+GUIDED_DEFAULT: int = OdometryConfig.model_fields["guided_candidates"].default  # as odometry uses it
 
 
 def _guided(base: str) -> tuple[str, int | None]:

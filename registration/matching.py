@@ -165,7 +165,7 @@ class GuidedMatching(nn.Module):
         M = torch.softmax(-D, dim=-1)
         if self.refine:
             # S_ic = (1/k2) sum over i' in N(p_i), j' in N(q_c) of M_i'j', looked up in M scattered
-            # into a dense (N, Mq) table: 64 k2^2 lookups per candidate instead of an (N, Mq) product.
+            # into a dense (N, Mq) table: k2^2 = 64 lookups per candidate instead of an (N, Mq) product.
             dense = M.new_zeros(B * N, Mq).scatter_(1, cand.reshape(B * N, K), M.reshape(B * N, K))
             off = torch.arange(B, device=M.device).view(B, 1, 1)
             rows = (knn_p[..., : self.k2] + off * N).view(B, N, 1, 1, self.k2)  # i' (flat row)

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from odom.errors import RegistrationError
 from registration.config import RIENetConfig
 from registration.features import DGCNN
 from registration.inlier import GraphInlierEvaluator, MLPInlierEvaluator
@@ -93,7 +94,7 @@ class RIENet(nn.Module):
         the current estimate (GuidedMatching), for a source already placed by an initial guess.
         """
         if candidates is not None and self.guided is None:
-            raise ValueError("this model was built without guided matching")
+            raise RegistrationError("this model was built without guided matching")
         phi_q = self.extract(target, target_knn) if target_features is None else target_features
         B = source.shape[0]
         R_tot = torch.eye(3, dtype=source.dtype, device=source.device).expand(B, 3, 3)
