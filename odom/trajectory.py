@@ -72,12 +72,17 @@ def orthonormalize(T: np.ndarray) -> np.ndarray:
     Poses read from text files or composed in float32 are orthonormal only to ~1e-8, and
     kiss-icp (Sophus) aborts the process on such a matrix. Already orthonormal (to 1e-12): unchanged."""
     out = np.array(T, dtype=np.float64)
-    R = out[:3, :3]
-    if np.abs(R.T @ R - np.eye(3)).max() < 1e-12 and np.linalg.det(R) > 0:
-        return out
-    U, _, Vt = np.linalg.svd(R)
-    out[:3, :3] = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    out[:3, :3] = nearest_rotation(out[:3, :3])
     return out
+
+
+def nearest_rotation(R: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation nearest to R in Frobenius norm (R itself when orthonormal to 1e-12)."""
+    R = np.asarray(R, dtype=np.float64)
+    if np.abs(R.T @ R - np.eye(3)).max() < 1e-12 and np.linalg.det(R) > 0:
+        return R
+    U, _, Vt = np.linalg.svd(R)
+    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
 
 
 def rotation_angle_deg(R: np.ndarray) -> np.ndarray:
@@ -163,9 +168,7 @@ def read_tum(path: str | Path) -> Trajectory:
 def rotation_to_quaternion_xyzw(R: np.ndarray) -> np.ndarray:
     from scipy.spatial.transform import Rotation
 
-    T = np.eye(4)
-    T[:3, :3] = R
-    return Rotation.from_matrix(orthonormalize(T)[:3, :3]).as_quat()  # scipy rejects det <= 0
+    return Rotation.from_matrix(nearest_rotation(R)).as_quat()  # scipy rejects det <= 0
 
 
 def quaternion_xyzw_to_rotation(q: np.ndarray) -> np.ndarray:

@@ -151,10 +151,14 @@ class Registrar:
     def _tensor(self, xyz: np.ndarray) -> torch.Tensor:
         return torch.as_tensor(xyz, dtype=torch.float32, device=self.device).unsqueeze(0)  # (1, n, 3)
 
+    def _has_features(self, cloud: PreparedCloud) -> bool:
+        """Whether `cloud` caches features of this registrar's model."""
+        return cloud.features is not None and cloud.features_owner == id(self.model)
+
     @torch.inference_mode()
     def target_features(self, cloud: PreparedCloud) -> torch.Tensor:
         """(1, n, d) features of `cloud` as a target, computed once and cached on it."""
-        if cloud.features is None or cloud.features_owner != id(self.model):
+        if not self._has_features(cloud):
             xyz = self._tensor((cloud.points - cloud.centroid) / self.config.coord_scale)
             cloud.features = self.model.extract(xyz, cloud.knn)
             cloud.features_owner = id(self.model)
@@ -179,7 +183,7 @@ class Registrar:
         src = source if isinstance(source, PreparedCloud) else self.prepare(source, features=False)
         tgt = target if isinstance(target, PreparedCloud) else self.prepare(target, features=False)
         t1 = time.perf_counter()
-        cached = tgt.features is not None and tgt.features_owner == id(self.model)
+        cached = self._has_features(tgt)
         phi_q = self.target_features(tgt)
         t2 = time.perf_counter()
 
@@ -190,9 +194,7 @@ class Registrar:
         n_iters = self.config.n_iters if init is None else self.config.n_iters_with_init
         norm = Normalization(tgt.centroid, self.config.coord_scale)
         phi_p = None  # (1, n, d): the source's cached features, when the guess barely rotates it
-        if src.features is not None and src.features_owner == id(self.model) and (
-            rotation_angle_deg(T0[:3, :3]) <= self.config.feature_reuse_max_deg
-        ):
+        if self._has_features(src) and rotation_angle_deg(T0[:3, :3]) <= self.config.feature_reuse_max_deg:
             phi_p = src.features
         p0 = src.points @ T0[:3, :3].T + T0[:3, 3]
         with torch.inference_mode():
@@ -249,14 +251,9 @@ class Registrar:
                 p, n = p[plane], normals[plane] / scale[plane, None]
         out = []
         for T in transforms:
-            moved = p @ T[:3, :3].T + T[:3, 3]
-            dist, idx = target.voxel_tree().query(moved, distance_upper_bound=max_distance_m)
-            near = np.isfinite(dist)
-            if n is None:
-                resid = dist[near]
-            else:
-                r = moved[near] - target.voxel_points[idx[near]]
-                resid = np.abs(np.sum(r * (n[near] @ T[:3, :3].T), axis=1))
+            moved, near, nearest = _nearest_voxels(p, T, target, max_distance_m)
+            r = (moved - nearest)[near]
+            resid = np.linalg.norm(r, axis=1) if n is None else np.abs(np.sum(r * (n[near] @ T[:3, :3].T), axis=1))
             out.append(float((np.minimum(resid, max_distance_m).sum() + max_distance_m * (~near).sum()) / len(p)))
         return out
 
@@ -271,13 +268,10 @@ class Registrar:
     ) -> np.ndarray:
         """Covariance of a refined `transform` (e.g. after ICP) from the same inlier weights, with the
         residuals taken to the nearest target voxel points; pairs beyond max_distance_m are dropped."""
-        moved = source.points @ transform[:3, :3].T + transform[:3, 3]  # (n, 3) target frame
-        dist, idx = target.voxel_tree().query(moved, distance_upper_bound=max_distance_m)
-        close = np.isfinite(dist)
+        moved, close, nearest = _nearest_voxels(source.points, transform, target, max_distance_m)
         if close.sum() < 6:
             return result.covariance
         w = (result.inlier_weights if trust_weights else np.ones(len(close))) * close
-        nearest = np.where(close[:, None], target.voxel_points[np.minimum(idx, len(target.voxel_points) - 1)], moved)
         normals = self._normals(source)
         if normals is not None:
             # Point-to-plane: only the residual along the normal is error; the rest is sampling spacing.
@@ -286,6 +280,18 @@ class Registrar:
             r = moved - nearest
             nearest = moved - np.sum(r * n_t, axis=1, keepdims=True) * n_t
         return registration_covariance(transform, source.points, nearest, w, self.config.sigma_floor, normals)
+
+
+def _nearest_voxels(
+    points: np.ndarray, T: np.ndarray, target: PreparedCloud, max_distance_m: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """points (n, 3) moved by T into the target frame, whether a target voxel lies within
+    max_distance_m, and that nearest voxel (the moved point itself where none does)."""
+    moved = points @ T[:3, :3].T + T[:3, 3]  # (n, 3)
+    dist, idx = target.voxel_tree().query(moved, distance_upper_bound=max_distance_m)
+    close = np.isfinite(dist)
+    nearest = np.where(close[:, None], target.voxel_points[np.minimum(idx, len(target.voxel_points) - 1)], moved)
+    return moved, close, nearest
 
 
 def get_registrar(config: RIENetConfig, weights: str | Path | None = "default") -> Registrar:
