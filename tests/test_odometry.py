@@ -64,7 +64,7 @@ def test_rienet_no_worse_than_kiss_icp_on_kitti01(kitti_runs: dict[str, Path]) -
 
 def test_rienet_only_tracks_kitti01_with_guided_matching(kitti_runs: dict[str, Path]) -> None:
     m = metrics(kitti_runs["rienet-only"])
-    # Measured 2026-12-14: RPE 0.253 deg / 9.4 cm per frame, ATE 0.443 m, 29 motion-model frames.
+    # Measured 2026-12-14: RPE 0.253 deg / 9.5 cm per frame, ATE 0.448 m, 29 motion-model frames.
     # With dense matching every estimate was rejected: RPE 0.995 m, ATE 10.8 m (zero velocity kept).
     assert m["rpe_trans_m"] < 0.13 and m["rpe_rot_deg"] < 0.35
     assert m["ate_rmse_m"] < 0.6
