@@ -27,7 +27,7 @@ huber_beta: 0.0009
 gamma: 1.0
 theta: 1.0
 inlier_threshold: 0.5
-feature_reuse_max_deg: 2.0  # first iteration reuses the source's cached features up to this guess rotation
+feature_reuse_max_deg: 10.0  # first iteration reuses the source's cached features up to this guess rotation (MODEL_CARD.md)
 covariance_model: point_to_plane
 sigma_floor: 0.005773502691896258
 device: auto

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 import torch.nn.functional as F
-from scipy.spatial import cKDTree
 from torch import nn
+
+from registration.preprocess import nearest_neighbours
 
 
 def _no_grad(*tensors: torch.Tensor) -> bool:
@@ -112,10 +113,9 @@ def candidate_indices(src: torch.Tensor, tgt: torch.Tensor, k: int) -> torch.Ten
     k = min(k, tgt.shape[1])
     if src.device.type != "cpu":
         return torch.cdist(src, tgt).topk(k, dim=-1, largest=False, sorted=False).indices
-    # A KD-tree is ~5x faster than the dense (N, M) distances and top-k on CPU (1.5 vs 9 ms at 2048).
-    out = [cKDTree(t.detach().numpy()).query(s_.detach().numpy(), k=k)[1] for s_, t in zip(src, tgt)]
-    idx = np.stack(out).astype(np.int64)
-    return torch.from_numpy(idx.reshape(src.shape[0], src.shape[1], k))
+    # A kNN index is ~5x faster than the dense (N, M) distances and top-k on CPU.
+    out = [nearest_neighbours(s_.detach().numpy(), t.detach().numpy(), k) for s_, t in zip(src, tgt)]
+    return torch.from_numpy(np.stack(out).reshape(src.shape[0], src.shape[1], k))
 
 
 def _take(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
@@ -142,6 +142,7 @@ class GuidedMatching(nn.Module):
         self.k2 = k2
         self.alpha = alpha
         self.refine = refine
+        self._table: torch.Tensor | None = None  # (>= B*N*Mq,) zeros between inference calls
 
     def forward(
         self,
@@ -164,13 +165,37 @@ class GuidedMatching(nn.Module):
         D = sq.clamp_min(1e-12).sqrt()  # (B, N, K)
         M = torch.softmax(-D, dim=-1)
         if self.refine:
-            # S_ic = (1/k2) sum over i' in N(p_i), j' in N(q_c) of M_i'j', looked up in M scattered
-            # into a dense (N, Mq) table: k2^2 = 64 lookups per candidate instead of an (N, Mq) product.
-            dense = M.new_zeros(B * N, Mq).scatter_(1, cand.reshape(B * N, K), M.reshape(B * N, K))
-            off = torch.arange(B, device=M.device).view(B, 1, 1)
-            rows = (knn_p[..., : self.k2] + off * N).view(B, N, 1, 1, self.k2)  # i' (flat row)
-            hood = _take(knn_q[..., : self.k2], cand).unsqueeze(-1)  # (B, N, K, k2, 1): j'
-            S = dense[rows, hood].sum(dim=(3, 4)) / self.k2  # (B, N, K)
+            S = self._score(M, cand, knn_p, knn_q, Mq)  # (B, N, K)
             M = torch.softmax(-torch.exp(self.alpha - S) * D, dim=-1)
         pseudo = (M.unsqueeze(-1) * _take(tgt, cand)).sum(2)  # (B, N, 3)
         return pseudo, M, cand
+
+    def _score(self, M: torch.Tensor, cand: torch.Tensor, knn_p: torch.Tensor, knn_q: torch.Tensor, Mq: int) -> torch.Tensor:
+        """S_ic = (1/k2) sum_{j' in N(q_c)} (A_P M)_ij' for M (B, N, K) over the candidates cand.
+
+        A_P M (the mass p_i's neighbours put on each target point) has at most k2 * K non-zeros per
+        row: they are scatter-added into a zeroed (N, Mq) table and read back at the candidates'
+        neighbourhoods, 2 * N * K * k2 accesses (6.7 -> 2.6 ms at 2048 points, K = 8, k2 = 8,
+        against a lookup of each of the k2^2 (i', j') pairs).
+        """
+        B, N, K = M.shape
+        k2 = self.k2
+        nb = knn_p[..., :k2] + (torch.arange(B, device=M.device) * N).view(B, 1, 1)  # (B, N, k2): flat rows i'
+        cols = cand.reshape(B * N, K)[nb]  # (B, N, k2, K): target points j' of the rows i'
+        mass = M.reshape(B * N, K)[nb]  # (B, N, k2, K): M_i'j'
+        row = (torch.arange(B * N, device=M.device) * Mq).view(B, N, 1, 1)  # flat offset of row i
+        scatter = (row + cols).reshape(-1)
+        hood = _take(knn_q[..., :k2], cand)  # (B, N, K, k2): j' in N(q_c)
+        if not _no_grad(M):
+            AM = M.new_zeros(B * N * Mq).index_add_(0, scatter, mass.reshape(-1))
+            return AM[(row + hood).reshape(-1)].view(B, N, K, k2).sum(-1) / k2
+        # Inference: a zeroed table kept between calls, re-zeroed where written (filling 16 MB anew
+        # cost 1.6 ms a call).
+        table = self._table
+        if table is None or table.numel() < B * N * Mq or table.dtype != M.dtype or table.device != M.device:
+            table = self._table = M.new_zeros(B * N * Mq)
+        try:
+            table.index_add_(0, scatter, mass.reshape(-1))
+            return table[(row + hood).reshape(-1)].view(B, N, K, k2).sum(-1) / k2
+        finally:
+            table[scatter] = 0.0

@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 from odom.errors import CheckpointError, ConfigError, RegistrationError
 from registration import RIENetConfig, Registrar, get_registrar, load_rienet_config
 from registration.checkpoint import load_checkpoint, save_checkpoint
-from registration.covariance import estimate_normals, point_jacobians, registration_covariance
+from registration.covariance import estimate_normals, point_jacobians, registration_covariance, smallest_eigenpairs
 from registration.preprocess import clean_points, knn_numpy
 from registration.model import get_model
 from registration.synthetic import random_transform, synthetic_pair
@@ -398,3 +398,33 @@ def test_source_feature_reuse_is_exact_for_a_translation_and_bounded_by_the_angl
     cached_l, fresh_l, target_l = loose.prepare(src), loose.prepare(src, features=False), loose.prepare(tgt)
     a, b = (loose.register(c, target_l, init=turn, candidates=8) for c in (cached_l, fresh_l))
     assert np.abs(a.pseudo_targets - b.pseudo_targets).max() > 1e-3  # reused unrotated features differ
+
+
+def test_closed_form_eigenpairs_match_lapack() -> None:
+    rng = np.random.default_rng(7)
+    spread = rng.uniform(0.001, 5.0, size=(400, 1, 3))  # planes, lines, blobs
+    X = rng.normal(size=(400, 17, 3)) * spread @ Rotation.random(400, random_state=8).as_matrix()
+    X -= X.mean(axis=1, keepdims=True)
+    S = X.transpose(0, 2, 1) @ X
+    exact_plane = np.diag([4.0, 1.0, 0.0])[None]  # a zero eigenvalue along z
+    S = np.concatenate([S, exact_plane, np.eye(3)[None] * 2.0])  # and an isotropic one
+    vals, vec = smallest_eigenpairs(S)
+    ref_vals, ref_vecs = np.linalg.eigh(S)
+    np.testing.assert_allclose(vals, ref_vals, atol=1e-12 * np.abs(ref_vals).max())
+    np.testing.assert_allclose(np.linalg.norm(vec, axis=1), 1.0, atol=1e-12)
+    separated = (ref_vals[:, 1] - ref_vals[:, 0]) > 1e-6 * ref_vals[:, 2]  # a unique smallest direction
+    assert separated.sum() >= 400
+    cos = np.abs(np.sum(vec * ref_vecs[:, :, 0], axis=1))  # up to sign
+    np.testing.assert_allclose(cos[separated], 1.0, atol=1e-9)
+    np.testing.assert_allclose(vec[-2], [0.0, 0.0, 1.0], atol=1e-12)
+
+
+def test_normals_of_a_tilted_plane_are_its_normal() -> None:
+    rng = np.random.default_rng(3)
+    uv = rng.uniform(-5, 5, size=(500, 2))
+    R = Rotation.from_euler("xyz", [20, -35, 10], degrees=True).as_matrix()
+    points = np.c_[uv, np.zeros(500)] @ R.T + [3.0, -1.0, 2.0]
+    normals = estimate_normals(points, knn_numpy(points, 16))
+    scale = np.linalg.norm(normals, axis=1)  # planarity (l1 - l0) / l2 = l1 / l2 on an exact plane
+    assert scale.min() > 0.05 and scale.max() <= 1.0
+    np.testing.assert_allclose(np.abs(normals @ R[:, 2]) / scale, 1.0, atol=1e-9)
