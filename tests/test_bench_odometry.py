@@ -39,3 +39,43 @@ def test_bench_table_reuse_and_failure(kitti_root: Path, tmp_path: Path) -> None
     assert proc.returncode == 1 and "failed (exit" in proc.stderr and "no_such_key" in proc.stderr
     assert "no_such_key" in (tmp_path / "failed" / "kitti_01" / "kiss-icp" / "stderr.txt").read_text()
     assert json.loads((tmp_path / "failed" / "odometry.json").read_text()) == []
+
+
+def _load_tool():
+    import importlib.util
+
+    sys.path.insert(0, str(TOOL.parent))
+    spec = importlib.util.spec_from_file_location("bench_odometry_tool", TOOL)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_repeated_rounds_report_median_times_and_paired_ratios() -> None:
+    tool = _load_tool()
+    runs = {
+        "kiss-icp": [{"bench_round": 1, "seconds_per_frame": 0.10, "ate_rmse_m": 1.0},
+                     {"bench_round": 2, "seconds_per_frame": 0.20, "ate_rmse_m": 1.0},
+                     {"bench_round": 3, "seconds_per_frame": 0.12, "ate_rmse_m": 1.0}],
+        # round 2 failed for rienet: its ratios pair rounds 1 and 3 only
+        "rienet": [{"bench_round": 1, "seconds_per_frame": 0.14, "ate_rmse_m": 0.5},
+                   {"bench_round": 3, "seconds_per_frame": 0.30, "ate_rmse_m": 0.5}],
+    }
+    kiss, rienet = tool.summarise("kitti/01", ["kiss-icp", "rienet"], runs)
+    assert kiss["seconds_per_frame"] == 0.12 and kiss["time_ratio_to_kiss_icp"] == 1.0
+    assert kiss["seconds_per_frame_rounds"] == [0.10, 0.20, 0.12] and "bench_round" not in kiss
+    assert rienet["seconds_per_frame"] == 0.22  # median of 0.14 and 0.30
+    assert rienet["time_ratio_rounds"] == [0.14 / 0.10, 0.30 / 0.12]
+    assert abs(rienet["time_ratio_to_kiss_icp"] - (1.4 + 2.5) / 2) < 1e-12
+    assert rienet["ate_rmse_m"] == 0.5 and rienet["sequence"] == "kitti/01"
+
+
+def test_bench_repeat_runs_every_round(kitti_root: Path, tmp_path: Path) -> None:
+    out = tmp_path / "bench"
+    proc = bench("kitti/01", "--data-root", str(kitti_root), "--frames", "0:4", "--output", str(out),
+                 "--methods", "kiss-icp", "--repeat", "2")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    (row,) = json.loads((out / "odometry.json").read_text())
+    assert len(row["seconds_per_frame_rounds"]) == 2 and row["time_ratio_to_kiss_icp"] == 1.0
+    assert (out / "kitti_01" / "kiss-icp.round2" / "metrics.json").is_file()
+    assert bench("kitti/01", "--repeat", "0", "--output", str(out)).returncode != 0

@@ -2,7 +2,10 @@
 """Run every odometry method on the given sequences and tabulate the metrics side by side.
 
 Each (method, sequence) runs as its own run_sequence process, so peak RSS is per run; the time
-ratio is seconds per frame against kiss-icp on the same sequence in the same invocation.
+ratio is seconds per frame against kiss-icp on the same sequence in the same invocation. With
+--repeat N the methods run in N alternating rounds (kiss-icp first in each), and the times and
+ratios are the medians over the rounds: on a shared machine a single pair of runs can differ by
+20 % from load alone.
 """
 
 from __future__ import annotations
@@ -12,6 +15,8 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import REPO_ROOT, main_guard  # noqa: E402
@@ -39,6 +44,9 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--path-from", type=Path, default=None,
                    help="synthetic specs: drive the sensor along this KITTI poses file (e.g. kitti-gt-poses/08.txt)")
     p.add_argument("--output", type=Path, default=REPO_ROOT / "results" / "bench")
+    p.add_argument("--repeat", type=int, default=1,
+                   help="rounds of every method; times and the ratio to kiss-icp are medians over rounds "
+                        "(accuracy is that of round 1; the runs are deterministic)")
     p.add_argument("--reuse", action="store_true",
                    help="keep (method, sequence) runs that already finished under --output (their metrics.json "
                         "exists) instead of running them again, e.g. to finish an interrupted benchmark")
@@ -53,6 +61,53 @@ def fmt(v) -> str:
     return str(v)
 
 
+def run_method(spec: str, name: str, label: str, out: Path, args: argparse.Namespace) -> dict | None:
+    """metrics.json of one run_sequence run ({} without ground truth), or None when it failed."""
+    cmd = [sys.executable, str(REPO_ROOT / "tools" / "run_sequence.py"), spec, *VARIANTS[name],
+           "--output", str(out), "--no-progress"]
+    for flag, value in (("--data-root", args.data_root), ("--frames", args.frames), ("--config", args.config),
+                        ("--path-from", args.path_from if spec.startswith("synthetic/") else None)):
+        if value is not None:
+            cmd += [flag, str(value)]
+    metrics_file = out / "metrics.json"
+    if args.reuse and metrics_file.is_file():
+        print(f"[bench] {spec} {label}: reusing {metrics_file}", flush=True)
+    else:
+        print(f"[bench] {spec} {label}", flush=True)
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "stderr.txt").write_text(proc.stderr)
+            tail = "\n    ".join(proc.stderr.strip().splitlines()[-8:])
+            print(f"[bench] {spec} {label} failed (exit {proc.returncode}; {out / 'stderr.txt'}):\n    {tail}",
+                  file=sys.stderr)
+            return None
+    if not metrics_file.is_file():
+        print(f"[bench] {spec} {label}: no ground truth, no metrics", file=sys.stderr)
+        return {}
+    return json.loads(metrics_file.read_text())
+
+
+def summarise(spec: str, methods: list[str], runs: dict[str, list[dict]]) -> list[dict]:
+    """One row per method: round 1's metrics, median seconds per frame, and the median over rounds
+    of the ratio to kiss-icp's time in the same round."""
+    base = {m["bench_round"]: m["seconds_per_frame"] for m in runs.get("kiss-icp", [])}
+    rows = []
+    for name in methods:
+        if not runs[name]:
+            continue
+        spf = [m["seconds_per_frame"] for m in runs[name]]
+        row = dict(runs[name][0], method=name, sequence=spec, seconds_per_frame=float(np.median(spf)))
+        row.pop("bench_round")
+        paired = [m["seconds_per_frame"] / base[m["bench_round"]] for m in runs[name] if m["bench_round"] in base]
+        row["time_ratio_to_kiss_icp"] = float(np.median(paired)) if paired else None
+        if len(spf) > 1:
+            row["seconds_per_frame_rounds"] = spf
+            row["time_ratio_rounds"] = paired
+        rows.append(row)
+    return rows
+
+
 def main() -> int:
     from odom.errors import ConfigError
 
@@ -63,41 +118,21 @@ def main() -> int:
         raise ConfigError(f"--methods: unknown {unknown}; known: {', '.join(VARIANTS)}")
     if "kiss-icp" in methods:  # the baseline first, for the time ratio
         methods = ["kiss-icp"] + [m for m in methods if m != "kiss-icp"]
+    if args.repeat < 1:
+        raise ConfigError(f"--repeat must be at least 1, got {args.repeat}")
     rows, failed = [], []
     for spec in args.specs:
-        base_spf = None
-        for name in methods:
-            out = args.output / spec.replace("/", "_") / name
-            cmd = [sys.executable, str(REPO_ROOT / "tools" / "run_sequence.py"), spec, *VARIANTS[name],
-                   "--output", str(out), "--no-progress"]
-            for flag, value in (("--data-root", args.data_root), ("--frames", args.frames), ("--config", args.config),
-                                ("--path-from", args.path_from if spec.startswith("synthetic/") else None)):
-                if value is not None:
-                    cmd += [flag, str(value)]
-            metrics_file = out / "metrics.json"
-            if args.reuse and metrics_file.is_file():
-                print(f"[bench] {spec} {name}: reusing {metrics_file}", flush=True)
-            else:
-                print(f"[bench] {spec} {name}", flush=True)
-                proc = subprocess.run(cmd, capture_output=True, text=True)
-                if proc.returncode != 0:
-                    out.mkdir(parents=True, exist_ok=True)
-                    (out / "stderr.txt").write_text(proc.stderr)
-                    tail = "\n    ".join(proc.stderr.strip().splitlines()[-8:])
-                    print(f"[bench] {spec} {name} failed (exit {proc.returncode}; {out / 'stderr.txt'}):\n    {tail}",
-                          file=sys.stderr)
-                    failed.append(f"{spec} {name}")
-                    continue
-            if not metrics_file.is_file():
-                print(f"[bench] {spec} {name}: no ground truth, no metrics", file=sys.stderr)
-                continue
-            m = json.loads(metrics_file.read_text())
-            m["method"] = name
-            m["sequence"] = spec
-            if name == "kiss-icp":
-                base_spf = m["seconds_per_frame"]
-            m["time_ratio_to_kiss_icp"] = m["seconds_per_frame"] / base_spf if base_spf else None
-            rows.append(m)
+        runs: dict[str, list[dict]] = {name: [] for name in methods}
+        for r in range(1, args.repeat + 1):
+            for name in methods:
+                out = args.output / spec.replace("/", "_") / (name if r == 1 else f"{name}.round{r}")
+                label = name if args.repeat == 1 else f"{name} (round {r}/{args.repeat})"
+                m = run_method(spec, name, label, out, args)
+                if m is None:
+                    failed.append(f"{spec} {label}")
+                elif m:
+                    runs[name].append(dict(m, bench_round=r))
+        rows += summarise(spec, methods, runs)
     args.output.mkdir(parents=True, exist_ok=True)
     (args.output / "odometry.json").write_text(json.dumps(rows, indent=2))
     cols = ["sequence"] + KEYS + ["time_ratio_to_kiss_icp"]
