@@ -21,7 +21,7 @@ from registration.checkpoint import load_model_weights
 from registration.config import RIENetConfig
 from registration.covariance import estimate_normals, registration_covariance
 from registration.model import RIENet, get_model, knn_size
-from registration.preprocess import CentroidVoxelizer, Normalization, clean_points, knn_numpy, sample_indices, voxel_downsample
+from registration.preprocess import Normalization, clean_points, knn_numpy, sample_indices, voxel_downsample
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
@@ -128,7 +128,6 @@ class Registrar:
             load_model_weights(path, model, config)
         self.model: RIENet = model.to(self.device).eval()
         self._knn = knn_size(config)
-        self._voxelizer = CentroidVoxelizer()
 
     # -- preparation -------------------------------------------------------------------------
     def prepare(self, xyz: np.ndarray, features: bool = True) -> PreparedCloud:
@@ -136,7 +135,7 @@ class Registrar:
         t0 = time.perf_counter()
         cfg = self.config
         pts = clean_points(xyz, cfg.min_points)
-        voxels = voxel_downsample(pts, cfg.voxel_size, cfg.voxel_method, self._voxelizer)
+        voxels = voxel_downsample(pts, cfg.voxel_size, cfg.voxel_method)
         if len(voxels) < cfg.min_points:
             raise RegistrationError(f"{len(voxels)} points after {cfg.voxel_size} m voxels, need {cfg.min_points}")
         rng = np.random.default_rng([cfg.seed, len(voxels)])

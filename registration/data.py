@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 
 from odom.datasets import Sequence, get_sequence
 from odom.errors import DatasetError
-from registration.preprocess import CentroidVoxelizer, clean_points, knn_numpy, sample_indices, voxel_downsample
+from registration.preprocess import clean_points, knn_numpy, sample_indices, voxel_downsample
 
 
 class AugmentConfig(BaseModel):
@@ -128,7 +128,6 @@ class ScanCache:
         self.voxel_method = voxel_method
         self.min_points = min_points
         self._voxels: dict[int, np.ndarray] = {}
-        self._voxelizer = CentroidVoxelizer()
 
     def __len__(self) -> int:
         return len(self.seq)
@@ -137,7 +136,7 @@ class ScanCache:
         """(V, 3) float64 voxel points of scan `index` (stored as float32)."""
         if index not in self._voxels:
             pts = clean_points(self.seq[index].points, self.min_points)
-            self._voxels[index] = voxel_downsample(pts, self.voxel_size, self.voxel_method, self._voxelizer).astype(np.float32)
+            self._voxels[index] = voxel_downsample(pts, self.voxel_size, self.voxel_method).astype(np.float32)
         return self._voxels[index].astype(np.float64)
 
 

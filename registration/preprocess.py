@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import pandas as pd
 import torch
 from kiss_icp.voxelization import voxel_down_sample as kiss_voxel_down_sample
 
@@ -24,81 +25,56 @@ def clean_points(xyz: np.ndarray, min_points: int = 3) -> np.ndarray:
     return xyz
 
 
-def voxel_downsample(
-    xyz: np.ndarray, voxel_size: float, method: str = "centroid", grid: CentroidVoxelizer | None = None
-) -> np.ndarray:
+def voxel_downsample(xyz: np.ndarray, voxel_size: float, method: str = "centroid") -> np.ndarray:
     """(V, 3) one point per occupied voxel: the centroid (open3d's grid) or the first point in
-    scan order (kiss-icp); voxel_size <= 0 returns the input. Pass a `grid` to reuse its table."""
+    scan order (kiss-icp); voxel_size <= 0 returns the input."""
     if voxel_size <= 0:
         return xyz
     if method == "first":
         return kiss_voxel_down_sample(xyz, voxel_size)
     if method != "centroid":
         raise RegistrationError(f"unknown voxel method {method!r} (known: centroid, first)")
-    return (grid or CentroidVoxelizer())(xyz, voxel_size)
+    return voxel_centroids(xyz, voxel_size)
 
 
-class CentroidVoxelizer:
-    """Voxel centroids on open3d's grid (origin half a voxel below the minimum corner), so the
-    voxels and their means are exactly those of `PointCloud.voxel_down_sample`.
+def voxel_centroids(xyz: np.ndarray, voxel_size: float) -> np.ndarray:
+    """(V, 3) voxel centroids on open3d's grid (origin half a voxel below the minimum corner), so
+    the voxels and their means are exactly those of `PointCloud.voxel_down_sample`.
 
-    Voxels come in the scan order of their first point. A dense cell table kept between calls
-    finds each point's voxel without a sort: 3.7 ms on a KITTI scan against open3d's 8.3 ms.
-    Grids of more than `max_cells` cells (far outliers) are sorted instead. Not thread-safe.
+    Voxels come in the scan order of their first point: pandas' hash factorisation of the cell
+    keys numbers them so, without a sort. 2.2 ms on a KITTI scan inside the odometry loop, against
+    open3d's 8.3 ms; a dense cell table took 3.4 ms there, with 90-200 ms page-fault spikes
+    whenever a wider scan grew it. Grids too large for int64 keys are sorted instead.
     """
+    xt = np.ascontiguousarray(xyz.T, dtype=np.float64)  # (3, N): row reductions are 30x faster
+    origin = xt.min(axis=1) - 0.5 * voxel_size
+    rel = xt - origin[:, None]
+    rel /= voxel_size  # divide, not multiply by 1/v: open3d's rounding at cell borders
+    top = rel.max(axis=1)  # (3,)
+    if top.max() >= 2.0**62:
+        raise RegistrationError(f"points span {np.ptp(xt, axis=1).max():.3g} m: too many {voxel_size} m voxels to index")
+    ijk = rel.astype(np.int64)  # rel > 0, so truncation is floor; (3, N)
+    dims = [int(d) + 1 for d in top]  # truncation is monotone: the largest index per axis
+    if dims[0] * dims[1] * dims[2] < 1 << 62:  # Python ints: no overflow
+        key = (ijk[0] * dims[1] + ijk[1]) * dims[2] + ijk[2]  # (N,)
+        voxel_of = pd.factorize(key)[0]  # codes in order of first appearance
+    else:
+        voxel_of = first_appearance_ids(ijk.T)
+    n_voxels = int(voxel_of.max()) + 1
+    count = np.bincount(voxel_of, minlength=n_voxels).astype(np.float64)
+    out = np.empty((n_voxels, 3))
+    for axis in range(3):
+        out[:, axis] = np.bincount(voxel_of, weights=xt[axis], minlength=n_voxels) / count
+    return out
 
-    def __init__(self, max_cells: int = 1 << 25) -> None:
-        self.max_cells = max_cells  # int32 cells; only the touched pages become resident
-        self._table = np.empty(0, dtype=np.int32)
 
-    def __call__(self, xyz: np.ndarray, voxel_size: float) -> np.ndarray:
-        xt = np.ascontiguousarray(xyz.T, dtype=np.float64)  # (3, N): row reductions are 30x faster
-        origin = xt.min(axis=1) - 0.5 * voxel_size
-        rel = xt - origin[:, None]
-        rel /= voxel_size  # divide, not multiply by 1/v: open3d's rounding at cell borders
-        top = rel.max(axis=1)  # (3,)
-        if top.max() >= 2.0**62:
-            raise RegistrationError(f"points span {np.ptp(xt, axis=1).max():.3g} m: too many {voxel_size} m voxels to index")
-        ijk = rel.astype(np.int64)  # rel > 0, so truncation is floor; (3, N)
-        dims = [int(d) + 1 for d in top]  # truncation is monotone: the largest index per axis
-        cells = dims[0] * dims[1] * dims[2]  # Python int: no overflow
-        if cells <= self.max_cells and xt.shape[1] < 1 << 31:  # int32 point indices
-            voxel_of = self._ids_dense(self._linear(ijk, dims), cells)
-        elif cells < 1 << 62:
-            voxel_of = self._ids_sorted(self._linear(ijk, dims))
-        else:
-            voxel_of = self._ids_sorted(ijk.T)
-        n_voxels = int(voxel_of.max()) + 1
-        count = np.bincount(voxel_of, minlength=n_voxels).astype(np.float64)
-        out = np.empty((n_voxels, 3))
-        for axis in range(3):
-            out[:, axis] = np.bincount(voxel_of, weights=xt[axis], minlength=n_voxels) / count
-        return out
-
-    @staticmethod
-    def _linear(ijk: np.ndarray, dims: list[int]) -> np.ndarray:
-        key = ijk[0] * dims[1]
-        key += ijk[1]
-        key *= dims[2]
-        key += ijk[2]
-        return key  # (N,)
-
-    def _ids_dense(self, key: np.ndarray, cells: int) -> np.ndarray:
-        if cells > len(self._table):
-            self._table = np.empty(cells, dtype=np.int32)  # never read before written below
-        order = np.arange(len(key), dtype=np.int32)
-        self._table[key[::-1]] = order[::-1]  # written last to first: each cell keeps its first point
-        first = self._table[key]  # (N,) first point of each point's cell
-        rank = np.cumsum(first == order) - 1  # voxel ids in the scan order of the first points
-        return rank[first]
-
-    @staticmethod
-    def _ids_sorted(key: np.ndarray) -> np.ndarray:
-        """The same ids as _ids_dense, from a sort; `key` is (N,) or (N, 3)."""
-        _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
-        rank = np.empty(len(first), dtype=np.int64)
-        rank[np.argsort(first, kind="stable")] = np.arange(len(first))
-        return rank[inverse.ravel()]
+def first_appearance_ids(key: np.ndarray) -> np.ndarray:
+    """(N,) ids of the distinct rows of `key` ((N,) or (N, k)), numbered in order of first
+    appearance, from a sort: pandas' factorisation for keys that do not fit one int64."""
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    rank = np.empty(len(first), dtype=np.int64)
+    rank[np.argsort(first, kind="stable")] = np.arange(len(first))
+    return rank[inverse.ravel()]
 
 
 def sample_indices(n_available: int, num_points: int, rng: np.random.Generator) -> np.ndarray:

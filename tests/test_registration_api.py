@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 from scipy.spatial.transform import Rotation
@@ -278,31 +279,34 @@ def test_voxel_methods_centroid_and_first_point() -> None:
 def test_centroid_voxelizer_equals_open3d_in_first_point_order() -> None:
     import open3d as o3d
 
-    from registration.preprocess import CentroidVoxelizer
+    from registration.preprocess import first_appearance_ids, voxel_centroids
 
     rng = np.random.default_rng(11)
     pts = rng.uniform([-40, -40, -3], [40, 40, 3], (20000, 3))
     pts[::7] = pts[::7].round(1)  # many points exactly on 0.3 m cell borders of some axis
-    dense = CentroidVoxelizer()(pts, 0.3)
+    dense = voxel_centroids(pts, 0.3)
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
     ref = np.asarray(pcd.voxel_down_sample(0.3).points)
     assert dense.shape == ref.shape
     np.testing.assert_array_equal(dense[np.lexsort(dense.T)], ref[np.lexsort(ref.T)])
-    # The sort used for huge grids gives the same voxels in the same order.
-    np.testing.assert_array_equal(CentroidVoxelizer(max_cells=0)(pts, 0.3), dense)
+    # The sort used for huge grids gives the same voxel ids, in the same order.
+    rel = np.floor((pts - (pts.min(axis=0) - 0.15)) / 0.3).astype(np.int64)
+    keys = (rel[:, 0] * (rel[:, 1].max() + 1) + rel[:, 1]) * (rel[:, 2].max() + 1) + rel[:, 2]
+    ids = first_appearance_ids(rel)
+    np.testing.assert_array_equal(ids, pd.factorize(keys)[0])
     # Order: by the first scan point of each voxel. Voxel 0 holds point 0, and a point
     # alone in a far cell (appended last) gives the last voxel.
     far = np.r_[pts, [[1000.0, 1000.0, 1000.0]]]
-    out = CentroidVoxelizer()(far, 0.3)
+    out = voxel_centroids(far, 0.3)
     np.testing.assert_array_equal(out[-1], [1000.0, 1000.0, 1000.0])
     origin = pts.min(axis=0) - 0.15
     cell0 = np.floor((pts - origin) / 0.3) == np.floor((pts[0] - origin) / 0.3)
     np.testing.assert_allclose(out[0], pts[cell0.all(axis=1)].mean(axis=0), atol=1e-12)
     # A grid too large for int64 cell keys (a point 1e16 m away) still voxelises.
-    huge = CentroidVoxelizer()(np.r_[pts, [[1e16, 1e16, 1e16]]], 0.3)
+    huge = voxel_centroids(np.r_[pts, [[1e16, 1e16, 1e16]]], 0.3)
     assert len(huge) == len(dense) + 1
     with pytest.raises(RegistrationError, match="too many 0.3 m voxels"):
-        CentroidVoxelizer()(np.r_[pts, [[1e300, 0.0, 0.0]]], 0.3)
+        voxel_centroids(np.r_[pts, [[1e300, 0.0, 0.0]]], 0.3)
 
 
 def test_checkpoint_without_voxel_method_means_centroid(tmp_path) -> None:
