@@ -35,7 +35,7 @@ class Keyframe:
     # Only the current keyframe keeps its RIENet input (features cached) and its ICP map, so memory
     # grows by the down-sampled scan alone per keyframe on long sequences.
     prepared: PreparedCloud | None
-    matcher: ScanMatcher | PlaneTarget | None
+    matcher: ScanMatcher | PlaneTarget | None  # ICP target, built on the first refinement against it
 
 
 @dataclass
@@ -262,7 +262,7 @@ class LearnedFrontend:
             ok = self._check(res, guess, current, kf.prepared).ok
             T = res.transform if ok else guess
             # ICP from a failed match is only worth its time when it may become a factor
-            refined = kcfg.refine and kf.matcher is not None and (ok or kcfg.icp_fallback)
+            refined = kcfg.refine and (ok or kcfg.icp_fallback)
             if refined:
                 T = self._refine_to_keyframe(kf, current, source, T)
             if T is None:  # ICP failed or left the odometry's bounds: no factor
@@ -282,6 +282,9 @@ class LearnedFrontend:
     def _refine_to_keyframe(self, kf: Keyframe, current: PreparedCloud, source: np.ndarray, T: np.ndarray) -> np.ndarray | None:
         """T_kf_j refined by ICP from T; None when ICP fails or moves the guess beyond the bounds."""
         kcfg = self.config.odometry.keyframes
+        if kf.matcher is None:  # built on first use: most keyframes are never refined against
+            points = kf.points.astype(np.float64)
+            kf.matcher = PlaneTarget(points) if kcfg.refine_method == "point_to_plane" else ScanMatcher(self.kiss, points)
         if isinstance(kf.matcher, PlaneTarget):
             refined, rmse = kf.matcher.align(current.voxel_points, T)
             if not np.isfinite(rmse):
@@ -298,10 +301,7 @@ class LearnedFrontend:
         points = voxel_down_sample(scan, kcfg.voxel_size_m)
         if self._keyframe is not None:
             self._keyframe.prepared = self._keyframe.matcher = None
-        matcher: ScanMatcher | PlaneTarget | None = None
-        if kcfg.refine:
-            matcher = PlaneTarget(points) if kcfg.refine_method == "point_to_plane" else ScanMatcher(self.kiss, points)
-        kf = Keyframe(len(self._keyframes), j, self._odom[-1], points.astype(np.float32), current, matcher)
+        kf = Keyframe(len(self._keyframes), j, self._odom[-1], points.astype(np.float32), current, None)
         self._keyframes.append(kf)
         self._keyframe = kf
         self.map.add_keyframe(kf.kf_id, points)
