@@ -9,6 +9,7 @@ import ctypes
 import sys
 import time
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -50,9 +51,17 @@ class RegistrationResult:
     source_points: np.ndarray  # (n, 3) sampled source points, source frame
     pseudo_targets: np.ndarray  # (n, 3) their predicted correspondences, target frame
     inlier_weights: np.ndarray  # (n,) in (0, 1]
-    covariance: np.ndarray  # (6, 6) GTSAM order [rx, ry, rz, tx, ty, tz]
     fitness: Fitness
     timing: Timing
+    source_normals: np.ndarray | None = field(default=None, repr=False)  # (n, 3) for the point-to-plane model
+    sigma_floor: float = 0.0
+
+    @cached_property
+    def covariance(self) -> np.ndarray:
+        """(6, 6) GTSAM order [rx, ry, rz, tx, ty, tz], from the inlier weights and residuals to the
+        pseudo targets. Computed on first use: the odometry takes its factors' from covariance_at."""
+        return registration_covariance(self.transform, self.source_points, self.pseudo_targets, self.inlier_weights,
+                                       self.sigma_floor, self.source_normals)
 
 
 @dataclass(eq=False)
@@ -217,7 +226,6 @@ class Registrar:
         t3 = time.perf_counter()
 
         transform = norm.to_metric(orthonormalize(T_n)) @ T0  # both factors on SO(3)
-        cov = registration_covariance(transform, src.points, pseudo, w, self.config.sigma_floor, self._normals(src))
         fitness = Fitness(float(w.mean()), float((w > self.config.inlier_threshold).mean()))
         t4 = time.perf_counter()
         pre_ms = (t1 - t0) * 1e3
@@ -227,7 +235,8 @@ class Registrar:
             network_ms=(t3 - t2) * 1e3,
             total_ms=(t4 - t0) * 1e3,
         )
-        return RegistrationResult(transform, src.points.copy(), pseudo, w, cov, fitness, timing)
+        return RegistrationResult(transform, src.points.copy(), pseudo, w, fitness, timing, self._normals(src),
+                                  self.config.sigma_floor)
 
     def _normals(self, cloud: PreparedCloud) -> np.ndarray | None:
         if self.config.covariance_model != "point_to_plane":

@@ -158,3 +158,29 @@ def test_guided_matching_scores_the_dense_map_zeroed_off_the_candidates() -> Non
     torch.testing.assert_close(M_ref, expected, atol=1e-10, rtol=0)
     q_c = tgt[torch.arange(2).view(2, 1, 1), cand]  # (B, N, K, 3)
     torch.testing.assert_close(pseudo, (expected.unsqueeze(-1) * q_c).sum(2), atol=1e-10, rtol=0)
+
+
+def test_graph_inlier_inference_path_equals_the_convolutions() -> None:
+    from registration.inlier import GraphInlierEvaluator
+
+    torch.manual_seed(5)
+    module = GraphInlierEvaluator(k2=8, kernel_size=3, edge_channels=(16, 32), attention_channels=16, weight_hidden=8)
+    with torch.no_grad():  # non-trivial BN statistics and affine parameters to fold
+        bn = module.v[1]
+        bn.running_mean.uniform_(-0.5, 0.5)
+        bn.running_var.uniform_(0.5, 2.0)
+        bn.weight.uniform_(0.5, 1.5)
+        bn.bias.uniform_(-0.2, 0.2)
+    src = torch.randn(2, 300, 3) * 5
+    pseudo = src + 0.3 * torch.randn_like(src)
+    knn = torch.randint(0, 300, (2, 300, 10))
+    module.eval()
+    fast = module(src, pseudo, knn)  # (B, N) channels-last inference path
+    for m in module.modules():  # the convolution path with the same (eval) BN statistics
+        m.training = False
+    module.training = True
+    module.v.training = False
+    ref = module(src, pseudo, knn)
+    assert fast.shape == (2, 300)
+    torch.testing.assert_close(fast, ref, atol=1e-6, rtol=1e-5)
+    assert (fast - fast.mean()).abs().max() > 1e-3  # the weights vary: the comparison means something
