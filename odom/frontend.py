@@ -38,6 +38,7 @@ class FrameEstimate:
 @dataclass
 class FrontendSummary:
     fallbacks: int = 0
+    icp_seeded_by_rienet: int | None = None  # frames whose ICP started from RIENet's estimate
     keyframes: int | None = None
     loop_closures: int | None = None
     mean_inlier_weight: float | None = None

@@ -86,7 +86,14 @@ class KissOdometry:
 
     @property
     def threshold(self) -> float:
+        """kiss-icp's adaptive threshold sigma (metres), its running estimate of the motion model's error."""
         return float(self._kiss.adaptive_threshold.get_threshold())
+
+    def model_error(self, delta: np.ndarray) -> float:
+        """kiss-icp's size of a pose correction `delta` (4x4), in metres: its translation plus the
+        chord its rotation sweeps at max range, the measure the adaptive threshold is built from."""
+        cos = np.clip((np.trace(delta[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
+        return float(np.linalg.norm(delta[:3, 3]) + 2.0 * self._kiss.config.data.max_range * np.sin(np.arccos(cos) / 2.0))
 
     @property
     def config(self):

@@ -69,6 +69,7 @@ class LearnedFrontend:
         self._keyframe: Keyframe | None = None
         self._keyframes: list[Keyframe] = []
         self._fallbacks = 0
+        self._seeds = 0  # frames whose ICP started from RIENet's estimate
         self._weights: list[float] = []
         self._graph_errors: tuple[float | None, float | None] = (None, None)
         self._stage_s: defaultdict[str, float] = defaultdict(float)  # StageTimes field -> seconds
@@ -120,28 +121,31 @@ class LearnedFrontend:
         with self._timed("rienet_ms"):
             res = self.registrar.register(current, self._prev, init=predicted_rel, candidates=self._candidates)
             check = self._check(res, predicted_rel, current, self._prev)
-        guess = prev_pose @ (res.transform if check.ok else predicted_rel)
+        estimate = prev_pose @ (res.transform if check.ok else predicted_rel)  # without ICP
         fallback, scale = not check.ok, fb.icp_downweight if not check.ok else 1.0
         motion_only = False  # the pose is the constant-velocity prediction alone
         weights_fit = check.ok  # the inlier weights describe the final pose's fit
         if self.refine:
+            seeds = check.ok and self._departs_from_prediction(res.transform, predicted_rel)
+            self._seeds += seeds
             with self._timed("refine_ms"):
-                pose = self._refine(scan, source, guess, predicted_rel)
-            if pose is None:  # ICP left the motion model's bounds: keep the guess
+                pose = self._refine(scan, source, estimate if seeds else prev_pose @ predicted_rel, predicted_rel)
+            if pose is None:  # ICP left the motion model's bounds: keep RIENet's estimate or the prediction
                 motion_only = not check.ok
                 if check.ok:  # RIENet's estimate stands, trusted less
                     weights_fit, scale = True, fb.icp_downweight
+                pose = estimate
                 check = Check(False, "icp disagrees with the motion model")
-                fallback, pose = True, guess
+                fallback = True
                 self.kiss.commit(scan, pose)
             elif check.ok:
-                dev_m, dev_deg = motion_deviation(guess, pose)
+                dev_m, dev_deg = motion_deviation(prev_pose @ res.transform, pose)
                 if dev_m > fb.max_icp_dev_m or dev_deg > fb.max_icp_dev_deg:
                     # RIENet and ICP disagree: ICP on the local map wins, the factor is trusted less.
                     check = Check(False, f"icp moved the estimate {dev_m:.2f} m / {dev_deg:.2f} deg")
                     fallback, scale, weights_fit = True, fb.icp_downweight, False
         else:
-            pose = guess
+            pose = estimate
             motion_only = not check.ok
             self.kiss.commit(scan, pose)
         if fallback:
@@ -203,6 +207,14 @@ class LearnedFrontend:
         self.graph.update()
         return FrameEstimate(index, timestamp, self.graph.estimate(index), np.empty((0, 3)), 0.0,
                              fallback=True, bad_scan=True)
+
+    def _departs_from_prediction(self, estimate: np.ndarray, predicted_rel: np.ndarray) -> bool:
+        """Whether RIENet's accepted estimate (T_{j-1, j}) should seed ICP: its departure from the
+        prediction exceeds fallback.seed_icp_beyond_thresholds kiss-icp thresholds."""
+        factor = self.config.odometry.fallback.seed_icp_beyond_thresholds
+        if factor is None:
+            return True
+        return self.kiss.model_error(relative(predicted_rel, estimate)) > factor * self.kiss.threshold
 
     def _motion_model_covariance(self) -> np.ndarray:
         fb = self.config.odometry.fallback
@@ -359,6 +371,7 @@ class LearnedFrontend:
         before, after = self._graph_errors
         return FrontendSummary(
             fallbacks=self._fallbacks,
+            icp_seeded_by_rienet=self._seeds if self.refine else None,
             keyframes=len(self._keyframes),
             loop_closures=len(self.graph.loop_closure_pairs()),
             mean_inlier_weight=float(np.mean(self._weights)) if self._weights else None,

@@ -247,6 +247,7 @@ class RunMetrics:
     keyframes: int | None = None
     loop_closures: int | None = None
     fallbacks: int | None = None
+    icp_seeded_by_rienet: int | None = None  # frames whose kiss-icp refinement started from RIENet's estimate
     graph_recoveries: int | None = None  # ISAM2 failures absorbed by a batch re-solve (learned methods)
     mean_inlier_weight: float | None = None
     kitti_reason: str | None = None
@@ -268,9 +269,11 @@ class RunMetrics:
         mean_inlier_weight: float | None = None,
         stage_ms: StageTimes | None = None,
         graph_recoveries: int | None = None,
+        icp_seeded_by_rienet: int | None = None,
     ) -> RunMetrics:
         counts = dict(
             graph_recoveries=graph_recoveries,
+            icp_seeded_by_rienet=icp_seeded_by_rienet,
             stage_ms=stage_ms,
             seconds_per_frame=seconds_per_frame,
             peak_rss_mb=peak_rss_mb,
@@ -347,6 +350,7 @@ def format_metrics_table(run: RunMetrics) -> str:
         ("keyframes", run.keyframes, "d"),
         ("loop closures", run.loop_closures, "d"),
         ("fallbacks", run.fallbacks, "d"),
+        ("ICP seeded by RIENet", run.icp_seeded_by_rienet, "d"),
         ("pose graph recoveries", run.graph_recoveries, "d"),
         ("mean inlier weight", run.mean_inlier_weight, ".3f"),
     ]

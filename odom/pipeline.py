@@ -134,6 +134,7 @@ class OdometryPipeline:
             mean_inlier_weight=mean_w,
             stage_ms=s.stage_ms,
             graph_recoveries=s.graph_recoveries,
+            icp_seeded_by_rienet=s.icp_seeded_by_rienet,
         )
         metrics.to_json(self.output_dir / "metrics.json")
         return metrics, traj

@@ -102,6 +102,42 @@ def test_the_fit_check_decides_when_rienet_replaces_the_prediction(kitti_root: P
     assert np.abs(default - never).max() > 1e-7  # and ICP started from it
 
 
+def test_rienet_seeds_icp_only_beyond_kiss_icps_threshold(kitti_root: Path) -> None:
+    from odom.config import load_config
+    from odom.datasets import get_sequence
+    from odom.frontend import KissIcpFrontend
+    from odom.learned import LearnedFrontend
+
+    seq = get_sequence("kitti/01", kitti_root)
+    frames = [seq[k] for k in range(10)]
+
+    def run(factor: float | None) -> tuple[np.ndarray, int, int]:
+        cfg = load_config(None)
+        cfg.odometry.fallback.seed_icp_beyond_thresholds = factor
+        cfg.odometry.keyframes.enabled = False
+        cfg.mapping.loop_closure.enabled = False
+        fe = LearnedFrontend(cfg)
+        for f in frames:
+            fe.process(f)
+        s = fe.summary()
+        return fe.finalize(), s.fallbacks, s.icp_seeded_by_rienet
+
+    kiss = KissIcpFrontend(load_config(None))
+    for f in frames:
+        kiss.process(f)
+    always, fallbacks, seeded_always = run(None)
+    default, default_fallbacks, seeded_default = run(1.0)
+    never, never_fallbacks, seeded_never = run(1e9)
+    # the same two RIENet estimates pass the checks in every run (measured: 7 fallbacks of 9)
+    assert fallbacks == default_fallbacks == never_fallbacks < 9
+    # Without the gate every estimate that passes the checks seeds ICP: the 2 kept ones and one that
+    # ICP then moved too far (a fallback). With it only frame 1's, whose prediction is zero motion
+    # while the car drove 1.3 m and turned 1.5 deg (3 m at 100 m range, beyond kiss-icp's initial 2 m).
+    assert seeded_always == 9 - fallbacks + 1 and seeded_default == 1 and seeded_never == 0
+    np.testing.assert_allclose(never, kiss.finalize(), atol=1e-6)  # no seed: kiss-icp's chain
+    assert np.abs(default - never).max() > 1e-7
+
+
 def test_the_odometry_chain_stays_on_so3(kitti_root: Path) -> None:
     """synthetic/08 rienet-only crashed at frame 121 on a singular rotation: the chain composes with
     rigid inverses (R^T), which double a rotation's deviation from SO(3) every motion-model frame."""

@@ -29,7 +29,7 @@ VARIANTS: dict[str, list[str]] = {
     "rienet-no-keyframes": ["--method", "rienet", "--no-keyframes"],
 }
 KEYS = ["method", "frames", "path_m", "kitti_t_rel_pct", "kitti_r_rel_deg_per_100m", "ate_rmse_m", "end_error_m", "rpe_rot_deg",
-        "rpe_trans_m", "seconds_per_frame", "peak_rss_mb", "keyframes", "loop_closures", "fallbacks",
+        "rpe_trans_m", "seconds_per_frame", "peak_rss_mb", "keyframes", "loop_closures", "fallbacks", "icp_seeded_by_rienet",
         "mean_inlier_weight"]
 
 
