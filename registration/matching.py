@@ -196,6 +196,6 @@ class GuidedMatching(nn.Module):
             table = self._table = M.new_zeros(B * N * Mq)
         try:
             table.index_add_(0, scatter, mass.reshape(-1))
-            return table[(row + hood).reshape(-1)].view(B, N, K, k2).sum(-1) / k2
+            return table.index_select(0, (row + hood).reshape(-1)).view(B, N, K, k2).sum(-1) / k2
         finally:
-            table[scatter] = 0.0
+            table.index_fill_(0, scatter, 0.0)
