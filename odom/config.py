@@ -74,14 +74,14 @@ class FallbackConfig(StrictModel):
     # smooth motion ICP keeps starting from the motion model, and RIENet replaces the guess where
     # the motion model breaks. 0.8 was set a priori, not tuned on a benchmark. None: no fit check.
     better_fit_ratio: float | None = Field(0.8, gt=0.0)
-    # RIENet's accepted estimate seeds ICP only where it departs from the constant-velocity
-    # prediction by more than this many kiss-icp adaptive thresholds (kiss-icp's model error: the
-    # displacement at max range). kiss-icp's threshold is its own running estimate of the motion
-    # model's error, so a smaller departure confirms the prediction, and ICP starts from it as
-    # kiss-icp would; RIENet's estimate (a few cm noisier than a good prediction) only moved ICP to
-    # a slightly different optimum, in more iterations. The factor keeps RIENet's inlier weights
-    # either way. None: every accepted estimate seeds ICP.
-    seed_icp_beyond_thresholds: float | None = Field(1.0, ge=0.0)
+    # A gate on ICP's start: RIENet's accepted estimate seeds ICP only where it departs from the
+    # constant-velocity prediction by more than this many kiss-icp adaptive thresholds (kiss-icp's
+    # model error: translation plus the rotation's chord at max range; the threshold is kiss-icp's
+    # running estimate of its motion model's error). The factor keeps RIENet's inlier weights either
+    # way. None (default): every accepted estimate seeds ICP. At 1.0 KITTI 01 ran ~3 % faster (ICP
+    # from a good prediction converges in fewer iterations) but synthetic/08's t_rel rose from
+    # 0.229 to 0.256 %, so it is off (docs/results.md, session 11).
+    seed_icp_beyond_thresholds: float | None = Field(None, ge=0.0)
     max_prediction_dev_m: float = 1.5  # RIENet vs constant-velocity prediction
     max_prediction_dev_deg: float = 5.0
     max_icp_dev_m: float = 0.5  # ICP refinement moving the RIENet estimate by more than this
