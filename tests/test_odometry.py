@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from odom.frontend import FrontendSummary
 from odom.trajectory import read_kitti_poses
 
 REPO = Path(__file__).resolve().parents[1]
@@ -71,71 +72,62 @@ def test_rienet_only_tracks_kitti01_with_guided_matching(kitti_runs: dict[str, P
     assert m["fallbacks"] < 39  # RIENet's estimate was used on some frames
 
 
-def test_the_fit_check_decides_when_rienet_replaces_the_prediction(kitti_root: Path) -> None:
+def _first_ten_frames(kitti_root: Path, **fallback) -> tuple[np.ndarray, FrontendSummary]:
+    """Optimised poses and summary of the learned front end on KITTI 01 frames 0-9, without keyframes
+    or loop closure, with `fallback` config overrides."""
+    from odom.config import load_config
+    from odom.datasets import get_sequence
+    from odom.learned import LearnedFrontend
+
+    cfg = load_config(None)
+    for key, value in fallback.items():
+        setattr(cfg.odometry.fallback, key, value)
+    cfg.odometry.keyframes.enabled = False
+    cfg.mapping.loop_closure.enabled = False
+    seq = get_sequence("kitti/01", kitti_root)
+    fe = LearnedFrontend(cfg)
+    for k in range(10):
+        fe.process(seq[k])
+    return fe.finalize(), fe.summary()
+
+
+def _kiss_icp_first_ten_frames(kitti_root: Path) -> np.ndarray:
     from odom.config import load_config
     from odom.datasets import get_sequence
     from odom.frontend import KissIcpFrontend
-    from odom.learned import LearnedFrontend
 
     seq = get_sequence("kitti/01", kitti_root)
-    frames = [seq[k] for k in range(10)]
-
-    def run(ratio: float) -> tuple[np.ndarray, int]:
-        cfg = load_config(None)
-        cfg.odometry.fallback.better_fit_ratio = ratio
-        cfg.odometry.keyframes.enabled = False
-        cfg.mapping.loop_closure.enabled = False
-        fe = LearnedFrontend(cfg)
-        for f in frames:
-            fe.process(f)
-        return fe.finalize(), fe.summary().fallbacks
-
     kiss = KissIcpFrontend(load_config(None))
-    for f in frames:
-        kiss.process(f)
-    never, never_fallbacks = run(1e-9)  # RIENet would need a 1e9 times better fit: ICP always starts from the prediction
-    assert never_fallbacks == 9
-    np.testing.assert_allclose(never, kiss.finalize(), atol=1e-6)  # then the chain is kiss-icp's
-    default, default_fallbacks = run(0.8)
+    for k in range(10):
+        kiss.process(seq[k])
+    return kiss.finalize()
+
+
+def test_the_fit_check_decides_when_rienet_replaces_the_prediction(kitti_root: Path) -> None:
+    # RIENet would need a 1e9 times better fit: ICP always starts from the prediction
+    never, never_summary = _first_ten_frames(kitti_root, better_fit_ratio=1e-9)
+    assert never_summary.fallbacks == 9
+    np.testing.assert_allclose(never, _kiss_icp_first_ten_frames(kitti_root), atol=1e-6)  # then the chain is kiss-icp's
+    default, default_summary = _first_ten_frames(kitti_root, better_fit_ratio=0.8)
     # the prediction of frame 1 is zero motion: RIENet fits ~1.3 m of driving far better
-    assert default_fallbacks < 9
+    assert default_summary.fallbacks < 9
     assert np.abs(default - never).max() > 1e-7  # and ICP started from it
 
 
-def test_rienet_seeds_icp_only_beyond_kiss_icps_threshold(kitti_root: Path) -> None:
-    from odom.config import load_config
-    from odom.datasets import get_sequence
-    from odom.frontend import KissIcpFrontend
-    from odom.learned import LearnedFrontend
-
-    seq = get_sequence("kitti/01", kitti_root)
-    frames = [seq[k] for k in range(10)]
-
-    def run(factor: float | None) -> tuple[np.ndarray, int, int]:
-        cfg = load_config(None)
-        cfg.odometry.fallback.seed_icp_beyond_thresholds = factor
-        cfg.odometry.keyframes.enabled = False
-        cfg.mapping.loop_closure.enabled = False
-        fe = LearnedFrontend(cfg)
-        for f in frames:
-            fe.process(f)
-        s = fe.summary()
-        return fe.finalize(), s.fallbacks, s.icp_seeded_by_rienet
-
-    kiss = KissIcpFrontend(load_config(None))
-    for f in frames:
-        kiss.process(f)
-    always, fallbacks, seeded_always = run(None)
-    default, default_fallbacks, seeded_default = run(1.0)
-    never, never_fallbacks, seeded_never = run(1e9)
-    # the same two RIENet estimates pass the checks in every run (measured: 7 fallbacks of 9)
-    assert fallbacks == default_fallbacks == never_fallbacks < 9
+def test_the_seeding_gate_starts_icp_from_rienet_only_beyond_kiss_icps_threshold(kitti_root: Path) -> None:
+    always, always_summary = _first_ten_frames(kitti_root, seed_icp_beyond_thresholds=None)  # the default
+    gated, gated_summary = _first_ten_frames(kitti_root, seed_icp_beyond_thresholds=1.0)
+    never, never_summary = _first_ten_frames(kitti_root, seed_icp_beyond_thresholds=1e9)
+    fallbacks = always_summary.fallbacks
+    # the same RIENet estimates pass the checks in every run (measured: 7 fallbacks of 9)
+    assert fallbacks == gated_summary.fallbacks == never_summary.fallbacks < 9
     # Without the gate every estimate that passes the checks seeds ICP: the 2 kept ones and one that
-    # ICP then moved too far (a fallback). With it only frame 1's, whose prediction is zero motion
+    # ICP then moved too far (a fallback). At 1.0 only frame 1's, whose prediction is zero motion
     # while the car drove 1.3 m and turned 1.5 deg (3 m at 100 m range, beyond kiss-icp's initial 2 m).
-    assert seeded_always == 9 - fallbacks + 1 and seeded_default == 1 and seeded_never == 0
-    np.testing.assert_allclose(never, kiss.finalize(), atol=1e-6)  # no seed: kiss-icp's chain
-    assert np.abs(default - never).max() > 1e-7
+    assert always_summary.icp_seeded_by_rienet == 9 - fallbacks + 1
+    assert gated_summary.icp_seeded_by_rienet == 1 and never_summary.icp_seeded_by_rienet == 0
+    np.testing.assert_allclose(never, _kiss_icp_first_ten_frames(kitti_root), atol=1e-6)  # no seed: kiss-icp's chain
+    assert np.abs(gated - never).max() > 1e-7 and np.abs(always - gated).max() > 1e-7
 
 
 def test_the_odometry_chain_stays_on_so3(kitti_root: Path) -> None:
