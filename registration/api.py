@@ -59,7 +59,7 @@ class RegistrationResult:
     @cached_property
     def covariance(self) -> np.ndarray:
         """(6, 6) GTSAM order [rx, ry, rz, tx, ty, tz], from the inlier weights and residuals to the
-        pseudo targets. Computed on first use: the odometry takes its factors' from covariance_at."""
+        pseudo targets. Computed on first use: the odometry's factors use covariance_at instead."""
         return registration_covariance(self.transform, self.source_points, self.pseudo_targets, self.inlier_weights,
                                        self.sigma_floor, self.source_normals)
 

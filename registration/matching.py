@@ -175,7 +175,7 @@ class GuidedMatching(nn.Module):
 
         A_P M (the mass p_i's neighbours put on each target point) has at most k2 * K non-zeros per
         row: they are scatter-added into a zeroed (N, Mq) table and read back at the candidates'
-        neighbourhoods, 2 * N * K * k2 accesses (6.7 -> 2.6 ms at 2048 points, K = 8, k2 = 8,
+        neighbourhoods, 2 * N * K * k2 accesses (6.7 -> 2.0 ms at 2048 points, K = 8, k2 = 8,
         against a lookup of each of the k2^2 (i', j') pairs).
         """
         B, N, K = M.shape
