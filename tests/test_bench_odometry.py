@@ -79,3 +79,41 @@ def test_bench_repeat_runs_every_round(kitti_root: Path, tmp_path: Path) -> None
     assert len(row["seconds_per_frame_rounds"]) == 2 and row["time_ratio_to_kiss_icp"] == 1.0
     assert (out / "kitti_01" / "kiss-icp.round2" / "metrics.json").is_file()
     assert bench("kitti/01", "--repeat", "0", "--output", str(out)).returncode != 0
+
+
+def test_interleaved_speed_rounds_and_ratio(kitti_root: Path) -> None:
+    import numpy as np
+    import pytest
+
+    from odom.config import load_config
+    from odom.datasets import get_sequence
+    from odom.errors import ConfigError
+    from odom.speed import interleaved_speed
+
+    seq = get_sequence("kitti/01", kitti_root)
+    frames = [seq[i] for i in range(3)]
+    kiss = load_config(None)
+    kiss.odometry.method = "kiss-icp"
+    learned = load_config(None)
+    done = []
+    result = interleaved_speed(frames, kiss, learned, rounds=2, progress=lambda d, t: done.append((d, t)))
+    assert done == [(1, 6), (2, 6), (3, 6), (4, 6), (5, 6), (6, 6)]
+    assert (result.baseline, result.candidate, result.frames, len(result.rounds)) == ("kiss-icp", "rienet", 3, 2)
+    assert all(r.baseline_ms > 0 and r.candidate_ms > 0 for r in result.rounds)
+    assert result.ratio == float(np.median([r.candidate_ms / r.baseline_ms for r in result.rounds]))
+    with pytest.raises(ConfigError, match="rounds"):
+        interleaved_speed(frames, kiss, learned, rounds=0)
+    with pytest.raises(ConfigError, match="at least 2 frames"):
+        interleaved_speed(frames[:1], kiss, learned)
+
+
+def test_bench_speed_tool_writes_json(kitti_root: Path, tmp_path: Path) -> None:
+    out = tmp_path / "speed.json"
+    proc = subprocess.run([sys.executable, str(REPO / "tools" / "bench_speed.py"), "kitti/01", "--data-root", str(kitti_root),
+                           "--frames", "0:3", "--rounds", "1", "--method", "rienet-only", "--json", str(out)],
+                          capture_output=True, text=True, timeout=600, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    data = json.loads(out.read_text())
+    assert data["frames"] == 3 and data["candidate"] == "rienet-only" and len(data["rounds"]) == 1
+    assert data["ratio"] == data["rounds"][0]["candidate_ms"] / data["rounds"][0]["baseline_ms"]
+    assert "rienet-only / kiss-icp on kitti/01 (3 frames)" in proc.stdout
