@@ -139,7 +139,7 @@ class LearnedFrontend:
                 fallback = True
                 self.kiss.commit(scan, pose)
             elif check.ok:
-                dev_m, dev_deg = motion_deviation(prev_pose @ res.transform, pose)
+                dev_m, dev_deg = motion_deviation(estimate, pose)
                 if dev_m > fb.max_icp_dev_m or dev_deg > fb.max_icp_dev_deg:
                     # RIENet and ICP disagree: ICP on the local map wins, the factor is trusted less.
                     check = Check(False, f"icp moved the estimate {dev_m:.2f} m / {dev_deg:.2f} deg")

@@ -48,8 +48,8 @@ def estimate_normals(points: np.ndarray, knn: np.ndarray) -> np.ndarray:
 
 def smallest_eigenpairs(S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Eigenvalues (N, 3) ascending and the unit eigenvector (N, 3) of the smallest, for symmetric
-    (N, 3, 3) S, in closed form (the trigonometric solution of the characteristic cubic): 0.4 ms
-    for 2048 matrices against LAPACK's batched eigh at 1.9 ms."""
+    (N, 3, 3) S, in closed form (the trigonometric solution of the characteristic cubic): 0.7 ms
+    for 2048 matrices against LAPACK's batched eigh at 2.7 ms in the same run."""
     q = np.trace(S, axis1=1, axis2=2) / 3.0  # (N,)
     off = S[:, 0, 1] ** 2 + S[:, 0, 2] ** 2 + S[:, 1, 2] ** 2
     d0, d1, d2 = S[:, 0, 0] - q, S[:, 1, 1] - q, S[:, 2, 2] - q

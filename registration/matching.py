@@ -186,16 +186,17 @@ class GuidedMatching(nn.Module):
         row = (torch.arange(B * N, device=M.device) * Mq).view(B, N, 1, 1)  # flat offset of row i
         scatter = (row + cols).reshape(-1)
         hood = _take(knn_q[..., :k2], cand)  # (B, N, K, k2): j' in N(q_c)
-        if not _no_grad(M):
-            AM = M.new_zeros(B * N * Mq).index_add_(0, scatter, mass.reshape(-1))
-            return AM[(row + hood).reshape(-1)].view(B, N, K, k2).sum(-1) / k2
-        # Inference: a zeroed table kept between calls, re-zeroed where written (filling 16 MB anew
-        # cost 1.6 ms a call).
-        table = self._table
+        # Inference keeps one zeroed table between calls and re-zeroes what it wrote (filling 16 MB
+        # anew cost 1.6 ms a call); with autograd every call gets its own.
+        inference = _no_grad(M)
+        table = self._table if inference else None
         if table is None or table.numel() < B * N * Mq or table.dtype != M.dtype or table.device != M.device:
-            table = self._table = M.new_zeros(B * N * Mq)
+            table = M.new_zeros(B * N * Mq)
+            if inference:
+                self._table = table
         try:
             table.index_add_(0, scatter, mass.reshape(-1))
             return table.index_select(0, (row + hood).reshape(-1)).view(B, N, K, k2).sum(-1) / k2
         finally:
-            table.index_fill_(0, scatter, 0.0)
+            if inference:
+                table.index_fill_(0, scatter, 0.0)

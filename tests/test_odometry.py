@@ -72,20 +72,24 @@ def test_rienet_only_tracks_kitti01_with_guided_matching(kitti_runs: dict[str, P
     assert m["fallbacks"] < 39  # RIENet's estimate was used on some frames
 
 
-def _first_ten_frames(kitti_root: Path, **fallback) -> tuple[np.ndarray, FrontendSummary]:
-    """Optimised poses and summary of the learned front end on KITTI 01 frames 0-9, without keyframes
-    or loop closure, with `fallback` config overrides."""
+def _odometry_only_frontend(kitti_root: Path, refine: bool = True, **fallback):
+    """(learned front end without keyframes or loop closure, KITTI 01) with `fallback` config overrides."""
     from odom.config import load_config
     from odom.datasets import get_sequence
     from odom.learned import LearnedFrontend
 
     cfg = load_config(None)
+    cfg.odometry.refine = refine
     for key, value in fallback.items():
         setattr(cfg.odometry.fallback, key, value)
     cfg.odometry.keyframes.enabled = False
     cfg.mapping.loop_closure.enabled = False
-    seq = get_sequence("kitti/01", kitti_root)
-    fe = LearnedFrontend(cfg)
+    return LearnedFrontend(cfg), get_sequence("kitti/01", kitti_root)
+
+
+def _first_ten_frames(kitti_root: Path, **fallback) -> tuple[np.ndarray, FrontendSummary]:
+    """Optimised poses and summary of the odometry-only learned front end on KITTI 01 frames 0-9."""
+    fe, seq = _odometry_only_frontend(kitti_root, **fallback)
     for k in range(10):
         fe.process(seq[k])
     return fe.finalize(), fe.summary()
@@ -133,17 +137,8 @@ def test_the_seeding_gate_starts_icp_from_rienet_only_beyond_kiss_icps_threshold
 def test_the_odometry_chain_stays_on_so3(kitti_root: Path) -> None:
     """synthetic/08 rienet-only crashed at frame 121 on a singular rotation: the chain composes with
     rigid inverses (R^T), which double a rotation's deviation from SO(3) every motion-model frame."""
-    from odom.config import load_config
-    from odom.datasets import get_sequence
-    from odom.learned import LearnedFrontend
-
-    cfg = load_config(None)
-    cfg.odometry.refine = False  # rienet-only
-    cfg.odometry.fallback.better_fit_ratio = 1e-9  # the motion model on every frame
-    cfg.odometry.keyframes.enabled = False
-    cfg.mapping.loop_closure.enabled = False
-    seq = get_sequence("kitti/01", kitti_root)
-    fe = LearnedFrontend(cfg)
+    # rienet-only, with the motion model on every frame
+    fe, seq = _odometry_only_frontend(kitti_root, refine=False, better_fit_ratio=1e-9)
     for k in range(3):
         fe.process(seq[k])
     seeded = fe._odom[-1].copy()
