@@ -96,15 +96,15 @@ def knn_numpy(xyz: np.ndarray, k: int) -> np.ndarray:
 def nearest_neighbours(query: np.ndarray, points: np.ndarray, k: int) -> np.ndarray:
     """(Q, k) int64 indices into `points` of each query's k nearest points, nearest first.
 
-    open3d's kNN search: 3.8 ms for 2048 points and k = 17 here, against scipy cKDTree's 7 ms.
+    pykdtree in float32: 1.7 ms for 2048 points and k = 17 here, against open3d's kNN search at
+    2.5 ms and scipy cKDTree's 7 ms.
     """
-    import open3d as o3d  # deferred: only preparation and guided matching need it
+    from pykdtree.kdtree import KDTree
 
     k = min(k, len(points))
-    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(np.ascontiguousarray(points, dtype=np.float32)))
-    nns.knn_index()
-    idx, _ = nns.knn_search(o3d.core.Tensor(np.ascontiguousarray(query, dtype=np.float32)), k)
-    return idx.numpy().astype(np.int64)
+    tree = KDTree(np.ascontiguousarray(points, dtype=np.float32), leafsize=16)
+    _, idx = tree.query(np.ascontiguousarray(query, dtype=np.float32), k=k)
+    return idx.reshape(len(query), k).astype(np.int64)
 
 
 def knn_graph(xyz: torch.Tensor, k: int) -> torch.Tensor:
