@@ -12,6 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from odom.errors import CheckpointError, ConfigError, RegistrationError
 from registration import RIENetConfig, Registrar, get_registrar, load_rienet_config
+from registration.api import PreparedCloud
 from registration.checkpoint import load_checkpoint, save_checkpoint
 from registration.covariance import estimate_normals, point_jacobians, registration_covariance, smallest_eigenpairs
 from registration.preprocess import clean_points, knn_numpy
@@ -432,3 +433,38 @@ def test_normals_of_a_tilted_plane_are_its_normal() -> None:
     scale = np.linalg.norm(normals, axis=1)  # planarity (l1 - l0) / l2 = l1 / l2 on an exact plane
     assert scale.min() > 0.05 and scale.max() <= 1.0
     np.testing.assert_allclose(np.abs(normals @ R[:, 2]) / scale, 1.0, atol=1e-9)
+
+
+def test_normals_far_from_the_origin_match_an_eigh_reference() -> None:
+    # the scatter comes from moments of offsets to each point: no precision lost 1 km out
+    rng = np.random.default_rng(11)
+    points = rng.normal(size=(600, 3)) * [4.0, 3.0, 0.05] @ Rotation.random(random_state=12).as_matrix().T + [950.0, -720.0, 31.0]
+    knn = knn_numpy(points, 16)
+    hood = points[np.c_[np.arange(len(points)), knn]]  # (N, 17, 3)
+    centred = hood - hood.mean(axis=1, keepdims=True)
+    vals, vecs = np.linalg.eigh(centred.transpose(0, 2, 1) @ centred)
+    expected = vecs[:, :, 0] * ((vals[:, 1] - vals[:, 0]) / vals[:, 2])[:, None]
+    normals = estimate_normals(points, knn)
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), np.linalg.norm(expected, axis=1), atol=1e-9)
+    np.testing.assert_allclose(np.abs(np.sum(normals * expected, axis=1)), np.sum(expected**2, axis=1), atol=1e-9)
+    assert np.linalg.norm(normals, axis=1).mean() > 0.5  # mostly planar: the comparison is not of zeros
+
+
+def test_nearest_voxels_match_brute_force_within_the_bound() -> None:
+    from registration.api import _nearest_voxels
+
+    rng = np.random.default_rng(13)
+    voxels = rng.uniform(-20, 20, size=(3000, 3))
+    cloud = PreparedCloud(voxels[:10], np.arange(10), voxels, torch.zeros(1, 10, 1, dtype=torch.long), voxels[:10].mean(0))
+    query = rng.uniform(-22, 22, size=(500, 3))
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_euler("z", 30, degrees=True).as_matrix()
+    T[:3, 3] = [0.5, -0.2, 0.1]
+    moved, close, nearest = _nearest_voxels(query, T, cloud, max_distance_m=1.0)
+    expected_moved = query @ T[:3, :3].T + T[:3, 3]
+    d = np.linalg.norm(expected_moved[:, None] - voxels[None], axis=2)  # (500, 3000)
+    np.testing.assert_allclose(moved, expected_moved)
+    np.testing.assert_array_equal(close, d.min(axis=1) <= 1.0)
+    assert 50 < close.sum() < 500  # both cases occur
+    np.testing.assert_array_equal(nearest[close], voxels[d.argmin(axis=1)][close])
+    np.testing.assert_array_equal(nearest[~close], moved[~close])  # no voxel that close: the point itself

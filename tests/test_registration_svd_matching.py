@@ -184,3 +184,38 @@ def test_graph_inlier_inference_path_equals_the_convolutions() -> None:
     assert fast.shape == (2, 300)
     torch.testing.assert_close(fast, ref, atol=1e-6, rtol=1e-5)
     assert (fast - fast.mean()).abs().max() > 1e-3  # the weights vary: the comparison means something
+
+
+@pytest.mark.parametrize("training", [False, True])
+def test_edge_layer_pooled_equals_pooling_its_output(training: bool) -> None:
+    from registration.features import EdgeLayer
+
+    torch.manual_seed(3)
+    layer = EdgeLayer(8, 12)
+    with torch.no_grad():  # a BN with negative scales too: the fold must still commute with the max
+        layer.bn.running_mean.uniform_(-0.5, 0.5)
+        layer.bn.running_var.uniform_(0.5, 2.0)
+        layer.bn.weight.uniform_(-1.5, 1.5)
+        layer.bn.bias.uniform_(-0.5, 0.5)
+    layer.train(training)
+    x = torch.randn(2, 64, 16, 8)  # (B, N, k, C_in)
+    with torch.no_grad():
+        pooled, ref = layer.pooled(x), layer(x).amax(dim=-2)
+    assert pooled.shape == (2, 64, 12)
+    if training:
+        torch.testing.assert_close(pooled, ref, atol=0, rtol=0)
+    else:  # bias and ReLU after the max: the same up to the gemm's rounding of the folded bias
+        torch.testing.assert_close(pooled, ref, atol=1e-6, rtol=1e-6)
+    assert (ref == 0).float().mean() > 0.05 and (ref > 0).float().mean() > 0.3  # the ReLU acts
+
+
+def test_nearest_neighbours_match_brute_force() -> None:
+    from registration.preprocess import nearest_neighbours
+
+    rng = np.random.default_rng(4)
+    points, query = rng.uniform(-30, 30, size=(800, 3)), rng.uniform(-30, 30, size=(300, 3))
+    idx = nearest_neighbours(query, points, 9)
+    d = np.linalg.norm(query[:, None] - points[None], axis=2)
+    assert idx.shape == (300, 9) and idx.dtype == np.int64
+    np.testing.assert_array_equal(idx, np.argsort(d, axis=1)[:, :9])
+    assert nearest_neighbours(query, points[:4], 9).shape == (300, 4)  # k capped at the cloud size
