@@ -63,6 +63,13 @@ class LoopClosureConfig(BaseModel):
     min_time_gap_s: float = Field(30.0, ge=0.0)
     min_frame_gap: int = Field(100, ge=0)
     max_candidates: int = Field(3, ge=1)  # radius candidates per query
+    # Verification targets (RIENet input, kiss-icp map, plane normals) of this many recent
+    # candidates are kept: in a revisit the same old keyframes are candidates of query after query.
+    verification_cache: int = Field(8, ge=0)
+    # The coarse kiss-icp stage of a verification aligns the query scan down-sampled to this many
+    # kiss-icp voxels (1.5: the source resolution kiss-icp registers its own frames at); the
+    # point-to-plane stage after it uses the query's 0.3 m voxels.
+    coarse_source_voxels: float = Field(1.5, gt=0.0)
     # Gates applied to the registration of a candidate pair.
     min_inlier_ratio: float = Field(0.3, ge=0.0, le=1.0)
     min_mean_weight: float = Field(0.3, ge=0.0, le=1.0)

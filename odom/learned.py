@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections import defaultdict
+from collections import OrderedDict, defaultdict
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, fields
@@ -39,6 +39,15 @@ class Keyframe:
 
 
 @dataclass
+class VerificationTarget:
+    """An old keyframe as a loop-closure target: its RIENet input, kiss-icp map and plane normals."""
+
+    prepared: PreparedCloud
+    coarse: ScanMatcher
+    plane: PlaneTarget
+
+
+@dataclass
 class Check:
     ok: bool
     reason: str | None = None
@@ -68,6 +77,7 @@ class LearnedFrontend:
         self._prev: PreparedCloud | None = None
         self._keyframe: Keyframe | None = None
         self._keyframes: list[Keyframe] = []
+        self._targets: OrderedDict[int, VerificationTarget] = OrderedDict()  # kf_id -> target, least recent first
         self._fallbacks = 0
         self._seeds = 0  # frames whose ICP started from RIENet's estimate
         self._weights: list[float] = []
@@ -324,16 +334,19 @@ class LearnedFrontend:
             return None
         query = self._keyframes[-1]
         poses = {kf.kf_id: self.graph.estimate(kf.frame_index) for kf in self._keyframes}
+        lcfg = self.config.mapping.loop_closure
+        coarse_source = None
         for cand_id in self.loops.candidates(query.kf_id, poses):
             cand = self._keyframes[cand_id]
+            target = self._verification_target(cand)
             guess = relative(poses[cand_id], poses[query.kf_id])  # T_cand_query
-            cand_cloud = self.registrar.prepare(cand.points.astype(np.float64))
-            res = self.registrar.register(query.prepared, cand_cloud, init=guess)
+            res = self.registrar.register(query.prepared, target.prepared, init=guess)
             # Coarse kiss-icp on the stored scan, then point-to-plane ICP of the query's 0.3 m voxels:
             # a closure must be more precise than the odometry it corrects.
-            coarse = ScanMatcher(self.kiss, cand.points.astype(np.float64))
-            T = coarse.align(query.points.astype(np.float64), res.transform, max_distance_m=3.0)
-            T, rmse = point_to_plane_icp(query.prepared.voxel_points, cand.points, T)
+            if coarse_source is None:
+                coarse_source = voxel_down_sample(query.points.astype(np.float64), lcfg.coarse_source_voxels * self.kiss.voxel_size)
+            T = target.coarse.align(coarse_source, res.transform, max_distance_m=3.0)
+            T, rmse = target.plane.align(query.prepared.voxel_points, T)
             consensus_m, consensus_deg = motion_deviation(res.transform, T)
             check = LoopCandidateCheck(
                 inlier_ratio=res.fitness.inlier_ratio,
@@ -348,11 +361,25 @@ class LearnedFrontend:
             if reason is not None:
                 log.info("loop candidate %d -> %d rejected: %s", cand.frame_index, j, reason)
                 continue
-            cov = self.registrar.covariance_at(res, T, query.prepared, cand_cloud, max_distance_m=0.5)
+            cov = self.registrar.covariance_at(res, T, query.prepared, target.prepared, max_distance_m=0.5)
             self.graph.add_between(cand.frame_index, j, T, cov, FactorKind.LOOP_CLOSURE)
             log.info("loop closure: frame %d -> %d", cand.frame_index, j)
             return cand.frame_index, j
         return None
+
+    def _verification_target(self, kf: Keyframe) -> VerificationTarget:
+        """The loop-closure target of an old keyframe, from the cache of recent candidates."""
+        target = self._targets.get(kf.kf_id)
+        if target is None:
+            points = kf.points.astype(np.float64)
+            target = VerificationTarget(self.registrar.prepare(points), ScanMatcher(self.kiss, points), PlaneTarget(points))
+        size = self.config.mapping.loop_closure.verification_cache
+        if size > 0:
+            self._targets[kf.kf_id] = target
+            self._targets.move_to_end(kf.kf_id)
+            while len(self._targets) > size:
+                self._targets.popitem(last=False)
+        return target
 
     def _travelled(self, a: int, b: int) -> float:
         """Path length of the odometry chain between frames a < b."""

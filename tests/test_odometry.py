@@ -280,3 +280,45 @@ def test_motion_model_fallback_gets_the_motion_model_covariance(kitti_root: Path
         assert scale == 1.0
     # zero velocity to start with: the motion model keeps the first pose
     np.testing.assert_allclose(fe.finalize()[-1], np.eye(4), atol=1e-9)
+
+
+def _box_scan(rng: np.random.Generator, n: int = 6000) -> np.ndarray:
+    """(n, 3) float32 points on the floor and four walls of a 30 x 20 x 4 m room."""
+    u = rng.uniform(0, 1, size=(n, 2))
+    face = rng.integers(0, 5, size=n)
+    x, y, z = (u[:, 0] - 0.5) * 30, (u[:, 1] - 0.5) * 20, np.zeros(n)
+    walls = face > 0
+    x = np.where(face == 1, -15.0, np.where(face == 2, 15.0, x))
+    y = np.where(face == 3, -10.0, np.where(face == 4, 10.0, y))
+    z = np.where(walls, u[:, 1] * 4.0, z)
+    y = np.where((face == 1) | (face == 2), (u[:, 0] - 0.5) * 20, y)
+    return np.c_[x, y, z].astype(np.float32)
+
+
+def test_loop_verification_targets_are_cached_least_recent_out() -> None:
+    from odom.config import load_config
+    from odom.learned import Keyframe, LearnedFrontend
+
+    rng = np.random.default_rng(21)
+    kfs = [Keyframe(i, 150 * i, np.eye(4), _box_scan(rng), None, None) for i in range(3)]
+    cfg = load_config(None)
+    cfg.odometry.rienet_weights = "none"
+    cfg.mapping.loop_closure.verification_cache = 2
+    fe = LearnedFrontend(cfg)
+    first = fe._verification_target(kfs[0])
+    second = fe._verification_target(kfs[1])
+    assert fe._verification_target(kfs[0]) is first  # a hit, now the most recent
+    fe._verification_target(kfs[2])  # evicts keyframe 1, the least recent
+    assert list(fe._targets) == [0, 2]
+    assert fe._verification_target(kfs[1]) is not second
+    # the cached target is the keyframe's: its own points align onto it at the identity
+    T, rmse = first.plane.align(kfs[0].points.astype(np.float64), np.eye(4))
+    np.testing.assert_allclose(T, np.eye(4), atol=1e-6)
+    assert rmse < 1e-6
+    assert first.prepared.points.shape == (cfg.registration.num_points, 3)
+    assert np.abs(first.prepared.voxel_points).max() <= 15.0 + 1e-6
+
+    cfg.mapping.loop_closure.verification_cache = 0
+    uncached = LearnedFrontend(cfg)
+    assert uncached._verification_target(kfs[0]) is not uncached._verification_target(kfs[0])
+    assert len(uncached._targets) == 0
