@@ -341,8 +341,9 @@ class LearnedFrontend:
             target = self._verification_target(cand)
             guess = relative(poses[cand_id], poses[query.kf_id])  # T_cand_query
             res = self.registrar.register(query.prepared, target.prepared, init=guess)
-            # Coarse kiss-icp on the stored scan, then point-to-plane ICP of the query's 0.3 m voxels:
-            # a closure must be more precise than the odometry it corrects.
+            # Coarse kiss-icp of the query (at kiss-icp's source resolution) on the candidate's stored
+            # scan, then point-to-plane ICP of the query's 0.3 m voxels: a closure must be more
+            # precise than the odometry it corrects.
             if coarse_source is None:
                 coarse_source = voxel_down_sample(query.points.astype(np.float64), lcfg.coarse_source_voxels * self.kiss.voxel_size)
             T = target.coarse.align(coarse_source, res.transform, max_distance_m=3.0)

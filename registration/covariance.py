@@ -39,7 +39,7 @@ def estimate_normals(points: np.ndarray, knn: np.ndarray) -> np.ndarray:
     corners and edges (no well-defined plane) do not claim a direction they cannot pin.
     The sign of a normal is arbitrary (every use is sign-invariant)."""
     # Coordinate-major (3, N, k+1) offsets from each point (local, so the moments below lose no
-    # precision): every reduction is then a contiguous dot product (2.3 -> 1.2 ms at 2048 points).
+    # precision): every reduction is then a contiguous dot product (2.3 -> 1.1 ms at 2048 points).
     xyz = np.ascontiguousarray(np.asarray(points, dtype=np.float64).T)  # (3, N)
     d = np.take(xyz, knn, axis=1) - xyz[:, :, None]  # (3, N, k); the point itself is offset 0
     mean = d.sum(axis=2) / (knn.shape[1] + 1)  # (3, N)
