@@ -129,6 +129,27 @@ class PipelineConfig(StrictModel):
         return value
 
 
+def apply_run_options(
+    config: PipelineConfig,
+    method: Method | None = None,
+    refine: bool = True,
+    keyframes: bool = True,
+    loop_closure: bool = True,
+) -> PipelineConfig:
+    """The command-line method and ablation switches (--method, --no-refine, --no-keyframes,
+    --no-loop-closure), applied to `config` in place; `rienet-only` never refines."""
+    odo = config.odometry
+    if method is not None:
+        odo.method = method
+    if odo.method == "rienet-only" or not refine:
+        odo.refine = False
+    if not keyframes:
+        odo.keyframes.enabled = False
+    if not loop_closure:
+        config.mapping.loop_closure.enabled = False
+    return config
+
+
 def load_config(path: str | Path | None = None) -> PipelineConfig:
     """Defaults, overridden by a YAML file when given."""
     if path is None:

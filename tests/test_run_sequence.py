@@ -84,3 +84,15 @@ def test_bad_scan_midway_keeps_one_pose_per_frame(kitti_root: Path, tmp_path: Pa
     m = json.loads((out / "metrics.json").read_text())
     assert m["fallbacks"] == 1
     assert m["rpe_trans_m"] < 0.2  # the skipped frame is bridged by the motion model
+
+
+def test_apply_run_options_sets_the_switches_in_place() -> None:
+    from odom.config import apply_run_options, load_config
+
+    cfg = load_config(None)
+    assert apply_run_options(cfg) is cfg and cfg.odometry.refine and cfg.odometry.keyframes.enabled
+    only = apply_run_options(load_config(None), "rienet-only")
+    assert only.odometry.method == "rienet-only" and only.odometry.refine is False  # never refines
+    off = apply_run_options(load_config(None), refine=False, keyframes=False, loop_closure=False)
+    assert off.odometry.method == "rienet" and off.odometry.refine is False
+    assert off.odometry.keyframes.enabled is False and off.mapping.loop_closure.enabled is False

@@ -14,7 +14,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import main_guard  # noqa: E402
+from _common import DEFAULT_CONFIG, main_guard  # noqa: E402
 
 DEFAULT_FRAMES = 200
 
@@ -25,7 +25,7 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--method", choices=["rienet", "rienet-only"], default="rienet", help="the method timed against kiss-icp")
     p.add_argument("--data-root", type=Path, default=None)
     p.add_argument("--frames", default=None, help=f"A:B, a frame range (default the first {DEFAULT_FRAMES}; every scan is held in memory)")
-    p.add_argument("--config", type=Path, default=None, help="pipeline YAML for the learned method")
+    p.add_argument("--config", type=Path, default=None, help="pipeline YAML for the learned method (default configs/default.yaml)")
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--no-keyframes", action="store_true")
     p.add_argument("--json", type=Path, default=None)
@@ -33,16 +33,13 @@ def parse_args() -> argparse.Namespace:
 
 
 def main() -> int:
-    from odom.config import load_config
+    from odom.config import apply_run_options, load_config
     from odom.datasets import get_sequence, parse_frames
     from odom.speed import interleaved_speed
 
     args = parse_args()
-    candidate = load_config(args.config)
-    candidate.odometry.method = args.method
-    candidate.odometry.refine = args.method != "rienet-only"
-    if args.no_keyframes:
-        candidate.odometry.keyframes.enabled = False
+    # the pipeline run_sequence runs with the same switches
+    candidate = apply_run_options(load_config(args.config or DEFAULT_CONFIG), args.method, keyframes=not args.no_keyframes)
     baseline = candidate.model_copy(deep=True)
     baseline.odometry.method = "kiss-icp"
     seq = get_sequence(args.spec, args.data_root, synthetic_config=candidate.data.synthetic,

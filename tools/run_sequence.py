@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import REPO_ROOT, main_guard  # noqa: E402
+from _common import DEFAULT_CONFIG, REPO_ROOT, main_guard  # noqa: E402
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -39,19 +39,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def resolve_config(args: argparse.Namespace):
-    from odom.config import load_config
+    from odom.config import apply_run_options, load_config
 
-    path = args.config or (REPO_ROOT / "configs" / "default.yaml")
-    config = load_config(path)
-    odo = config.odometry
-    if args.method:
-        odo.method = args.method
-    if odo.method == "rienet-only" or args.no_refine:
-        odo.refine = False
-    if args.no_keyframes:
-        odo.keyframes.enabled = False
-    if args.no_loop_closure:
-        config.mapping.loop_closure.enabled = False
+    config = load_config(args.config or DEFAULT_CONFIG)
+    apply_run_options(config, args.method, refine=not args.no_refine, keyframes=not args.no_keyframes,
+                      loop_closure=not args.no_loop_closure)
     vis = config.visualization
     if args.rerun_save:
         vis.mode, vis.save_path = "save", args.rerun_save
