@@ -31,6 +31,7 @@ class LoopCandidateCheck:
     # Plausibility: the correction to the current estimate, and the path driven since the candidate.
     correction_m: float = 0.0
     travelled_m: float = 0.0
+    correction_deg: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -183,12 +184,26 @@ class LoopClosureDetector:
             return f"mean weight {check.mean_weight:.3f} < {c.min_mean_weight}"
         if check.rmse_m > c.max_rmse_m:
             return f"rmse {check.rmse_m:.3f} m > {c.max_rmse_m} m"
-        if check.consensus_m > c.max_consensus_m or check.consensus_deg > c.max_consensus_deg:
-            return f"icp moved the learned estimate {check.consensus_m:.2f} m / {check.consensus_deg:.2f} deg"
+        if not self.learned_consensus(check) and not self.guess_consensus(check):
+            why = f"icp moved the learned estimate {check.consensus_m:.2f} m / {check.consensus_deg:.2f} deg"
+            if c.guess_consensus:
+                why += f" and the odometry guess {check.correction_m:.2f} m / {check.correction_deg:.2f} deg"
+            return why
         bound = c.min_correction_bound_m + c.max_drift_frac * check.travelled_m
         if check.correction_m > bound:
             return f"correction {check.correction_m:.2f} m exceeds the drift bound {bound:.2f} m"
         return None
+
+    def learned_consensus(self, check: LoopCandidateCheck) -> bool:
+        """ICP ended within the consensus bounds of RIENet's estimate."""
+        c = self.config
+        return check.consensus_m <= c.max_consensus_m and check.consensus_deg <= c.max_consensus_deg
+
+    def guess_consensus(self, check: LoopCandidateCheck) -> bool:
+        """ICP, started from RIENet's estimate, ended within the consensus bounds of the odometry
+        guess (loop_closure.guess_consensus): the guess is the second opinion."""
+        c = self.config
+        return c.guess_consensus and check.correction_m <= c.max_consensus_m and check.correction_deg <= c.max_consensus_deg
 
     def verify(self, check: LoopCandidateCheck) -> bool:
         """True when the registration of a candidate pair passes every gate."""

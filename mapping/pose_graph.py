@@ -71,6 +71,7 @@ class PoseGraph:
         self._counts = {kind: 0 for kind in FactorKind}
         self._n_priors = 0
         self._loop_pairs: list[tuple[int, int]] = []
+        self._loop_measurements: list[np.ndarray] = []  # (4, 4) T_i_j of each loop closure, in order
         self.recoveries = 0  # ISAM2 failures absorbed by a batch re-solve
 
     # ---- building -------------------------------------------------------------------
@@ -112,6 +113,7 @@ class PoseGraph:
         self._counts[kind] += 1
         if kind is FactorKind.LOOP_CLOSURE:
             self._loop_pairs.append((i, j))
+            self._loop_measurements.append(np.array(T_i_j, dtype=np.float64))
             self._new_has_loop = True
 
     # ---- solving --------------------------------------------------------------------
@@ -233,6 +235,10 @@ class PoseGraph:
 
     def loop_closure_pairs(self) -> list[tuple[int, int]]:
         return list(self._loop_pairs)
+
+    def loop_closure_measurements(self) -> list[tuple[int, int, np.ndarray]]:
+        """(i, j, measured T_i_j) of every loop-closure factor, in the order they were added."""
+        return [(i, j, T.copy()) for (i, j), T in zip(self._loop_pairs, self._loop_measurements)]
 
     def __contains__(self, i: int) -> bool:
         return i in self._poses

@@ -349,20 +349,24 @@ class LearnedFrontend:
             T = target.coarse.align(coarse_source, res.transform, max_distance_m=3.0)
             T, rmse = target.plane.align(query.prepared.voxel_points, T)
             consensus_m, consensus_deg = motion_deviation(res.transform, T)
+            correction_m, correction_deg = motion_deviation(guess, T)
             check = LoopCandidateCheck(
                 inlier_ratio=res.fitness.inlier_ratio,
                 mean_weight=res.fitness.mean_weight,
                 rmse_m=rmse,
                 consensus_m=consensus_m,
                 consensus_deg=consensus_deg,
-                correction_m=motion_deviation(guess, T)[0],
+                correction_m=correction_m,
                 travelled_m=self._travelled(cand.frame_index, query.frame_index),
+                correction_deg=correction_deg,
             )
             reason = self.loops.reject_reason(check)
             if reason is not None:
                 log.info("loop candidate %d -> %d rejected: %s", cand.frame_index, j, reason)
                 continue
-            cov = self.registrar.covariance_at(res, T, query.prepared, target.prepared, max_distance_m=0.5)
+            # RIENet's inlier weights describe T only where ICP kept its estimate.
+            cov = self.registrar.covariance_at(res, T, query.prepared, target.prepared, max_distance_m=0.5,
+                                               trust_weights=self.loops.learned_consensus(check))
             self.graph.add_between(cand.frame_index, j, T, cov, FactorKind.LOOP_CLOSURE)
             log.info("loop closure: frame %d -> %d", cand.frame_index, j)
             return cand.frame_index, j

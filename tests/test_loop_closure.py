@@ -180,3 +180,34 @@ def test_scan_context_on_real_scan(kitti_raw_dir) -> None:
     d, shift = scan_context_distance(a, b)
     assert d < 0.15
     assert abs(shift * 6.0 - 33.0) <= 3.0
+
+
+def test_guess_consensus_gate() -> None:
+    """ICP that left RIENet's estimate passes only when it ended at the odometry guess, and only
+    with loop_closure.guess_consensus."""
+    on = LoopClosureDetector(LoopClosureConfig(max_consensus_m=1.0, max_consensus_deg=3.0))
+    off = LoopClosureDetector(LoopClosureConfig(max_consensus_m=1.0, max_consensus_deg=3.0, guess_consensus=False))
+
+    def check(consensus_m, consensus_deg, correction_m, correction_deg):
+        return LoopCandidateCheck(0.6, 0.7, 0.1, consensus_m=consensus_m, consensus_deg=consensus_deg,
+                                  correction_m=correction_m, correction_deg=correction_deg, travelled_m=500.0)
+
+    rienet_off_icp_at_guess = check(2.5, 8.0, 0.05, 0.2)
+    assert on.verify(rienet_off_icp_at_guess)
+    assert not off.verify(rienet_off_icp_at_guess)
+    assert "odometry guess" not in off.reject_reason(rienet_off_icp_at_guess)
+    assert not on.learned_consensus(rienet_off_icp_at_guess) and on.guess_consensus(rienet_off_icp_at_guess)
+    # ICP agreeing with neither start, by translation or by rotation alone
+    assert "odometry guess 1.50 m / 0.20 deg" in on.reject_reason(check(2.5, 8.0, 1.5, 0.2))
+    assert not on.verify(check(2.5, 8.0, 0.05, 3.5))
+    assert not on.verify(check(0.5, 3.5, 0.5, 3.5))
+    # agreeing with RIENet passes either way (and the bounds are inclusive)
+    for det in (on, off):
+        assert det.verify(check(1.0, 3.0, 4.0, 20.0))
+        assert det.learned_consensus(check(1.0, 3.0, 4.0, 20.0))
+    # the drift bound still applies to a closure at the guess: 0.5 m + 3 % of 10 m < 0.9 m
+    strict = LoopClosureDetector(LoopClosureConfig(min_correction_bound_m=0.5, max_drift_frac=0.03))
+    at_guess = LoopCandidateCheck(0.6, 0.7, 0.1, consensus_m=2.5, consensus_deg=8.0, correction_m=0.9,
+                                  correction_deg=0.2, travelled_m=10.0)
+    assert on.verify(at_guess)
+    assert "drift bound 0.80 m" in strict.reject_reason(at_guess)

@@ -208,6 +208,58 @@ def test_loop_closure_lowers_the_end_error(tmp_path: Path) -> None:
     assert m_lc["ate_rmse_m"] < m_no["ate_rmse_m"]
 
 
+
+@pytest.mark.slow
+def test_loop_closure_recovers_from_a_wrong_learned_estimate(tmp_path: Path) -> None:
+    """Every loop candidate's RIENet estimate is moved 2.5 m and 8 deg off. ICP started from it
+    converges back to the odometry guess: with loop_closure.guess_consensus the closures are
+    still accepted, each within a few cm of the ground truth; without it, none is."""
+    from scipy.spatial.transform import Rotation
+
+    from odom.config import load_config
+    from odom.datasets import get_sequence
+    from odom.learned import LearnedFrontend
+    from odom.trajectory import relative, rotation_angle_deg
+
+    offset = np.eye(4)
+    offset[:3, :3] = Rotation.from_euler("z", 8.0, degrees=True).as_matrix()
+    offset[:3, 3] = [2.5, 0.0, 0.0]
+
+    class MisledFrontend(LearnedFrontend):
+        def _close_loops(self, j: int):
+            register = self.registrar.register
+
+            def wrong(*args, **kwargs):
+                res = register(*args, **kwargs)
+                res.transform = res.transform @ offset
+                return res
+
+            self.registrar.register = wrong
+            try:
+                return super()._close_loops(j)
+            finally:
+                self.registrar.register = register
+
+    cfg = load_config(None)
+    syn = cfg.data.synthetic  # the circuit of test_loop_closure_lowers_the_end_error
+    syn.length_m, syn.corner_length_m, syn.speed_min_mps, syn.speed_max_mps = 350, 25, 9, 15
+    syn.azimuth_steps, syn.beams = 1000, 16
+    seq = get_sequence("synthetic/loop", None, synthetic_config=syn, cache_dir=tmp_path / "cache")
+    gt = seq.gt_poses
+    closures = {}
+    for guess_consensus in (True, False):
+        cfg.mapping.loop_closure.guess_consensus = guess_consensus
+        frontend = MisledFrontend(cfg)
+        for i in range(len(seq)):
+            frontend.process(seq[i])
+        closures[guess_consensus] = frontend.graph.loop_closure_measurements()
+    assert len(closures[False]) == 0
+    assert len(closures[True]) >= 8  # 11 measured
+    for i, j, T in closures[True]:
+        err = relative(relative(gt[i], gt[j]), T)
+        assert np.linalg.norm(err[:3, 3]) < 0.06  # 0.047 m at most, measured
+        assert rotation_angle_deg(err[:3, :3]) < 0.15  # 0.114 deg at most
+
 def test_stage_times_add_up_to_the_frame_time(kitti_runs: dict[str, Path]) -> None:
     m = metrics(kitti_runs["rienet"])
     stages = m["stage_ms"]
