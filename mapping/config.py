@@ -80,7 +80,8 @@ class LoopClosureConfig(BaseModel):
     # ICP may instead agree with the odometry guess (the pose graph's current relative pose):
     # ICP started from RIENet's estimate and converged back to the guess, so two different starts
     # reach one alignment. On the town and synthetic/08 most rejected revisits were of this kind:
-    # dense RIENet off by 1-4 m, ICP from it landing within cm of the guess (docs/results.md).
+    # dense RIENet metres or degrees off, ICP from it ending within 0.6 m of the guess
+    # (docs/results.md).
     guess_consensus: bool = True
     # A closure may correct the estimate by at most this + drift_frac * path since the candidate.
     min_correction_bound_m: float = Field(1.0, ge=0.0)

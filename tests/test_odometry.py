@@ -208,7 +208,6 @@ def test_loop_closure_lowers_the_end_error(tmp_path: Path) -> None:
     assert m_lc["ate_rmse_m"] < m_no["ate_rmse_m"]
 
 
-
 @pytest.mark.slow
 def test_loop_closure_recovers_from_a_wrong_learned_estimate(tmp_path: Path) -> None:
     """Every loop candidate's RIENet estimate is moved 2.5 m and 8 deg off. ICP started from it

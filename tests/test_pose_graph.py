@@ -96,6 +96,12 @@ def test_hexagon_loop_closure_converges() -> None:
     assert rmse(est_err) < 0.5 * rmse(odo_err)
     assert est_err[5] < 0.2 < odo_err[5]  # the loop closure pins the last pose to the first
     assert graph.loop_closure_pairs() == [(5, 0)]
+    (i, j, T), = graph.loop_closure_measurements()  # the measurement as added: noisy, not optimised
+    err = rel(rel(hexagon()[5], hexagon()[0]), T)
+    assert (i, j) == (5, 0) and 0 < np.linalg.norm(err[:3, 3]) < 5 * np.linalg.norm(LOOP_SIG[3:])
+    stored = T[0, 3]
+    T[0, 3] += 1.0  # a copy
+    assert graph.loop_closure_measurements()[0][2][0, 3] == stored
     counts = graph.factor_counts()
     assert (counts.prior, counts.odometry, counts.keyframe, counts.loop_closure) == (1, 5, 0, 1)
 
