@@ -196,14 +196,15 @@ class LoopClosureDetector:
 
     def learned_consensus(self, check: LoopCandidateCheck) -> bool:
         """ICP ended within the consensus bounds of RIENet's estimate."""
-        c = self.config
-        return check.consensus_m <= c.max_consensus_m and check.consensus_deg <= c.max_consensus_deg
+        return self._agrees(check.consensus_m, check.consensus_deg)
 
     def guess_consensus(self, check: LoopCandidateCheck) -> bool:
         """ICP, started from RIENet's estimate, ended within the consensus bounds of the odometry
         guess (loop_closure.guess_consensus): the guess is the second opinion."""
-        c = self.config
-        return c.guess_consensus and check.correction_m <= c.max_consensus_m and check.correction_deg <= c.max_consensus_deg
+        return self.config.guess_consensus and self._agrees(check.correction_m, check.correction_deg)
+
+    def _agrees(self, metres: float, degrees: float) -> bool:
+        return metres <= self.config.max_consensus_m and degrees <= self.config.max_consensus_deg
 
     def verify(self, check: LoopCandidateCheck) -> bool:
         """True when the registration of a candidate pair passes every gate."""

@@ -22,6 +22,7 @@ from odom.kiss import KissOdometry, ScanMatcher
 from odom.metrics import StageTimes
 from odom.trajectory import orthonormalize, relative, rotation_angle_deg
 from registration.api import PreparedCloud, RegistrationResult, get_registrar
+from registration.preprocess import voxel_downsample
 
 log = logging.getLogger(__name__)
 
@@ -320,7 +321,7 @@ class LearnedFrontend:
 
     def _new_keyframe(self, j: int, stamp: float, scan: np.ndarray, current: PreparedCloud) -> None:
         kcfg = self.config.odometry.keyframes
-        points = voxel_down_sample(scan, kcfg.voxel_size_m)
+        points = voxel_downsample(scan, kcfg.voxel_size_m, "first")
         if self._keyframe is not None:
             self._keyframe.prepared = self._keyframe.matcher = None
         kf = Keyframe(len(self._keyframes), j, self._odom[-1], points.astype(np.float32), current, None)
@@ -345,7 +346,8 @@ class LearnedFrontend:
             # scan, then point-to-plane ICP of the query's 0.3 m voxels: a closure must be more
             # precise than the odometry it corrects.
             if coarse_source is None:
-                coarse_source = voxel_down_sample(query.points.astype(np.float64), lcfg.coarse_source_voxels * self.kiss.voxel_size)
+                coarse_source = voxel_downsample(query.points.astype(np.float64), lcfg.coarse_source_voxels * self.kiss.voxel_size,
+                                                 "first")
             T = target.coarse.align(coarse_source, res.transform, max_distance_m=3.0)
             T, rmse = target.plane.align(query.prepared.voxel_points, T)
             consensus_m, consensus_deg = motion_deviation(res.transform, T)
@@ -445,30 +447,16 @@ class PlaneTarget:
 
     def align(self, source: np.ndarray, T: np.ndarray, min_overlap: float = 0.5,
               distances_m: tuple[float, ...] = (1.0, 0.5)) -> tuple[np.ndarray, float]:
-        return point_to_plane_icp(source, self, T, min_overlap, distances_m)
+        """open3d point-to-plane ICP (1.0 m then 0.5 m correspondences) of source onto this cloud
+        from T. Returns (T_target_source, inlier RMSE in metres); the RMSE is infinite below min_overlap."""
+        import open3d as o3d
 
-
-def point_to_plane_icp(
-    source: np.ndarray, target: np.ndarray | PlaneTarget, T: np.ndarray, min_overlap: float = 0.5,
-    distances_m: tuple[float, ...] = (1.0, 0.5),
-) -> tuple[np.ndarray, float]:
-    """open3d point-to-plane ICP (1.0 m then 0.5 m correspondences) of source onto target from T.
-    Returns (T_target_source, inlier RMSE in metres); the RMSE is infinite below min_overlap."""
-    import open3d as o3d
-
-    reg = o3d.pipelines.registration
-    src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(source, dtype=np.float64)))
-    tgt = (target if isinstance(target, PlaneTarget) else PlaneTarget(target)).cloud
-    result = None
-    for max_distance in distances_m:
-        result = reg.registration_icp(src, tgt, max_distance, T, reg.TransformationEstimationPointToPlane(),
-                                      reg.ICPConvergenceCriteria(max_iteration=30))
-        T = result.transformation
-    rmse = result.inlier_rmse if result.fitness >= min_overlap else float("inf")
-    return np.asarray(T), float(rmse)
-
-
-def voxel_down_sample(points: np.ndarray, voxel: float) -> np.ndarray:
-    from kiss_icp.voxelization import voxel_down_sample as kiss_voxel
-
-    return np.asarray(kiss_voxel(points, voxel))
+        reg = o3d.pipelines.registration
+        src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(source, dtype=np.float64)))
+        result = None
+        for max_distance in distances_m:
+            result = reg.registration_icp(src, self.cloud, max_distance, T, reg.TransformationEstimationPointToPlane(),
+                                          reg.ICPConvergenceCriteria(max_iteration=30))
+            T = result.transformation
+        rmse = result.inlier_rmse if result.fitness >= min_overlap else float("inf")
+        return np.asarray(T), float(rmse)
