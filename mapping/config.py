@@ -10,7 +10,35 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-FactorKindName = Literal["odometry", "keyframe", "loop_closure"]
+FactorKindName = Literal["odometry", "keyframe", "loop_closure", "motion_prior"]
+
+
+class MotionPriorConfig(BaseModel):
+    """The smooth-motion factor on consecutive poses (mapping.motion_prior).
+
+    Off by default. It halves the per-frame translation error on KITTI 01 and on two calibration
+    towns, but with the registration covariances as they are it raises the rotation drift
+    (r_rel +12-31 %): those covariances loosen in turns, so the prior flattens the turns. With one
+    constant odometry covariance r_rel was unchanged (docs/results.md).
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    enabled: bool = False
+    # velocity: penalise velocity changes (three poses); acceleration: penalise acceleration
+    # changes (four poses), which leaves a steady acceleration free.
+    model: Literal["velocity", "acceleration"] = "velocity"
+    # Isotropic per-axis sigmas, set a priori from the KITTI ground-truth paths of sequences 00
+    # and 02-10 (not 01, whose first 40 frames are the evaluation sample): the 90th percentile over
+    # sequences of the largest per-axis std of the change of the frame-to-frame body twist, at
+    # 10 Hz. Those paths carry the ground truth's own noise, so these bound the vehicle's motion.
+    accel_sigma_mps2: float = Field(1.7, gt=0.0)  # velocity model
+    angular_accel_sigma_dps2: float = Field(18.0, gt=0.0)
+    jerk_sigma_mps3: float = Field(29.0, gt=0.0)  # acceleration model
+    angular_jerk_sigma_dps3: float = Field(216.0, gt=0.0)
+    # No factor across an interval this many times longer or shorter than its neighbour
+    # (dropped scans): the smooth-motion assumption does not span a gap.
+    max_interval_ratio: float = Field(3.0, ge=1.0)
 
 
 class PoseGraphConfig(BaseModel):
@@ -23,7 +51,7 @@ class PoseGraphConfig(BaseModel):
     # Which factor kinds get the robust kernel; priors never do. Odometry stays quadratic:
     # with every factor robust, an L1-like cost would rather spread a gross loop-closure
     # error over several odometry factors than reject the one bad factor.
-    robust_kinds: list[FactorKindName] = Field(default_factory=lambda: ["keyframe", "loop_closure"])
+    robust_kinds: list[FactorKindName] = Field(default_factory=lambda: ["keyframe", "loop_closure", "motion_prior"])
     prior_sigma_rot: float = Field(1e-4, gt=0.0)  # rad, anchors the first pose
     prior_sigma_trans: float = Field(1e-4, gt=0.0)  # m
     # Clamps on the per-axis sigmas (eigenvalues of each 3x3 block) of measured covariances:
@@ -42,6 +70,7 @@ class PoseGraphConfig(BaseModel):
     # Extra ISAM2 iterations after an update that carried a loop closure: one Gauss-Newton
     # step does not absorb a large correction.
     isam_extra_updates_on_loop: int = Field(2, ge=0)
+    motion_prior: MotionPriorConfig = Field(default_factory=MotionPriorConfig)
     batch_optimize: bool = True  # run Levenberg-Marquardt on the full graph at the end
     batch_max_iterations: int = Field(100, ge=1)
 

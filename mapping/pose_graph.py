@@ -15,7 +15,8 @@ import numpy as np
 from gtsam.symbol_shorthand import X
 
 from mapping.config import PoseGraphConfig
-from mapping.noise import between_noise, prior_noise
+from mapping.motion_prior import motion_prior_factor, motion_prior_terms, poses_needed
+from mapping.noise import between_noise, get_robust_kernel, prior_noise
 from odom.errors import MappingError
 from odom.trajectory import orthonormalize
 
@@ -26,6 +27,7 @@ class FactorKind(enum.Enum):
     ODOMETRY = "odometry"  # frame-to-frame, T_{j-1,j}
     KEYFRAME = "keyframe"  # frame-to-keyframe, T_{k,j}
     LOOP_CLOSURE = "loop_closure"  # verified revisit, T_{a,b}
+    MOTION_PRIOR = "motion_prior"  # smooth motion over three consecutive poses
 
 
 @dataclass(frozen=True)
@@ -42,10 +44,11 @@ class FactorCounts:
     odometry: int
     keyframe: int
     loop_closure: int
+    motion_prior: int = 0
 
     @property
     def total(self) -> int:
-        return self.prior + self.odometry + self.keyframe + self.loop_closure
+        return self.prior + self.odometry + self.keyframe + self.loop_closure + self.motion_prior
 
 
 def _as_pose3(T: np.ndarray, what: str) -> gtsam.Pose3:
@@ -115,6 +118,37 @@ class PoseGraph:
             self._loop_pairs.append((i, j))
             self._loop_measurements.append(np.array(T_i_j, dtype=np.float64))
             self._new_has_loop = True
+
+    def add_motion_prior(self, indices: list[int], stamps: list[float]) -> bool:
+        """Smooth-motion factor on the consecutive frames `indices` (the last 3 or 4 for the
+        configured model) with their timestamps [s], when config.motion_prior is enabled and the
+        intervals are comparable. Returns whether a factor was added."""
+        cfg = self.config.motion_prior
+        n = poses_needed(cfg.model)
+        if not cfg.enabled or len(indices) < n:
+            return False
+        if len(stamps) != len(indices):
+            raise MappingError(f"motion prior: {len(stamps)} timestamps for {len(indices)} poses")
+        indices, stamps = list(indices[-n:]), np.asarray(stamps[-n:], dtype=np.float64)
+        for i in indices:
+            self._require(i)
+        dts = np.diff(stamps)
+        if not np.all(dts > 0.0):
+            raise MappingError(f"motion prior on poses {indices}: timestamps {stamps.tolist()} must increase")
+        if dts.max() / dts.min() > cfg.max_interval_ratio:
+            return False
+        if cfg.model == "velocity":
+            sig_t, sig_r = cfg.accel_sigma_mps2, np.radians(cfg.angular_accel_sigma_dps2)
+        else:
+            sig_t, sig_r = cfg.jerk_sigma_mps3, np.radians(cfg.angular_jerk_sigma_dps3)
+        coeffs, sigmas = motion_prior_terms(cfg.model, dts, sig_t, sig_r)
+        noise: gtsam.noiseModel.Base = gtsam.noiseModel.Diagonal.Sigmas(sigmas)
+        kernel = get_robust_kernel(self.config) if FactorKind.MOTION_PRIOR.value in self.config.robust_kinds else None
+        if kernel is not None:
+            noise = gtsam.noiseModel.Robust.Create(kernel, noise)
+        self._push(motion_prior_factor([X(i) for i in indices], coeffs, noise))
+        self._counts[FactorKind.MOTION_PRIOR] += 1
+        return True
 
     # ---- solving --------------------------------------------------------------------
 
@@ -231,6 +265,7 @@ class PoseGraph:
             odometry=self._counts[FactorKind.ODOMETRY],
             keyframe=self._counts[FactorKind.KEYFRAME],
             loop_closure=self._counts[FactorKind.LOOP_CLOSURE],
+            motion_prior=self._counts[FactorKind.MOTION_PRIOR],
         )
 
     def loop_closure_pairs(self) -> list[tuple[int, int]]:

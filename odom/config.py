@@ -34,6 +34,8 @@ class KissIcpConfig(StrictModel):
 
     max_range_m: float = 100.0
     min_range_m: float = 0.0
+    # kiss-icp deskews only scans with per-point timestamps. KITTI .bin scans carry none (kiss-icp's own
+    # KITTI loader passes none either) and neither does the synthetic sensor, so no run here deskews.
     deskew: bool = True
     voxel_size_m: float | None = None  # None: max_range / 100, as kiss-icp does
     max_points_per_voxel: int = 20

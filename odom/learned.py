@@ -75,6 +75,7 @@ class LearnedFrontend:
         self.loop_enabled = config.mapping.loop_closure.enabled
         self.map = GlobalMap(config.mapping.map)
         self._odom: list[np.ndarray] = []  # odometry chain (kiss-icp map frame)
+        self._stamps: list[float] = []  # frame timestamps [s], for the motion prior
         self._prev: PreparedCloud | None = None
         self._keyframe: Keyframe | None = None
         self._keyframes: list[Keyframe] = []
@@ -116,6 +117,7 @@ class LearnedFrontend:
         pose = np.eye(4)
         self.kiss.commit(scan, pose)
         self._odom.append(pose)
+        self._stamps.append(frame.timestamp)
         self.graph.add_pose(0, pose)
         self.graph.add_prior(0, pose)
         self.graph.update()
@@ -174,6 +176,7 @@ class LearnedFrontend:
             else:  # a failed RIENet match says nothing about the ICP fit: then every correspondence counts alike
                 cov = self.registrar.covariance_at(res, rel, current, self._prev, trust_weights=weights_fit)
         self.graph.add_between(j - 1, j, rel, cov, FactorKind.ODOMETRY, scale=scale)
+        self._add_motion_prior(j, frame.timestamp)
         self._weights.append(res.fitness.mean_weight)
 
         is_kf, loop = False, None
@@ -205,6 +208,7 @@ class LearnedFrontend:
         if not self._odom:
             pose = np.eye(4)
             self._odom.append(pose)
+            self._stamps.append(timestamp)
             self.graph.add_pose(index, pose)
             self.graph.add_prior(index, pose)
         else:
@@ -215,9 +219,16 @@ class LearnedFrontend:
             cov = self._motion_model_covariance()
             self.graph.add_pose(index, self.graph.estimate(index - 1) @ rel)
             self.graph.add_between(index - 1, index, rel, cov, FactorKind.ODOMETRY, scale=1.0)
+            self._add_motion_prior(index, timestamp)
         self.graph.update()
         return FrameEstimate(index, timestamp, self.graph.estimate(index), np.empty((0, 3)), 0.0,
                              fallback=True, bad_scan=True)
+
+    def _add_motion_prior(self, j: int, stamp: float) -> None:
+        """The smooth-motion factor ending at frame j (after j's odometry factor)."""
+        self._stamps.append(stamp)
+        first = max(j - 3, 0)
+        self.graph.add_motion_prior(list(range(first, j + 1)), self._stamps[first : j + 1])
 
     def _departs_from_prediction(self, estimate: np.ndarray, predicted_rel: np.ndarray) -> bool:
         """Whether RIENet's accepted estimate (T_{j-1, j}) should seed ICP: its departure from the

@@ -110,6 +110,13 @@ def test_missing_poses_and_times(kitti_root: Path, tmp_path: Path, caplog) -> No
     assert any("assuming 10 Hz" in r.getMessage() for r in caplog.records)
 
 
+def test_non_increasing_times_name_the_file(kitti_root: Path, tmp_path: Path) -> None:
+    root = _copy_sample(kitti_root, tmp_path)
+    (root / "sequences" / "01" / "times.txt").write_text("0.0\n0.1\n0.1\n")
+    with pytest.raises(DatasetError, match=r"times\.txt: timestamps must be finite and strictly increasing \(line 3\)"):
+        KittiSequence(root, "01")
+
+
 def test_calib_without_tr(tmp_path: Path) -> None:
     calib = tmp_path / "calib.txt"
     calib.write_text("P0: 1 0 0 0 0 1 0 0 0 0 1 0\n")

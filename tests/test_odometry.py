@@ -373,3 +373,27 @@ def test_loop_verification_targets_are_cached_least_recent_out() -> None:
     uncached = LearnedFrontend(cfg)
     assert uncached._verification_target(kfs[0]) is not uncached._verification_target(kfs[0])
     assert len(uncached._targets) == 0
+
+
+@pytest.mark.parametrize("model", ["velocity", "acceleration"])
+def test_motion_prior_smooths_kitti01_steps(kitti_root: Path, model: str) -> None:
+    """mapping.pose_graph.motion_prior (off by default): on KITTI 01's highway kiss-icp's forward
+    steps jitter by +-5 cm; the prior on every 3 (4) consecutive poses lowers the per-frame
+    translation error against the ground truth. Measured on frames 0-19: 4.79 -> 1.57 cm (velocity),
+    1.72 cm (acceleration); the rotation error rises, 0.0538 -> 0.0590 deg (docs/results.md)."""
+    from odom.metrics import relative_pose_errors
+
+    def run(enabled: bool) -> tuple[np.ndarray, int]:
+        fe, seq = _odometry_only_frontend(kitti_root)
+        fe.graph.config.motion_prior.enabled = enabled
+        fe.graph.config.motion_prior.model = model
+        for k in range(20):
+            fe.process(seq[k])
+        _, trans = relative_pose_errors(seq.gt_poses[:20], fe.finalize())
+        return trans, fe.graph.factor_counts().motion_prior
+
+    trans_off, n_off = run(False)
+    trans_on, n_on = run(True)
+    assert (n_off, n_on) == (0, 20 - (2 if model == "velocity" else 3))
+    assert trans_off.mean() > 0.035
+    assert trans_on.mean() < 0.6 * trans_off.mean()

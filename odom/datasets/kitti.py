@@ -73,7 +73,12 @@ class KittiSequence(ScanFileSequence):
             raise DatasetError(f"{path}: malformed timestamps ({exc})") from exc
         if len(times) < n:
             raise DatasetError(f"{path}: {len(times)} timestamps for {n} scans")
-        return times[:n]
+        times = times[:n]
+        steps = np.diff(times)
+        if not np.all(np.isfinite(times)) or np.any(steps <= 0.0):
+            bad = int(np.argmax(~(steps > 0.0))) + 1 if len(steps) else 0
+            raise DatasetError(f"{path}: timestamps must be finite and strictly increasing (line {bad + 1})")
+        return times
 
     def _read_gt(self, path: Path) -> np.ndarray | None:
         if not path.is_file():

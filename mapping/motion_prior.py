@@ -1,0 +1,98 @@
+"""Smooth-motion factors on consecutive poses.
+
+A vehicle's velocity changes slowly from one scan to the next, while scan-to-map ICP on a
+feature-poor road jitters along its weak direction (KITTI 01: kiss-icp's forward steps
+alternate by ±5 cm where the ground truth's change by < 1 cm; docs/results.md).
+
+With xi_n = Log(inv(X_n) X_{n+1}) the body twist of interval n (dt_n seconds), v_n = xi_n / dt_n:
+
+- ``velocity`` model, three poses: e = v_1 - v_0, a velocity change [rad/s, m/s], whose sigma
+  is an acceleration times the time between the two intervals' midpoints;
+- ``acceleration`` model, four poses: e = a_1 - a_0 with a_n = (v_{n+1} - v_n) / midpoint
+  spacing, an acceleration change [rad/s^2, m/s^2], whose sigma is a jerk times the spacing of
+  the two accelerations. It leaves a steady acceleration (braking, pulling away) unpenalised.
+
+e is linear in the twists, e = sum_n c_n xi_n, order [rot, trans], per sensor axis. Both models
+are exact (zero error) for their motion under uneven frame intervals.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Literal
+
+import gtsam
+import numpy as np
+
+from odom.errors import MappingError
+
+MotionModel = Literal["velocity", "acceleration"]
+
+
+def poses_needed(model: MotionModel) -> int:
+    return 3 if model == "velocity" else 4
+
+
+def motion_prior_terms(model: MotionModel, dts: Sequence[float], sigma_trans: float,
+                       sigma_rot_rad: float) -> tuple[np.ndarray, np.ndarray]:
+    """Coefficients c (n_intervals,) of e = sum c_n xi_n and its (6,) sigmas [rot x3, trans x3].
+
+    dts: the intervals between consecutive poses [s], 2 for ``velocity``, 3 for ``acceleration``.
+    sigma_trans / sigma_rot_rad: the model's acceleration [m/s^2, rad/s^2] or jerk [m/s^3, rad/s^3].
+    """
+    dts = np.asarray(dts, dtype=np.float64)
+    if len(dts) != poses_needed(model) - 1:
+        raise MappingError(f"{model} motion prior needs {poses_needed(model) - 1} intervals, got {len(dts)}")
+    if not np.all(np.isfinite(dts)) or np.any(dts <= 0.0):
+        raise MappingError(f"motion prior needs positive frame intervals, got {dts.tolist()}")
+    inv = 1.0 / dts
+    if model == "velocity":
+        coeffs = np.array([-inv[0], inv[1]])
+        spacing = 0.5 * (dts[0] + dts[1])
+    else:
+        m0, m1 = 0.5 * (dts[0] + dts[1]), 0.5 * (dts[1] + dts[2])
+        # a_0 = (v_1 - v_0) / m0, a_1 = (v_2 - v_1) / m1
+        coeffs = np.array([inv[0] / m0, -inv[1] / m0 - inv[1] / m1, inv[2] / m1])
+        spacing = 0.5 * (m0 + m1)
+    sigmas = np.array([sigma_rot_rad * spacing] * 3 + [sigma_trans * spacing] * 3)
+    return coeffs, sigmas
+
+
+def _zeros() -> np.ndarray:
+    return np.zeros((6, 6), order="F")
+
+
+def twist_combination(poses: Sequence[gtsam.Pose3], coeffs: np.ndarray,
+                      jacobians: bool = False) -> tuple[np.ndarray, list[np.ndarray] | None]:
+    """e = sum_n coeffs[n] * Log(inv(P_n) P_{n+1}) (6,) and, when asked, its (6, 6) Jacobians
+    with respect to each pose."""
+    if len(poses) != len(coeffs) + 1:
+        raise MappingError(f"{len(coeffs)} coefficients need {len(coeffs) + 1} poses, got {len(poses)}")
+    error = np.zeros(6)
+    H = [np.zeros((6, 6)) for _ in poses] if jacobians else None
+    for n, c in enumerate(coeffs):
+        A, B, L = _zeros(), _zeros(), _zeros()
+        T = poses[n].between(poses[n + 1], A, B)
+        error += c * np.asarray(gtsam.Pose3.Logmap(T, L)).ravel()
+        if H is not None:
+            H[n] += c * (L @ A)
+            H[n + 1] += c * (L @ B)
+    return error, H
+
+
+def motion_prior_factor(keys: Sequence[int], coeffs: np.ndarray, noise: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
+    """The smooth-motion factor sum_n coeffs[n] xi_n = 0 on consecutive pose keys."""
+    coeffs = np.asarray(coeffs, dtype=np.float64)
+    if len(keys) != len(coeffs) + 1:
+        raise MappingError(f"{len(coeffs)} coefficients need {len(coeffs) + 1} keys, got {len(keys)}")
+
+    def error(factor: gtsam.CustomFactor, values: gtsam.Values, H: list[np.ndarray] | None) -> np.ndarray:
+        fkeys = factor.keys()
+        poses = [values.atPose3(fkeys[n]) for n in range(len(fkeys))]
+        e, jac = twist_combination(poses, coeffs, jacobians=H is not None)
+        if H is not None:
+            for n, J in enumerate(jac):
+                H[n] = J
+        return e
+
+    return gtsam.CustomFactor(noise, list(keys), error)

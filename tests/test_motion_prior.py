@@ -1,0 +1,134 @@
+"""The smooth-motion factor: exact on its own motion, correct Jacobians, and in a pose graph it
+removes alternating odometry jitter without biasing a steady acceleration."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pytest
+
+from mapping.config import MotionPriorConfig, PoseGraphConfig
+from mapping.motion_prior import motion_prior_terms, twist_combination
+from mapping.pose_graph import FactorKind, PoseGraph
+from odom.errors import MappingError
+from odom.metrics import relative_pose_errors
+from odom.trajectory import invert
+
+# A screw motion: 1 m forward, 1.5 deg yaw, 0.2 deg roll and 2 cm up per unit of "arc" s.
+XI = np.array([np.radians(0.2), 0.0, np.radians(1.5), 1.0, 0.0, 0.02])
+
+
+def screw_poses(s: np.ndarray) -> list[gtsam.Pose3]:
+    """X(s) = Exp(s * XI): twists along one axis commute, so between(X(a), X(b)) = Exp((b - a) XI)."""
+    return [gtsam.Pose3.Expmap(v * XI) for v in s]
+
+
+@pytest.mark.parametrize("model, n", [("velocity", 3), ("acceleration", 4)])
+def test_jacobians_match_finite_differences(model: str, n: int) -> None:
+    rng = np.random.default_rng(3)
+    poses = [gtsam.Pose3.Expmap(rng.normal(size=6)) for _ in range(n)]
+    coeffs, _ = motion_prior_terms(model, rng.uniform(0.08, 0.12, n - 1), 1.0, 1.0)
+    e, H = twist_combination(poses, coeffs, jacobians=True)
+    for k in range(n):
+        numeric = np.zeros((6, 6))
+        for a in range(6):
+            d = np.zeros(6)
+            d[a] = 1e-6
+            moved = list(poses)
+            moved[k] = poses[k].retract(d)
+            numeric[:, a] = (twist_combination(moved, coeffs)[0] - e) / 1e-6
+        np.testing.assert_allclose(H[k], numeric, atol=2e-5 * np.abs(H[k]).max())
+
+
+def test_each_model_is_exact_on_its_motion_with_uneven_intervals() -> None:
+    t = np.array([0.0, 0.1, 0.23, 0.31])  # uneven frame times
+    dts = np.diff(t)
+    steady = screw_poses(10.0 * t)  # constant velocity, s' = 10
+    accel = screw_poses(10.0 * t + 0.5 * 4.0 * t**2)  # s'' = 4
+    c_vel, _ = motion_prior_terms("velocity", dts[:2], 1.0, 1.0)
+    c_acc, _ = motion_prior_terms("acceleration", dts, 1.0, 1.0)
+    assert np.abs(twist_combination(steady[:3], c_vel)[0]).max() < 1e-9
+    assert np.abs(twist_combination(steady, c_acc)[0]).max() < 1e-8
+    assert np.abs(twist_combination(accel, c_acc)[0]).max() < 1e-8
+    # The velocity model sees the acceleration: v_1 - v_0 = s'' * (midpoint spacing) * XI.
+    e = twist_combination(accel[:3], c_vel)[0]
+    np.testing.assert_allclose(e, 4.0 * 0.5 * (dts[0] + dts[1]) * XI, rtol=1e-9, atol=1e-12)
+
+
+def test_sigmas_scale_with_the_interval() -> None:
+    _, s_vel = motion_prior_terms("velocity", [0.1, 0.1], 1.7, np.radians(18.0))
+    np.testing.assert_allclose(s_vel, [np.radians(1.8)] * 3 + [0.17] * 3)
+    _, s_acc = motion_prior_terms("acceleration", [0.1, 0.1, 0.1], 29.0, 1.0)
+    np.testing.assert_allclose(s_acc[3:], [2.9] * 3)
+    with pytest.raises(MappingError, match="positive frame intervals"):
+        motion_prior_terms("velocity", [0.1, 0.0], 1.0, 1.0)
+    with pytest.raises(MappingError, match="needs 3 intervals"):
+        motion_prior_terms("acceleration", [0.1, 0.1], 1.0, 1.0)
+
+
+def _jittered_chain(truth: np.ndarray, jitter_m: float, config: PoseGraphConfig, sigma_x_m: float,
+                    dt: float = 0.1) -> np.ndarray:
+    """Odometry with alternating +-jitter_m along x (scan-to-map ICP on a highway), trusted to
+    sigma_x_m along x, and the motion prior; returns the batch-optimised poses."""
+    graph = PoseGraph(config)
+    sig = np.array([0.0005] * 3 + [sigma_x_m, 0.01, 0.01])  # rot rad, trans m
+    graph.add_pose(0, truth[0])
+    graph.add_prior(0, truth[0])
+    measured = [truth[0]]  # each measured pose off by +-jitter_m along its x axis, alternating
+    for k in range(1, len(truth)):
+        offset = np.eye(4)
+        offset[0, 3] = jitter_m * (1 if k % 2 else -1)
+        measured.append(truth[k] @ offset)
+    T = truth[0]
+    for k in range(1, len(truth)):
+        T_odo = invert(measured[k - 1]) @ measured[k]
+        T = T @ T_odo
+        graph.add_pose(k, T)
+        graph.add_between(k - 1, k, T_odo, np.diag(sig**2), FactorKind.ODOMETRY)
+        graph.add_motion_prior(list(range(max(k - 3, 0), k + 1)), [dt * i for i in range(max(k - 3, 0), k + 1)])
+        graph.update()
+    graph.optimize_batch()
+    return graph.estimates()
+
+
+@pytest.mark.parametrize("model", ["velocity", "acceleration"])
+def test_prior_removes_alternating_jitter(model: str) -> None:
+    truth = np.stack([p.matrix() for p in screw_poses(np.arange(40, dtype=float))])
+    on = PoseGraphConfig(motion_prior=MotionPriorConfig(enabled=True, model=model))
+    off = PoseGraphConfig(motion_prior=MotionPriorConfig(enabled=False))
+    _, trans_off = relative_pose_errors(truth, _jittered_chain(truth, 0.05, off, 0.05))
+    _, trans_on = relative_pose_errors(truth, _jittered_chain(truth, 0.05, on, 0.05))
+    assert trans_off.mean() > 0.04  # the jitter is there without the prior
+    assert trans_on.mean() < 0.25 * trans_off.mean()
+
+
+def test_acceleration_model_keeps_a_steady_acceleration() -> None:
+    """Braking at 3 m/s^2 from 15 m/s, measured without error but trusted to 5 cm only: the
+    acceleration model leaves the truth alone, the velocity model pulls the last frames."""
+    t = np.arange(40) * 0.1
+    s = 15.0 * t - 0.5 * 3.0 * t**2
+    truth = np.stack([p.matrix() for p in screw_poses(s)])
+
+    def max_error(model: str) -> float:
+        est = _jittered_chain(truth, 0.0, PoseGraphConfig(motion_prior=MotionPriorConfig(enabled=True, model=model)), 0.05)
+        return float(np.abs(est[:, :3, 3] - truth[:, :3, 3]).max())
+
+    assert max_error("acceleration") < 1e-6
+    assert max_error("velocity") > 0.01
+
+
+def test_no_factor_across_a_gap_or_when_disabled() -> None:
+    graph = PoseGraph(PoseGraphConfig(motion_prior=MotionPriorConfig(enabled=True)))
+    for k in range(4):
+        graph.add_pose(k, np.eye(4))
+    assert not graph.add_motion_prior([0, 1], [0.0, 0.1])  # too few poses for the model
+    assert not graph.add_motion_prior([0, 1, 2], [0.0, 0.1, 0.5])  # 0.4 s after 0.1 s: a dropped scan
+    assert graph.add_motion_prior([1, 2, 3], [0.1, 0.2, 0.31])
+    assert graph.factor_counts().motion_prior == 1
+    with pytest.raises(MappingError, match="must increase"):
+        graph.add_motion_prior([0, 1, 2], [0.0, 0.1, 0.1])
+    disabled = PoseGraph(PoseGraphConfig())  # off by default
+    for k in range(3):
+        disabled.add_pose(k, np.eye(4))
+    assert not disabled.add_motion_prior([0, 1, 2], [0.0, 0.1, 0.2])
+    assert disabled.factor_counts().motion_prior == 0
