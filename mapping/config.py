@@ -16,18 +16,17 @@ FactorKindName = Literal["odometry", "keyframe", "loop_closure", "motion_prior"]
 class MotionPriorConfig(BaseModel):
     """The smooth-motion factor on consecutive poses (mapping.motion_prior).
 
-    Off by default. It halves the per-frame translation error on KITTI 01 and on two calibration
-    towns, but with the registration covariances as they are it raises the rotation drift
-    (r_rel +12-31 %): those covariances loosen in turns, so the prior flattens the turns. With one
-    constant odometry covariance r_rel was unchanged (docs/results.md).
+    On two calibration towns (docs/results.md) the acceleration model cut the per-frame rotation
+    and translation errors by 15-27 % and 34-48 % and left t_rel and r_rel within 0.2 %, with the
+    odometry covariances averaged over time. With each frame's own covariance r_rel rose 12-31 %.
     """
 
     model_config = ConfigDict(extra="forbid")
 
-    enabled: bool = False
+    enabled: bool = True
     # velocity: penalise velocity changes (three poses); acceleration: penalise acceleration
     # changes (four poses), which leaves a steady acceleration free.
-    model: Literal["velocity", "acceleration"] = "velocity"
+    model: Literal["velocity", "acceleration"] = "acceleration"
     # Isotropic per-axis sigmas, set a priori from the KITTI ground-truth paths of sequences 00
     # and 02-10 (not 01, whose first 40 frames are the evaluation sample): the 90th percentile over
     # sequences of the largest per-axis std of the change of the frame-to-frame body twist, at
@@ -36,6 +35,15 @@ class MotionPriorConfig(BaseModel):
     angular_accel_sigma_dps2: float = Field(18.0, gt=0.0)
     jerk_sigma_mps3: float = Field(29.0, gt=0.0)  # acceleration model
     angular_jerk_sigma_dps3: float = Field(216.0, gt=0.0)
+    # With the prior on, each odometry factor gets the running average of the registration
+    # covariances (this weight on the newest; 1: each frame's own). Their frame-to-frame variation
+    # is mostly sampling noise, and the prior, which weighs each frame against its neighbours,
+    # turned it into rotation drift in turns (docs/results.md).
+    odometry_covariance_average: float = Field(0.01, gt=0.0, le=1.0)
+    # Factors whose newest pose is more than this many frames old become linear factors at the
+    # current estimate (exact under a loop closure's rigid corrections; a Python factor costs ~100x
+    # a C++ one in every relinearisation, PoseGraph._freeze_motion_priors). 0: freeze at once.
+    exact_window_frames: int = Field(50, ge=0)
     # No factor across an interval this many times longer or shorter than its neighbour
     # (dropped scans): the smooth-motion assumption does not span a gap.
     max_interval_ratio: float = Field(3.0, ge=1.0)

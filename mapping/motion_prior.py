@@ -58,10 +58,6 @@ def motion_prior_terms(model: MotionModel, dts: Sequence[float], sigma_trans: fl
     return coeffs, sigmas
 
 
-def _zeros() -> np.ndarray:
-    return np.zeros((6, 6), order="F")
-
-
 def twist_combination(poses: Sequence[gtsam.Pose3], coeffs: np.ndarray,
                       jacobians: bool = False) -> tuple[np.ndarray, list[np.ndarray] | None]:
     """e = sum_n coeffs[n] * Log(inv(P_n) P_{n+1}) (6,) and, when asked, its (6, 6) Jacobians
@@ -69,14 +65,20 @@ def twist_combination(poses: Sequence[gtsam.Pose3], coeffs: np.ndarray,
     if len(poses) != len(coeffs) + 1:
         raise MappingError(f"{len(coeffs)} coefficients need {len(coeffs) + 1} poses, got {len(poses)}")
     error = np.zeros(6)
-    H = [np.zeros((6, 6)) for _ in poses] if jacobians else None
+    if not jacobians:
+        for n, c in enumerate(coeffs):
+            error += c * gtsam.Pose3.Logmap(poses[n].between(poses[n + 1]))
+        return error, None
+    # Called by every linearisation (ISAM2 relinearises all of them after a loop closure): the
+    # Jacobian of between() with respect to its second pose is the identity, so only the first is asked for.
+    H = [np.zeros((6, 6)) for _ in poses]
+    A, L = np.zeros((6, 6), order="F"), np.zeros((6, 6), order="F")
     for n, c in enumerate(coeffs):
-        A, B, L = _zeros(), _zeros(), _zeros()
-        T = poses[n].between(poses[n + 1], A, B)
-        error += c * np.asarray(gtsam.Pose3.Logmap(T, L)).ravel()
-        if H is not None:
-            H[n] += c * (L @ A)
-            H[n + 1] += c * (L @ B)
+        T = poses[n].between(poses[n + 1], A, None)
+        error += c * gtsam.Pose3.Logmap(T, L)
+        cL = c * L
+        H[n] += cL @ A
+        H[n + 1] += cL
     return error, H
 
 
@@ -86,13 +88,14 @@ def motion_prior_factor(keys: Sequence[int], coeffs: np.ndarray, noise: gtsam.no
     if len(keys) != len(coeffs) + 1:
         raise MappingError(f"{len(coeffs)} coefficients need {len(coeffs) + 1} keys, got {len(keys)}")
 
+    keys = list(keys)
+
     def error(factor: gtsam.CustomFactor, values: gtsam.Values, H: list[np.ndarray] | None) -> np.ndarray:
-        fkeys = factor.keys()
-        poses = [values.atPose3(fkeys[n]) for n in range(len(fkeys))]
+        poses = [values.atPose3(k) for k in keys]
         e, jac = twist_combination(poses, coeffs, jacobians=H is not None)
         if H is not None:
             for n, J in enumerate(jac):
                 H[n] = J
         return e
 
-    return gtsam.CustomFactor(noise, list(keys), error)
+    return gtsam.CustomFactor(noise, keys, error)

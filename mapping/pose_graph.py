@@ -21,6 +21,7 @@ from odom.errors import MappingError
 from odom.trajectory import orthonormalize
 
 logger = logging.getLogger(__name__)
+_FREEZE_BATCH = 25  # motion-prior factors frozen per extra ISAM2 update
 
 
 class FactorKind(enum.Enum):
@@ -76,6 +77,12 @@ class PoseGraph:
         self._loop_pairs: list[tuple[int, int]] = []
         self._loop_measurements: list[np.ndarray] = []  # (4, 4) T_i_j of each loop closure, in order
         self.recoveries = 0  # ISAM2 failures absorbed by a batch re-solve
+        # Motion-prior factors still evaluated exactly (Python): graph index -> (newest pose, keys),
+        # and their ISAM2 slots; older ones are frozen into linear factors (_freeze_motion_priors).
+        self._exact_priors: dict[int, tuple[int, list[int]]] = {}
+        self._isam_slots: dict[int, int] = {}
+        self._new_graph_indices: list[int] = []  # graph index of each factor in _new_factors
+        self.frozen_motion_priors = 0
 
     # ---- building -------------------------------------------------------------------
 
@@ -146,7 +153,9 @@ class PoseGraph:
         kernel = get_robust_kernel(self.config) if FactorKind.MOTION_PRIOR.value in self.config.robust_kinds else None
         if kernel is not None:
             noise = gtsam.noiseModel.Robust.Create(kernel, noise)
-        self._push(motion_prior_factor([X(i) for i in indices], coeffs, noise))
+        keys = [X(i) for i in indices]
+        self._exact_priors[self._graph.size()] = (indices[-1], keys)
+        self._push(motion_prior_factor(keys, coeffs, noise))
         self._counts[FactorKind.MOTION_PRIOR] += 1
         return True
 
@@ -162,17 +171,56 @@ class PoseGraph:
             return
         if self._n_priors == 0:
             raise MappingError("add_prior() on the first pose before the first update()")
+        new_indices = self._new_graph_indices
+        self._new_graph_indices = []
         try:
-            self._isam.update(self._new_factors, self._new_values)
+            result = self._isam.update(self._new_factors, self._new_values)
+            self._record_slots(new_indices, result)
             if self._new_has_loop:
                 for _ in range(self.config.isam_extra_updates_on_loop):
                     self._isam.update()
             self._estimate = self._isam.calculateEstimate()
+            self._freeze_motion_priors()
         except RuntimeError as exc:  # gtsam raises e.g. IndeterminantLinearSystemException
             self._recover(exc)
         self._new_factors = gtsam.NonlinearFactorGraph()
         self._new_values = gtsam.Values()
         self._new_has_loop = False
+
+    def _record_slots(self, graph_indices: list[int], result: gtsam.ISAM2Result) -> None:
+        """ISAM2's indices of the exact motion-prior factors just added."""
+        for g, slot in zip(graph_indices, result.getNewFactorsIndices()):
+            if g in self._exact_priors:
+                self._isam_slots[g] = slot
+
+    def _freeze_motion_priors(self) -> None:
+        """Replace the motion-prior factors whose newest pose is more than
+        motion_prior.exact_window_frames behind the newest one by GTSAM LinearContainerFactors,
+        linearised at the current estimate.
+
+        Their error depends on relative poses only, so a linear factor stays exact under the rigid
+        corrections a loop closure makes (the chart of Pose3 is its exponential map), while a
+        Python factor costs ~100 times a C++ one in every relinearisation. Done in batches of
+        _FREEZE_BATCH to keep the extra ISAM2 updates rare."""
+        window = self.config.motion_prior.exact_window_frames
+        newest = max(self._poses)
+        ready = [g for g, (last, _) in self._exact_priors.items() if last <= newest - window]
+        if len(ready) < _FREEZE_BATCH:
+            return
+        frozen = gtsam.NonlinearFactorGraph()
+        remove = []
+        for g in ready:
+            _, keys = self._exact_priors.pop(g)
+            point = gtsam.Values()
+            for key in keys:
+                point.insert(key, self._estimate.atPose3(key))
+            linear = gtsam.LinearContainerFactor(self._graph.at(g).linearize(point), point)
+            self._graph.replace(g, linear)
+            frozen.push_back(linear)
+            remove.append(self._isam_slots.pop(g))
+        self._isam.update(frozen, gtsam.Values(), remove)
+        self._estimate = self._isam.calculateEstimate()
+        self.frozen_motion_priors += len(ready)
 
     def optimize_batch(self) -> GraphErrors:
         """Levenberg-Marquardt on the full graph from the current estimate.
@@ -214,7 +262,9 @@ class PoseGraph:
     def _reseed(self, values: gtsam.Values) -> None:
         """A fresh ISAM2 holding the full graph, linearised at `values`."""
         self._isam = self._new_isam()
-        self._isam.update(self._graph, values)
+        result = self._isam.update(self._graph, values)
+        self._isam_slots = {}
+        self._record_slots(list(range(self._graph.size())), result)
         self._estimate = values
 
     def _recover(self, exc: RuntimeError) -> None:
@@ -293,6 +343,7 @@ class PoseGraph:
             raise MappingError(f"unknown pose {i}: add_pose() it first")
 
     def _push(self, factor: gtsam.NonlinearFactor) -> None:
+        self._new_graph_indices.append(self._graph.size())
         self._new_factors.push_back(factor)
         self._graph.push_back(factor)
 

@@ -76,6 +76,7 @@ class LearnedFrontend:
         self.map = GlobalMap(config.mapping.map)
         self._odom: list[np.ndarray] = []  # odometry chain (kiss-icp map frame)
         self._stamps: list[float] = []  # frame timestamps [s], for the motion prior
+        self._cov_average: np.ndarray | None = None  # (6, 6) running odometry covariance, motion prior on
         self._prev: PreparedCloud | None = None
         self._keyframe: Keyframe | None = None
         self._keyframes: list[Keyframe] = []
@@ -174,7 +175,8 @@ class LearnedFrontend:
             if motion_only:
                 cov, scale = self._motion_model_covariance(), 1.0
             else:  # a failed RIENet match says nothing about the ICP fit: then every correspondence counts alike
-                cov = self.registrar.covariance_at(res, rel, current, self._prev, trust_weights=weights_fit)
+                cov = self._odometry_covariance(
+                    self.registrar.covariance_at(res, rel, current, self._prev, trust_weights=weights_fit))
         self.graph.add_between(j - 1, j, rel, cov, FactorKind.ODOMETRY, scale=scale)
         self._add_motion_prior(j, frame.timestamp)
         self._weights.append(res.fitness.mean_weight)
@@ -223,6 +225,17 @@ class LearnedFrontend:
         self.graph.update()
         return FrameEstimate(index, timestamp, self.graph.estimate(index), np.empty((0, 3)), 0.0,
                              fallback=True, bad_scan=True)
+
+    def _odometry_covariance(self, cov: np.ndarray) -> np.ndarray:
+        """The registration covariance, or with the motion prior on its running average: the prior
+        weighs each frame against its neighbours, so frame-to-frame noise in the weights becomes
+        bias (mapping.config.MotionPriorConfig.odometry_covariance_average)."""
+        prior = self.config.mapping.pose_graph.motion_prior
+        if not prior.enabled or prior.odometry_covariance_average >= 1.0:
+            return cov
+        a = prior.odometry_covariance_average
+        self._cov_average = cov.copy() if self._cov_average is None else (1.0 - a) * self._cov_average + a * cov
+        return self._cov_average.copy()
 
     def _add_motion_prior(self, j: int, stamp: float) -> None:
         """The smooth-motion factor ending at frame j (after j's odometry factor)."""

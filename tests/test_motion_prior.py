@@ -118,17 +118,58 @@ def test_acceleration_model_keeps_a_steady_acceleration() -> None:
 
 
 def test_no_factor_across_a_gap_or_when_disabled() -> None:
-    graph = PoseGraph(PoseGraphConfig(motion_prior=MotionPriorConfig(enabled=True)))
+    graph = PoseGraph(PoseGraphConfig(motion_prior=MotionPriorConfig(enabled=True, model="velocity")))
     for k in range(4):
         graph.add_pose(k, np.eye(4))
     assert not graph.add_motion_prior([0, 1], [0.0, 0.1])  # too few poses for the model
+    assert graph.add_motion_prior([0, 1, 2, 3], [0.0, 0.1, 0.2, 0.3])  # the last 3 of them
     assert not graph.add_motion_prior([0, 1, 2], [0.0, 0.1, 0.5])  # 0.4 s after 0.1 s: a dropped scan
     assert graph.add_motion_prior([1, 2, 3], [0.1, 0.2, 0.31])
-    assert graph.factor_counts().motion_prior == 1
+    assert graph.factor_counts().motion_prior == 2
     with pytest.raises(MappingError, match="must increase"):
         graph.add_motion_prior([0, 1, 2], [0.0, 0.1, 0.1])
-    disabled = PoseGraph(PoseGraphConfig())  # off by default
+    disabled = PoseGraph(PoseGraphConfig(motion_prior=MotionPriorConfig(enabled=False)))
     for k in range(3):
         disabled.add_pose(k, np.eye(4))
     assert not disabled.add_motion_prior([0, 1, 2], [0.0, 0.1, 0.2])
     assert disabled.factor_counts().motion_prior == 0
+
+
+def _looped_chain(config: PoseGraphConfig, n: int = 300) -> PoseGraph:
+    """A noisy odometry chain with the motion prior, closed by an exact loop factor at frame n - 1,
+    driven 20 frames on, then batch-optimised."""
+    rng = np.random.default_rng(5)
+    step = screw_poses(np.array([0.0, 1.0]))[1].matrix()
+    noise = np.array([3e-4, 3e-4, 5e-4, 0.03, 0.01, 0.01])
+    graph = PoseGraph(config)
+    T = np.eye(4)
+    graph.add_pose(0, T)
+    graph.add_prior(0, T)
+    for k in range(1, n + 20):
+        meas = step @ gtsam.Pose3.Expmap(rng.normal(0.0, noise)).matrix()
+        T = T @ meas
+        graph.add_pose(k, T)
+        graph.add_between(k - 1, k, meas, np.diag(noise**2), FactorKind.ODOMETRY)
+        first = max(k - 3, 0)
+        graph.add_motion_prior(list(range(first, k + 1)), [0.1 * i for i in range(first, k + 1)])
+        if k == n - 1:
+            graph.add_between(0, k, np.linalg.matrix_power(step, k), np.diag([1e-6] * 3 + [1e-4] * 3),
+                              FactorKind.LOOP_CLOSURE)
+        graph.update()
+    graph.optimize_batch()
+    return graph
+
+
+def test_frozen_motion_priors_match_exact_ones_through_a_loop_closure() -> None:
+    """Old motion-prior factors become linear factors at the current estimate; a loop closure that
+    corrects the dead-reckoned end by 0.64 m then gives the same poses as the exact factors (to 0.1 mm)."""
+    exact = _looped_chain(PoseGraphConfig(motion_prior=MotionPriorConfig(enabled=True, exact_window_frames=10**9)))
+    frozen = _looped_chain(PoseGraphConfig(motion_prior=MotionPriorConfig(enabled=True, exact_window_frames=30)))
+    assert exact.frozen_motion_priors == 0
+    assert frozen.frozen_motion_priors >= 250  # all but the last 30-55 of 317
+    moved = np.abs(exact.estimates()[:, :3, 3] - _looped_chain(
+        PoseGraphConfig(motion_prior=MotionPriorConfig(enabled=False))).estimates()[:, :3, 3]).max()
+    assert moved > 0.02  # the prior changes the solution, so agreeing below is not trivial
+    np.testing.assert_allclose(frozen.estimates()[:, :3, 3], exact.estimates()[:, :3, 3], atol=1e-4)
+    assert frozen.factor_counts().motion_prior == exact.factor_counts().motion_prior == 317
+    assert frozen.isam.getFactorsUnsafe().nrFactors() == frozen.factor_counts().total

@@ -73,7 +73,8 @@ def test_rienet_only_tracks_kitti01_with_guided_matching(kitti_runs: dict[str, P
 
 
 def _odometry_only_frontend(kitti_root: Path, refine: bool = True, **fallback):
-    """(learned front end without keyframes or loop closure, KITTI 01) with `fallback` config overrides."""
+    """(learned front end without keyframes, loop closure or motion prior, so that its graph is the
+    odometry chain; KITTI 01) with `fallback` config overrides."""
     from odom.config import load_config
     from odom.datasets import get_sequence
     from odom.learned import LearnedFrontend
@@ -84,6 +85,7 @@ def _odometry_only_frontend(kitti_root: Path, refine: bool = True, **fallback):
         setattr(cfg.odometry.fallback, key, value)
     cfg.odometry.keyframes.enabled = False
     cfg.mapping.loop_closure.enabled = False
+    cfg.mapping.pose_graph.motion_prior.enabled = False
     return LearnedFrontend(cfg), get_sequence("kitti/01", kitti_root)
 
 
@@ -377,10 +379,11 @@ def test_loop_verification_targets_are_cached_least_recent_out() -> None:
 
 @pytest.mark.parametrize("model", ["velocity", "acceleration"])
 def test_motion_prior_smooths_kitti01_steps(kitti_root: Path, model: str) -> None:
-    """mapping.pose_graph.motion_prior (off by default): on KITTI 01's highway kiss-icp's forward
+    """mapping.pose_graph.motion_prior: on KITTI 01's highway kiss-icp's forward
     steps jitter by +-5 cm; the prior on every 3 (4) consecutive poses lowers the per-frame
-    translation error against the ground truth. Measured on frames 0-19: 4.79 -> 1.57 cm (velocity),
-    1.72 cm (acceleration); the rotation error rises, 0.0538 -> 0.0590 deg (docs/results.md)."""
+    translation error against the ground truth. Measured on frames 0-19 (odometry only): 4.79 ->
+    1.62 cm (velocity), 1.92 cm (acceleration); the rotation error rises there, 0.0538 -> 0.0578 and
+    0.0572 deg. On all 40 frames the full pipeline's falls (docs/results.md)."""
     from odom.metrics import relative_pose_errors
 
     def run(enabled: bool) -> tuple[np.ndarray, int]:
@@ -397,3 +400,33 @@ def test_motion_prior_smooths_kitti01_steps(kitti_root: Path, model: str) -> Non
     assert (n_off, n_on) == (0, 20 - (2 if model == "velocity" else 3))
     assert trans_off.mean() > 0.035
     assert trans_on.mean() < 0.6 * trans_off.mean()
+
+
+def test_motion_prior_averages_the_odometry_covariances(kitti_root: Path) -> None:
+    """With the prior on, each odometry factor gets the running average of the registration
+    covariances (weight `odometry_covariance_average` on the newest); with it off, each its own."""
+
+    def factor_covariances(enabled: bool) -> tuple[list[np.ndarray], list[np.ndarray], float]:
+        fe, seq = _odometry_only_frontend(kitti_root)
+        prior = fe.config.mapping.pose_graph.motion_prior
+        prior.enabled = enabled
+        raw, used = [], []
+        cov_at, add = fe.registrar.covariance_at, fe.graph.add_between
+        fe.registrar.covariance_at = lambda *a, **k: raw.append(cov_at(*a, **k)) or raw[-1]
+        fe.graph.add_between = lambda i, j, T, cov, kind, scale=1.0: (used.append(np.array(cov)), add(i, j, T, cov, kind, scale))
+        for k in range(6):
+            fe.process(seq[k])
+        return raw, used, prior.odometry_covariance_average
+
+    raw, used, _ = factor_covariances(False)
+    assert len(raw) == len(used) == 5
+    for r, u in zip(raw, used):
+        np.testing.assert_array_equal(u, r)
+    raw, used, a = factor_covariances(True)
+    assert len(raw) == len(used) == 5 and 0.0 < a < 1.0
+    expected = raw[0]
+    np.testing.assert_array_equal(used[0], expected)
+    for r, u in zip(raw[1:], used[1:]):
+        expected = (1.0 - a) * expected + a * r
+        np.testing.assert_allclose(u, expected, rtol=1e-12, atol=0.0)
+    assert np.abs(used[-1] - raw[-1]).max() > 1e-3 * np.abs(raw[-1]).max()  # it did average
