@@ -42,8 +42,8 @@ class MotionPriorConfig(BaseModel):
     odometry_covariance_average: float = Field(0.01, gt=0.0, le=1.0)
     # Factors whose newest pose is more than this many frames old become linear factors at the
     # current estimate (exact under a loop closure's rigid corrections; a Python factor costs ~100x
-    # a C++ one in every relinearisation, PoseGraph._freeze_motion_priors). 0: freeze at once.
-    exact_window_frames: int = Field(50, ge=0)
+    # a C++ one in every relinearisation, PoseGraph._frozen_motion_priors).
+    exact_window_frames: int = Field(10, ge=1)
     # No factor across an interval this many times longer or shorter than its neighbour
     # (dropped scans): the smooth-motion assumption does not span a gap.
     max_interval_ratio: float = Field(3.0, ge=1.0)

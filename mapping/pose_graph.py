@@ -21,7 +21,10 @@ from odom.errors import MappingError
 from odom.trajectory import orthonormalize
 
 logger = logging.getLogger(__name__)
-_FREEZE_BATCH = 25  # motion-prior factors frozen per extra ISAM2 update
+# Motion-prior factors are frozen with a loop closure (any number due) or, between closures, once
+# this many are due: each freeze makes ISAM2 re-eliminate from their (older) poses to the root.
+_FREEZE_ON_LOOP = 1
+_FREEZE_BATCH = 200
 
 
 class FactorKind(enum.Enum):
@@ -78,7 +81,7 @@ class PoseGraph:
         self._loop_measurements: list[np.ndarray] = []  # (4, 4) T_i_j of each loop closure, in order
         self.recoveries = 0  # ISAM2 failures absorbed by a batch re-solve
         # Motion-prior factors still evaluated exactly (Python): graph index -> (newest pose, keys),
-        # and their ISAM2 slots; older ones are frozen into linear factors (_freeze_motion_priors).
+        # and their ISAM2 slots; older ones are frozen into linear factors (_frozen_motion_priors).
         self._exact_priors: dict[int, tuple[int, list[int]]] = {}
         self._isam_slots: dict[int, int] = {}
         self._new_graph_indices: list[int] = []  # graph index of each factor in _new_factors
@@ -174,13 +177,19 @@ class PoseGraph:
         new_indices = self._new_graph_indices
         self._new_graph_indices = []
         try:
-            result = self._isam.update(self._new_factors, self._new_values)
+            # A loop closure makes ISAM2 re-eliminate most of the tree anyway: freeze then, in
+            # the same update, so that only the recent window's prior factors get relinearised.
+            frozen, remove = self._frozen_motion_priors(_FREEZE_ON_LOOP if self._new_has_loop else _FREEZE_BATCH)
+            factors = self._new_factors
+            if frozen.size():
+                factors = gtsam.NonlinearFactorGraph(self._new_factors)
+                factors.push_back(frozen)
+            result = self._isam.update(factors, self._new_values, remove)
             self._record_slots(new_indices, result)
             if self._new_has_loop:
                 for _ in range(self.config.isam_extra_updates_on_loop):
                     self._isam.update()
             self._estimate = self._isam.calculateEstimate()
-            self._freeze_motion_priors()
         except RuntimeError as exc:  # gtsam raises e.g. IndeterminantLinearSystemException
             self._recover(exc)
         self._new_factors = gtsam.NonlinearFactorGraph()
@@ -193,21 +202,21 @@ class PoseGraph:
             if g in self._exact_priors:
                 self._isam_slots[g] = slot
 
-    def _freeze_motion_priors(self) -> None:
-        """Replace the motion-prior factors whose newest pose is more than
-        motion_prior.exact_window_frames behind the newest one by GTSAM LinearContainerFactors,
-        linearised at the current estimate.
+    def _frozen_motion_priors(self, min_count: int) -> tuple[gtsam.NonlinearFactorGraph, list[int]]:
+        """Replace, in the batch graph, the motion-prior factors whose newest pose is more than
+        motion_prior.exact_window_frames behind the newest one by GTSAM LinearContainerFactors
+        linearised at the current estimate, when at least min_count are due. Returns the linear
+        factors and the ISAM2 slots of the ones they replace, for one ISAM2 update.
 
         Their error depends on relative poses only, so a linear factor stays exact under the rigid
         corrections a loop closure makes (the chart of Pose3 is its exponential map), while a
-        Python factor costs ~100 times a C++ one in every relinearisation. Done in batches of
-        _FREEZE_BATCH to keep the extra ISAM2 updates rare."""
+        Python factor costs ~100 times a C++ one in every relinearisation."""
+        frozen = gtsam.NonlinearFactorGraph()
         window = self.config.motion_prior.exact_window_frames
         newest = max(self._poses)
         ready = [g for g, (last, _) in self._exact_priors.items() if last <= newest - window]
-        if len(ready) < _FREEZE_BATCH:
-            return
-        frozen = gtsam.NonlinearFactorGraph()
+        if len(ready) < max(min_count, 1) or self._estimate.size() == 0:
+            return frozen, []
         remove = []
         for g in ready:
             _, keys = self._exact_priors.pop(g)
@@ -218,9 +227,8 @@ class PoseGraph:
             self._graph.replace(g, linear)
             frozen.push_back(linear)
             remove.append(self._isam_slots.pop(g))
-        self._isam.update(frozen, gtsam.Values(), remove)
-        self._estimate = self._isam.calculateEstimate()
         self.frozen_motion_priors += len(ready)
+        return frozen, remove
 
     def optimize_batch(self) -> GraphErrors:
         """Levenberg-Marquardt on the full graph from the current estimate.
