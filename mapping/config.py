@@ -14,7 +14,8 @@ FactorKindName = Literal["odometry", "keyframe", "loop_closure", "motion_prior"]
 
 
 class MotionPriorConfig(BaseModel):
-    """The smooth-motion factor on consecutive poses (mapping.motion_prior).
+    """The smooth-motion factor on consecutive poses (mapping.motion_prior), in the final batch
+    optimisation only: ISAM2's online estimates are without it.
 
     On two calibration towns (docs/results.md) the acceleration model cut the per-frame rotation
     and translation errors by 15-27 % and 34-48 % and left t_rel and r_rel within 0.2 %, with the
@@ -40,10 +41,6 @@ class MotionPriorConfig(BaseModel):
     # is mostly sampling noise, and the prior, which weighs each frame against its neighbours,
     # turned it into rotation drift in turns (docs/results.md).
     odometry_covariance_average: float = Field(0.01, gt=0.0, le=1.0)
-    # Factors whose newest pose is more than this many frames old become linear factors at the
-    # current estimate (exact under a loop closure's rigid corrections; a Python factor costs ~100x
-    # a C++ one in every relinearisation, PoseGraph._frozen_motion_priors).
-    exact_window_frames: int = Field(10, ge=1)
     # No factor across an interval this many times longer or shorter than its neighbour
     # (dropped scans): the smooth-motion assumption does not span a gap.
     max_interval_ratio: float = Field(3.0, ge=1.0)

@@ -21,17 +21,13 @@ from odom.errors import MappingError
 from odom.trajectory import orthonormalize
 
 logger = logging.getLogger(__name__)
-# Motion-prior factors are frozen with a loop closure (any number due) or, between closures, once
-# this many are due: each freeze makes ISAM2 re-eliminate from their (older) poses to the root.
-_FREEZE_ON_LOOP = 1
-_FREEZE_BATCH = 200
 
 
 class FactorKind(enum.Enum):
     ODOMETRY = "odometry"  # frame-to-frame, T_{j-1,j}
     KEYFRAME = "keyframe"  # frame-to-keyframe, T_{k,j}
     LOOP_CLOSURE = "loop_closure"  # verified revisit, T_{a,b}
-    MOTION_PRIOR = "motion_prior"  # smooth motion over three consecutive poses
+    MOTION_PRIOR = "motion_prior"  # smooth motion over three or four consecutive poses
 
 
 @dataclass(frozen=True)
@@ -80,12 +76,8 @@ class PoseGraph:
         self._loop_pairs: list[tuple[int, int]] = []
         self._loop_measurements: list[np.ndarray] = []  # (4, 4) T_i_j of each loop closure, in order
         self.recoveries = 0  # ISAM2 failures absorbed by a batch re-solve
-        # Motion-prior factors still evaluated exactly (Python): graph index -> (newest pose, keys),
-        # and their ISAM2 slots; older ones are frozen into linear factors (_frozen_motion_priors).
-        self._exact_priors: dict[int, tuple[int, list[int]]] = {}
-        self._isam_slots: dict[int, int] = {}
-        self._new_graph_indices: list[int] = []  # graph index of each factor in _new_factors
-        self.frozen_motion_priors = 0
+        # Every factor but the motion priors, as ISAM2 holds them (for re-seeding and recovery).
+        self._online_graph = gtsam.NonlinearFactorGraph()
 
     # ---- building -------------------------------------------------------------------
 
@@ -156,9 +148,9 @@ class PoseGraph:
         kernel = get_robust_kernel(self.config) if FactorKind.MOTION_PRIOR.value in self.config.robust_kinds else None
         if kernel is not None:
             noise = gtsam.noiseModel.Robust.Create(kernel, noise)
-        keys = [X(i) for i in indices]
-        self._exact_priors[self._graph.size()] = (indices[-1], keys)
-        self._push(motion_prior_factor(keys, coeffs, noise))
+        # The batch optimisation only: in ISAM2, four-pose factors widen the cliques along every
+        # loop, and each later frame re-eliminates them (docs/results.md, session 14).
+        self._graph.push_back(motion_prior_factor([X(i) for i in indices], coeffs, noise))
         self._counts[FactorKind.MOTION_PRIOR] += 1
         return True
 
@@ -174,18 +166,8 @@ class PoseGraph:
             return
         if self._n_priors == 0:
             raise MappingError("add_prior() on the first pose before the first update()")
-        new_indices = self._new_graph_indices
-        self._new_graph_indices = []
         try:
-            # A loop closure makes ISAM2 re-eliminate most of the tree anyway: freeze then, in
-            # the same update, so that only the recent window's prior factors get relinearised.
-            frozen, remove = self._frozen_motion_priors(_FREEZE_ON_LOOP if self._new_has_loop else _FREEZE_BATCH)
-            factors = self._new_factors
-            if frozen.size():
-                factors = gtsam.NonlinearFactorGraph(self._new_factors)
-                factors.push_back(frozen)
-            result = self._isam.update(factors, self._new_values, remove)
-            self._record_slots(new_indices, result)
+            self._isam.update(self._new_factors, self._new_values)
             if self._new_has_loop:
                 for _ in range(self.config.isam_extra_updates_on_loop):
                     self._isam.update()
@@ -195,40 +177,6 @@ class PoseGraph:
         self._new_factors = gtsam.NonlinearFactorGraph()
         self._new_values = gtsam.Values()
         self._new_has_loop = False
-
-    def _record_slots(self, graph_indices: list[int], result: gtsam.ISAM2Result) -> None:
-        """ISAM2's indices of the exact motion-prior factors just added."""
-        for g, slot in zip(graph_indices, result.getNewFactorsIndices()):
-            if g in self._exact_priors:
-                self._isam_slots[g] = slot
-
-    def _frozen_motion_priors(self, min_count: int) -> tuple[gtsam.NonlinearFactorGraph, list[int]]:
-        """Replace, in the batch graph, the motion-prior factors whose newest pose is more than
-        motion_prior.exact_window_frames behind the newest one by GTSAM LinearContainerFactors
-        linearised at the current estimate, when at least min_count are due. Returns the linear
-        factors and the ISAM2 slots of the ones they replace, for one ISAM2 update.
-
-        Their error depends on relative poses only, so a linear factor stays exact under the rigid
-        corrections a loop closure makes (the chart of Pose3 is its exponential map), while a
-        Python factor costs ~100 times a C++ one in every relinearisation."""
-        frozen = gtsam.NonlinearFactorGraph()
-        window = self.config.motion_prior.exact_window_frames
-        newest = max(self._poses)
-        ready = [g for g, (last, _) in self._exact_priors.items() if last <= newest - window]
-        if len(ready) < max(min_count, 1) or self._estimate.size() == 0:
-            return frozen, []
-        remove = []
-        for g in ready:
-            _, keys = self._exact_priors.pop(g)
-            point = gtsam.Values()
-            for key in keys:
-                point.insert(key, self._estimate.atPose3(key))
-            linear = gtsam.LinearContainerFactor(self._graph.at(g).linearize(point), point)
-            self._graph.replace(g, linear)
-            frozen.push_back(linear)
-            remove.append(self._isam_slots.pop(g))
-        self.frozen_motion_priors += len(ready)
-        return frozen, remove
 
     def optimize_batch(self) -> GraphErrors:
         """Levenberg-Marquardt on the full graph from the current estimate.
@@ -270,9 +218,7 @@ class PoseGraph:
     def _reseed(self, values: gtsam.Values) -> None:
         """A fresh ISAM2 holding the full graph, linearised at `values`."""
         self._isam = self._new_isam()
-        result = self._isam.update(self._graph, values)
-        self._isam_slots = {}
-        self._record_slots(list(range(self._graph.size())), result)
+        self._isam.update(self._online_graph, values)
         self._estimate = values
 
     def _recover(self, exc: RuntimeError) -> None:
@@ -283,7 +229,7 @@ class PoseGraph:
         initial = gtsam.Values(self._estimate)
         initial.insert(self._new_values)
         try:
-            result = gtsam.LevenbergMarquardtOptimizer(self._graph, initial, self._lm_params()).optimize()
+            result = gtsam.LevenbergMarquardtOptimizer(self._online_graph, initial, self._lm_params()).optimize()
             self._reseed(result)
         except RuntimeError as exc2:
             raise MappingError(f"ISAM2 update failed: {exc}; batch re-solve failed too: {exc2}") from exc2
@@ -351,8 +297,8 @@ class PoseGraph:
             raise MappingError(f"unknown pose {i}: add_pose() it first")
 
     def _push(self, factor: gtsam.NonlinearFactor) -> None:
-        self._new_graph_indices.append(self._graph.size())
         self._new_factors.push_back(factor)
+        self._online_graph.push_back(factor)
         self._graph.push_back(factor)
 
 

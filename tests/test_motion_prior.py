@@ -135,9 +135,9 @@ def test_no_factor_across_a_gap_or_when_disabled() -> None:
     assert disabled.factor_counts().motion_prior == 0
 
 
-def _looped_chain(config: PoseGraphConfig, n: int = 300) -> PoseGraph:
-    """A noisy odometry chain with the motion prior, closed by an exact loop factor at frame n - 1,
-    driven 20 frames on, then batch-optimised."""
+def _looped_chain(config: PoseGraphConfig, n: int = 300) -> tuple[PoseGraph, np.ndarray]:
+    """A noisy odometry chain with the motion prior, closed by an exact loop factor at frame n - 1
+    and driven 20 frames on. Returns the graph, batch-optimised, and its online estimates before."""
     rng = np.random.default_rng(5)
     step = screw_poses(np.array([0.0, 1.0]))[1].matrix()
     noise = np.array([3e-4, 3e-4, 5e-4, 0.03, 0.01, 0.01])
@@ -156,20 +156,21 @@ def _looped_chain(config: PoseGraphConfig, n: int = 300) -> PoseGraph:
             graph.add_between(0, k, np.linalg.matrix_power(step, k), np.diag([1e-6] * 3 + [1e-4] * 3),
                               FactorKind.LOOP_CLOSURE)
         graph.update()
+    online = graph.estimates()
     graph.optimize_batch()
-    return graph
+    return graph, online
 
 
-def test_frozen_motion_priors_match_exact_ones_through_a_loop_closure() -> None:
-    """Old motion-prior factors become linear factors at the current estimate; a loop closure that
-    corrects the dead-reckoned end by 0.64 m then gives the same poses as the exact factors (to 0.1 mm)."""
-    exact = _looped_chain(PoseGraphConfig(motion_prior=MotionPriorConfig(enabled=True, exact_window_frames=10**9)))
-    frozen = _looped_chain(PoseGraphConfig(motion_prior=MotionPriorConfig(enabled=True, exact_window_frames=30)))
-    assert exact.frozen_motion_priors == 0
-    assert frozen.frozen_motion_priors >= 250  # all but the last 30-55 of 317
-    moved = np.abs(exact.estimates()[:, :3, 3] - _looped_chain(
-        PoseGraphConfig(motion_prior=MotionPriorConfig(enabled=False))).estimates()[:, :3, 3]).max()
-    assert moved > 0.02  # the prior changes the solution, so agreeing below is not trivial
-    np.testing.assert_allclose(frozen.estimates()[:, :3, 3], exact.estimates()[:, :3, 3], atol=1e-4)
-    assert frozen.factor_counts().motion_prior == exact.factor_counts().motion_prior == 317
-    assert frozen.isam.getFactorsUnsafe().nrFactors() == frozen.factor_counts().total
+def test_the_prior_enters_the_batch_optimisation_only() -> None:
+    """ISAM2 never holds the motion-prior factors (four-pose factors widen its cliques along every
+    loop): its online estimates equal the prior-less run's, and the batch optimisation smooths."""
+    with_prior, online = _looped_chain(PoseGraphConfig(motion_prior=MotionPriorConfig(enabled=True)))
+    without, online_without = _looped_chain(PoseGraphConfig(motion_prior=MotionPriorConfig(enabled=False)))
+    np.testing.assert_array_equal(online, online_without)
+    counts = with_prior.factor_counts()
+    assert counts.motion_prior == 317 and without.factor_counts().motion_prior == 0
+    assert with_prior.isam.getFactorsUnsafe().nrFactors() == counts.total - counts.motion_prior
+    truth = np.stack([p.matrix() for p in screw_poses(np.arange(320, dtype=float))])
+    _, trans_with = relative_pose_errors(truth, with_prior.estimates())
+    _, trans_without = relative_pose_errors(truth, without.estimates())
+    assert trans_with.mean() < 0.8 * trans_without.mean()
