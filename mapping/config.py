@@ -20,18 +20,23 @@ class MotionPriorConfig(BaseModel):
     On two calibration towns (docs/results.md) the acceleration model cut the per-frame rotation
     and translation errors by 15-27 % and 34-48 % and left t_rel and r_rel within 0.2 %, with the
     odometry covariances averaged over time. With each frame's own covariance r_rel rose 12-31 %.
+    On KITTI 01 it takes the per-frame RPE below kiss-icp's (0.04759 deg / 1.58 cm against
+    0.04773 / 3.82), but on synthetic/08 it doubled ATE, so it is opt-in.
     """
 
     model_config = ConfigDict(extra="forbid")
 
-    enabled: bool = True
+    # Off by default: on synthetic/08 (the KITTI 08 path) it raised t_rel from 0.163 to 0.288 % and
+    # ATE from 0.29 to 0.69 m, though it met the KITTI 01 RPE target and helped the town.
+    enabled: bool = False
     # velocity: penalise velocity changes (three poses); acceleration: penalise acceleration
     # changes (four poses), which leaves a steady acceleration free.
     model: Literal["velocity", "acceleration"] = "acceleration"
     # Isotropic per-axis sigmas, set a priori from the KITTI ground-truth paths of sequences 00
     # and 02-10 (not 01, whose first 40 frames are the evaluation sample): the 90th percentile over
-    # sequences of the largest per-axis std of the change of the frame-to-frame body twist, at
-    # 10 Hz. Those paths carry the ground truth's own noise, so these bound the vehicle's motion.
+    # sequences of the largest per-axis std of the change of the frame-to-frame body velocity
+    # (velocity model) or of acceleration (acceleration model), at 10 Hz. Those paths carry the
+    # ground truth's own noise, so these are loose bounds on the vehicle's motion.
     accel_sigma_mps2: float = Field(1.7, gt=0.0)  # velocity model
     angular_accel_sigma_dps2: float = Field(18.0, gt=0.0)
     jerk_sigma_mps3: float = Field(29.0, gt=0.0)  # acceleration model
