@@ -3,7 +3,7 @@
 The only package that imports gtsam.
 """
 
-from mapping.config import LoopClosureConfig, MapConfig, MappingConfig, PoseGraphConfig
+from mapping.config import LoopClosureConfig, MapConfig, MappingConfig, MotionPriorConfig, PoseGraphConfig
 from mapping.global_map import GlobalMap, get_global_map
 from mapping.loop_closure import (
     DescriptorMatch,
@@ -24,6 +24,7 @@ __all__ = [
     "LoopClosureDetector",
     "MapConfig",
     "MappingConfig",
+    "MotionPriorConfig",
     "PoseGraph",
     "PoseGraphConfig",
     "get_global_map",
