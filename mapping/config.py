@@ -21,14 +21,13 @@ class MotionPriorConfig(BaseModel):
     and translation errors by 15-27 % and 34-48 % and left t_rel and r_rel within 0.2 %, with the
     odometry covariances averaged over time. With each frame's own covariance r_rel rose 12-31 %.
     On KITTI 01 it takes the per-frame RPE below kiss-icp's (0.04759 deg / 1.58 cm against
-    0.04773 / 3.82), but on synthetic/08 it doubled ATE, so it is opt-in.
+    0.04773 / 3.82), but on synthetic/08 (the KITTI 08 path) it raised t_rel from 0.163 to 0.288 %
+    and ATE from 0.29 to 0.69 m, so it is opt-in.
     """
 
     model_config = ConfigDict(extra="forbid")
 
-    # Off by default: on synthetic/08 (the KITTI 08 path) it raised t_rel from 0.163 to 0.288 % and
-    # ATE from 0.29 to 0.69 m, though it met the KITTI 01 RPE target and helped the town.
-    enabled: bool = False
+    enabled: bool = False  # opt-in: see the synthetic/08 result above
     # velocity: penalise velocity changes (three poses); acceleration: penalise acceleration
     # changes (four poses), which leaves a steady acceleration free.
     model: Literal["velocity", "acceleration"] = "acceleration"

@@ -69,8 +69,8 @@ def twist_combination(poses: Sequence[gtsam.Pose3], coeffs: np.ndarray,
         for n, c in enumerate(coeffs):
             error += c * gtsam.Pose3.Logmap(poses[n].between(poses[n + 1]))
         return error, None
-    # Called by every linearisation (ISAM2 relinearises all of them after a loop closure): the
-    # Jacobian of between() with respect to its second pose is the identity, so only the first is asked for.
+    # Called by every linearisation of the batch optimisation: the Jacobian of between() with
+    # respect to its second pose is the identity, so only the first is asked for.
     H = [np.zeros((6, 6)) for _ in poses]
     A, L = np.zeros((6, 6), order="F"), np.zeros((6, 6), order="F")
     for n, c in enumerate(coeffs):
@@ -87,7 +87,6 @@ def motion_prior_factor(keys: Sequence[int], coeffs: np.ndarray, noise: gtsam.no
     coeffs = np.asarray(coeffs, dtype=np.float64)
     if len(keys) != len(coeffs) + 1:
         raise MappingError(f"{len(coeffs)} coefficients need {len(coeffs) + 1} keys, got {len(keys)}")
-
     keys = list(keys)
 
     def error(factor: gtsam.CustomFactor, values: gtsam.Values, H: list[np.ndarray] | None) -> np.ndarray:
