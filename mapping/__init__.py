@@ -11,9 +11,11 @@ from mapping.loop_closure import (
     LoopClosureDetector,
     get_loop_closure_detector,
 )
+from mapping.noise import CovarianceAverage
 from mapping.pose_graph import FactorCounts, FactorKind, GraphErrors, PoseGraph, get_pose_graph
 
 __all__ = [
+    "CovarianceAverage",
     "DescriptorMatch",
     "FactorCounts",
     "FactorKind",

@@ -41,9 +41,9 @@ class MotionPriorConfig(BaseModel):
     jerk_sigma_mps3: float = Field(29.0, gt=0.0)  # acceleration model
     angular_jerk_sigma_dps3: float = Field(216.0, gt=0.0)
     # With the prior on, each odometry factor gets the running average of the registration
-    # covariances (this weight on the newest; 1: each frame's own). Their frame-to-frame variation
-    # is mostly sampling noise, and the prior, which weighs each frame against its neighbours,
-    # turned it into rotation drift in turns (docs/results.md).
+    # covariances (mapping.noise.CovarianceAverage, this weight on the newest; 1: each frame's
+    # own). Their frame-to-frame variation is mostly sampling noise, and the prior, which weighs
+    # each frame against its neighbours, turned it into rotation drift in turns (docs/results.md).
     odometry_covariance_average: float = Field(0.01, gt=0.0, le=1.0)
     # No factor across an interval this many times longer or shorter than its neighbour
     # (dropped scans): the smooth-motion assumption does not span a gap.

@@ -104,3 +104,49 @@ def prior_noise(config: PoseGraphConfig) -> gtsam.noiseModel.Base:
     """Diagonal noise model of the anchoring prior, order [rot, trans]."""
     sigmas = np.array([config.prior_sigma_rot] * 3 + [config.prior_sigma_trans] * 3)
     return gtsam.noiseModel.Diagonal.Sigmas(sigmas)
+
+
+class CovarianceAverage:
+    """A running average of 6x6 covariances that one outlier cannot inflate.
+
+    Each covariance is split into its variances and its correlation matrix. The variances are
+    averaged in log space (a geometric mean, independent of units) and the correlations
+    arithmetically (bounded by 1). The newest covariance gets weight max(rate, 1/n) at the n-th
+    update, so the first ~1/rate updates form a plain mean instead of all leaning on the first.
+    An arithmetic mean of the matrices let one 4.5 deg start-up sigma on synthetic/08 hold the
+    average at 10x the median for hundreds of frames (docs/results.md).
+    """
+
+    def __init__(self, rate: float) -> None:
+        if not 0.0 < rate <= 1.0:
+            raise MappingError(f"covariance average rate must be in (0, 1], got {rate}")
+        self.rate = rate
+        self.count = 0
+        self._log_var: np.ndarray | None = None  # (6,)
+        self._corr: np.ndarray | None = None  # (6, 6)
+
+    def update(self, covariance: np.ndarray) -> np.ndarray:
+        """Add a covariance and return the average (6, 6)."""
+        C = np.asarray(covariance, dtype=np.float64)
+        if C.shape != (6, 6) or not np.all(np.isfinite(C)):
+            raise MappingError(f"covariance must be a finite (6, 6) matrix, got shape {C.shape}")
+        var = np.diag(C)
+        if np.any(var <= 0.0):
+            raise MappingError(f"covariance has a non-positive variance: {var}")
+        sd = np.sqrt(var)
+        corr = 0.5 * (C + C.T) / np.outer(sd, sd)
+        self.count += 1
+        w = max(self.rate, 1.0 / self.count)
+        if self._log_var is None:
+            self._log_var, self._corr = np.log(var), corr
+        else:
+            self._log_var = (1.0 - w) * self._log_var + w * np.log(var)
+            self._corr = (1.0 - w) * self._corr + w * corr
+        return self.value
+
+    @property
+    def value(self) -> np.ndarray:
+        if self._log_var is None:
+            raise MappingError("no covariance averaged yet")
+        sd = np.exp(0.5 * self._log_var)
+        return self._corr * np.outer(sd, sd)

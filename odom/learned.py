@@ -14,6 +14,7 @@ import numpy as np
 
 from mapping.global_map import GlobalMap
 from mapping.loop_closure import LoopCandidateCheck, LoopClosureDetector
+from mapping.noise import CovarianceAverage, clamp_covariance
 from mapping.pose_graph import FactorKind, PoseGraph
 from odom.config import PipelineConfig
 from odom.datasets.base import Frame
@@ -76,7 +77,7 @@ class LearnedFrontend:
         self.map = GlobalMap(config.mapping.map)
         self._odom: list[np.ndarray] = []  # odometry chain (kiss-icp map frame)
         self._stamps: list[float] = []  # frame timestamps [s], for the motion prior
-        self._cov_average: np.ndarray | None = None  # (6, 6) running odometry covariance, motion prior on
+        self._cov_average = CovarianceAverage(config.mapping.pose_graph.motion_prior.odometry_covariance_average)
         self._prev: PreparedCloud | None = None
         self._keyframe: Keyframe | None = None
         self._keyframes: list[Keyframe] = []
@@ -233,9 +234,8 @@ class LearnedFrontend:
         prior = self.config.mapping.pose_graph.motion_prior
         if not prior.enabled or prior.odometry_covariance_average >= 1.0:
             return cov
-        a = prior.odometry_covariance_average
-        self._cov_average = cov.copy() if self._cov_average is None else (1.0 - a) * self._cov_average + a * cov
-        return self._cov_average.copy()
+        # clamped first, so that the average is of what the factors would have carried
+        return self._cov_average.update(clamp_covariance(cov, self.graph.config))
 
     def _add_motion_prior(self, j: int, stamp: float) -> None:
         """The smooth-motion factor ending at frame j (after j's odometry factor)."""

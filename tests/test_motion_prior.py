@@ -9,6 +9,7 @@ import pytest
 
 from mapping.config import MotionPriorConfig, PoseGraphConfig
 from mapping.motion_prior import motion_prior_terms, twist_combination
+from mapping.noise import CovarianceAverage
 from mapping.pose_graph import FactorKind, PoseGraph
 from odom.errors import MappingError
 from odom.metrics import relative_pose_errors
@@ -174,3 +175,57 @@ def test_the_prior_enters_the_batch_optimisation_only() -> None:
     _, trans_with = relative_pose_errors(truth, with_prior.estimates())
     _, trans_without = relative_pose_errors(truth, without.estimates())
     assert trans_with.mean() < 0.8 * trans_without.mean()
+
+
+def _covariance(sigmas: np.ndarray, corr: float = 0.0) -> np.ndarray:
+    """(6, 6) with these sigmas and correlation `corr` between rz and tx."""
+    R = np.eye(6)
+    R[2, 3] = R[3, 2] = corr
+    return R * np.outer(sigmas, sigmas)
+
+
+def test_covariance_average_is_a_geometric_mean_of_variances() -> None:
+    base = np.array([1e-3, 2e-3, 5e-4, 0.02, 0.03, 0.01])
+    avg = CovarianceAverage(0.01)
+    np.testing.assert_allclose(avg.update(_covariance(base, 0.5)), _covariance(base, 0.5), rtol=1e-12)
+    # the second update weighs 1/2 (warm-up): variances 4x and 1/4x -> the geometric mean
+    out = avg.update(_covariance(4.0 * base, -0.3))
+    np.testing.assert_allclose(np.sqrt(np.diag(out)), 2.0 * base, rtol=1e-12)
+    assert out[2, 3] / np.sqrt(out[2, 2] * out[3, 3]) == pytest.approx(0.1, abs=1e-12)
+    # units: the same covariances in centimetres give the same average, rescaled
+    cm = np.diag([1.0] * 3 + [100.0] * 3)
+    avg_cm = CovarianceAverage(0.01)
+    avg_cm.update(cm @ _covariance(base, 0.5) @ cm)
+    np.testing.assert_allclose(avg_cm.update(cm @ _covariance(4.0 * base, -0.3) @ cm), cm @ out @ cm, rtol=1e-12)
+
+
+def test_one_outlier_does_not_inflate_the_covariance_average() -> None:
+    """synthetic/08's degenerate start: one frame's rotation sigma 4.5 deg among 0.033 deg ones."""
+    base = np.array([np.radians(0.033)] * 3 + [0.01] * 3)
+    outlier = base.copy()
+    outlier[:3] = np.radians(4.5)
+    avg = CovarianceAverage(0.01)
+    for k in range(50):
+        out = avg.update(_covariance(outlier if k == 5 else base))
+    assert avg.count == 50
+    ratio = np.sqrt(out[0, 0]) / base[0]
+    assert 1.0 < ratio < 1.2  # the arithmetic mean of the matrices: sigma x 19
+    np.testing.assert_allclose(np.sqrt(np.diag(out))[3:], base[3:], rtol=1e-12)
+    # past the warm-up the newest weighs `rate`
+    for _ in range(200):
+        out = avg.update(_covariance(base))
+    before = out.copy()
+    after = avg.update(_covariance(2.0 * base))
+    np.testing.assert_allclose(np.sqrt(np.diag(after) / np.diag(before))[3:], 2.0 ** 0.01, rtol=1e-12)
+
+
+def test_covariance_average_rejects_bad_input() -> None:
+    with pytest.raises(MappingError, match="rate"):
+        CovarianceAverage(0.0)
+    avg = CovarianceAverage(0.1)
+    with pytest.raises(MappingError, match="no covariance"):
+        avg.value
+    with pytest.raises(MappingError, match=r"\(6, 6\)"):
+        avg.update(np.eye(3))
+    with pytest.raises(MappingError, match="non-positive variance"):
+        avg.update(np.diag([1.0, 1.0, 0.0, 1.0, 1.0, 1.0]))

@@ -403,30 +403,35 @@ def test_motion_prior_smooths_kitti01_steps(kitti_root: Path, model: str) -> Non
 
 
 def test_motion_prior_averages_the_odometry_covariances(kitti_root: Path) -> None:
-    """With the prior on, each odometry factor gets the running average of the registration
-    covariances (weight `odometry_covariance_average` on the newest); with it off, each its own."""
+    """With the prior on, each odometry factor gets the running average of the clamped
+    registration covariances (mapping.noise.CovarianceAverage: a geometric mean of the variances,
+    an arithmetic one of the correlations, weight max(rate, 1/n) on the n-th); with it off, each its own."""
+    from mapping.noise import clamp_covariance
 
-    def factor_covariances(enabled: bool) -> tuple[list[np.ndarray], list[np.ndarray], float]:
+    def factor_covariances(enabled: bool) -> tuple[list[np.ndarray], list[np.ndarray], LearnedFrontend]:
         fe, seq = _odometry_only_frontend(kitti_root)
-        prior = fe.config.mapping.pose_graph.motion_prior
-        prior.enabled = enabled
+        fe.config.mapping.pose_graph.motion_prior.enabled = enabled
         raw, used = [], []
         cov_at, add = fe.registrar.covariance_at, fe.graph.add_between
         fe.registrar.covariance_at = lambda *a, **k: raw.append(cov_at(*a, **k)) or raw[-1]
         fe.graph.add_between = lambda i, j, T, cov, kind, scale=1.0: (used.append(np.array(cov)), add(i, j, T, cov, kind, scale))
         for k in range(6):
             fe.process(seq[k])
-        return raw, used, prior.odometry_covariance_average
+        return raw, used, fe
 
     raw, used, _ = factor_covariances(False)
     assert len(raw) == len(used) == 5
     for r, u in zip(raw, used):
         np.testing.assert_array_equal(u, r)
-    raw, used, a = factor_covariances(True)
-    assert len(raw) == len(used) == 5 and 0.0 < a < 1.0
-    expected = raw[0]
-    np.testing.assert_array_equal(used[0], expected)
-    for r, u in zip(raw[1:], used[1:]):
-        expected = (1.0 - a) * expected + a * r
-        np.testing.assert_allclose(u, expected, rtol=1e-12, atol=0.0)
+    raw, used, fe = factor_covariances(True)
+    assert len(raw) == len(used) == 5
+    rate = fe.config.mapping.pose_graph.motion_prior.odometry_covariance_average
+    log_var, corr = np.zeros(6), np.zeros((6, 6))
+    for n, (r, u) in enumerate(zip(raw, used), start=1):
+        c = clamp_covariance(r, fe.graph.config)
+        sd = np.sqrt(np.diag(c))
+        w = max(rate, 1.0 / n)
+        log_var = (1.0 - w) * log_var + w * np.log(np.diag(c))
+        corr = (1.0 - w) * corr + w * c / np.outer(sd, sd)
+        np.testing.assert_allclose(u, corr * np.exp(0.5 * (log_var[:, None] + log_var[None, :])), rtol=1e-10, atol=0.0)
     assert np.abs(used[-1] - raw[-1]).max() > 1e-3 * np.abs(raw[-1]).max()  # it did average
