@@ -20,9 +20,9 @@ class MotionPriorConfig(BaseModel):
     On two calibration towns (docs/results.md) the acceleration model cut the per-frame rotation
     and translation errors by 15-27 % and 34-48 % and left t_rel and r_rel within 0.2 %, with the
     odometry covariances averaged over time. With each frame's own covariance r_rel rose 12-31 %.
-    On KITTI 01 it takes the per-frame RPE below kiss-icp's (0.04759 deg / 1.58 cm against
-    0.04773 / 3.82), but on synthetic/08 (the KITTI 08 path) it raised t_rel from 0.163 to 0.288 %
-    and ATE from 0.29 to 0.69 m, so it is opt-in.
+    On KITTI 01 it takes the per-frame translation error from 3.8 to 1.6 cm, but on synthetic/08
+    (the KITTI 08 path) it raises t_rel from 0.163 to 0.192 % and ATE from 0.29 to 0.42 m, so it
+    is opt-in.
     """
 
     model_config = ConfigDict(extra="forbid")

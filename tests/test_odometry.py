@@ -381,9 +381,9 @@ def test_loop_verification_targets_are_cached_least_recent_out() -> None:
 def test_motion_prior_smooths_kitti01_steps(kitti_root: Path, model: str) -> None:
     """mapping.pose_graph.motion_prior: on KITTI 01's highway kiss-icp's forward
     steps jitter by +-5 cm; the prior on every 3 (4) consecutive poses lowers the per-frame
-    translation error against the ground truth. Measured on frames 0-19 (odometry only): 4.79 ->
-    1.62 cm (velocity), 1.92 cm (acceleration); the rotation error rises there, 0.0538 -> 0.0578 and
-    0.0572 deg. On all 40 frames the full pipeline's falls (docs/results.md)."""
+    translation error against the ground truth. Measured on frames 0-19 (odometry only, session
+    15's covariance average): 4.79 -> 1.58 cm (velocity), 1.87 cm (acceleration); the rotation
+    error rises there, 0.0538 -> 0.0584 and 0.0578 deg (docs/results.md)."""
     from odom.metrics import relative_pose_errors
 
     def run(enabled: bool) -> tuple[np.ndarray, int]:
