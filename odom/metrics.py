@@ -184,6 +184,35 @@ def relative_pose_errors(gt_poses: np.ndarray, est_poses: np.ndarray) -> tuple[n
     return np.degrees(r_err), t_err
 
 
+@dataclass
+class PairedRpeDifference:
+    """Per-frame RPE of estimate b minus estimate a over the same frame pairs, as mean and its
+    standard error: whether a difference of RPE means is larger than the frame-to-frame spread
+    explains. Errors common to both (ground-truth noise) cancel in each pair."""
+
+    pairs: int
+    rot_deg: float  # mean of (b - a), degrees per frame
+    rot_se_deg: float  # standard error of that mean
+    trans_m: float  # metres per frame
+    trans_se_m: float
+
+
+def paired_rpe_difference(gt_poses: np.ndarray, est_a: np.ndarray, est_b: np.ndarray) -> PairedRpeDifference:
+    """RPE(b) - RPE(a), frame pair by frame pair, against the same ground truth."""
+    rot_a, trans_a = relative_pose_errors(gt_poses, est_a)
+    rot_b, trans_b = relative_pose_errors(gt_poses, est_b)
+    n = len(rot_a)
+    if n < 2:
+        raise DatasetError(f"a paired RPE difference needs at least 3 poses, got {n + 1}")
+
+    def mean_se(d: np.ndarray) -> tuple[float, float]:
+        return float(d.mean()), float(d.std(ddof=1) / np.sqrt(len(d)))
+
+    rot, rot_se = mean_se(rot_b - rot_a)
+    trans, trans_se = mean_se(trans_b - trans_a)
+    return PairedRpeDifference(n, rot, rot_se, trans, trans_se)
+
+
 def evaluate_trajectory(gt_poses: np.ndarray, est_poses: np.ndarray) -> TrajectoryMetrics:
     """Devkit, ATE and RPE metrics of an estimate against ground truth (same frame, same length)."""
     gt, est = _check_pair(gt_poses, est_poses)

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from odom.errors import DatasetError
-from odom.metrics import RunMetrics, TrajectoryMetrics
+from odom.metrics import RunMetrics, TrajectoryMetrics, paired_rpe_difference
 from odom.trajectory import cumulative_distance, read_kitti_poses, rotation_angle_deg
 
 DPI = 100
@@ -345,7 +345,28 @@ def comparison_table(runs: Sequence[ResultRun]) -> str:
         ]  # fmt: skip
         lines.append("| " + " | ".join(cells) + " |")
     notes = [f"- {r.name}: KITTI devkit n/a: {r.metrics.kitti_reason}" for r in runs if r.metrics.kitti_reason]
-    return "\n".join(lines + ([""] + notes if notes else [])) + "\n"
+    return "\n".join(lines + ([""] + notes if notes else []) + paired_rpe_lines(runs)) + "\n"
+
+
+def paired_rpe_lines(runs: Sequence[ResultRun]) -> list[str]:
+    """Markdown lines: each later run's per-frame RPE minus the first's, mean +- standard error,
+    against the ground truth of whichever folder has it (runs of another length are skipped)."""
+    gt = next((r.gt_poses for r in runs if r.gt_poses is not None), None)
+    if gt is None or len(runs) < 2 or len(gt) < 3:
+        return []
+    first = runs[0]
+    rows = []
+    for run in runs[1:]:
+        if len(run.poses) != len(gt) or len(first.poses) != len(gt):
+            rows.append(f"- {run.name}: not paired ({len(run.poses)} and {len(first.poses)} poses, ground truth {len(gt)})")
+            continue
+        d = paired_rpe_difference(gt, first.poses, run.poses)
+        rows.append(
+            f"- {_label(run, runs)} − {_label(first, runs)}: rotation {d.rot_deg:+.5f} ± {d.rot_se_deg:.5f} deg, "
+            f"translation {d.trans_m:+.5f} ± {d.trans_se_m:.5f} m per frame ({d.pairs} frame pairs)"
+        )
+    return ["", "Per-frame RPE against the first run, paired frame by frame (mean ± standard error; "
+            "a difference within about two standard errors is not resolved by these frames):", ""] + rows
 
 
 def plot_comparison(path: Path, runs: Sequence[ResultRun]) -> None:

@@ -20,6 +20,7 @@ from odom.metrics import (
     end_position_error,
     evaluate_trajectory,
     kitti_devkit_errors,
+    paired_rpe_difference,
     peak_rss_mb,
     relative_pose_errors,
 )
@@ -181,6 +182,32 @@ def test_rpe_per_frame_known_values() -> None:
     assert m.rpe_trans_m == pytest.approx(0.025, abs=1e-12)
     assert m.ate_per_frame_m.shape == (5,)
     assert m.path_lengths_m == pytest.approx([0, 1, 2, 3, 4])
+
+
+def test_paired_rpe_difference_known_values() -> None:
+    """b moves pose 6 of 11 by 3 cm: the motions 5 -> 6 and 6 -> 7 each err by 3 cm, and a (the
+    ground truth itself) errs nowhere. Mean over 10 pairs 0.006 m, standard error from the
+    sample spread of [0, ..., 0.03, 0.03, ..., 0]."""
+    gt = straight_line(11)
+    b = gt.copy()
+    b[6, 1, 3] += 0.03
+    d = paired_rpe_difference(gt, gt, b)
+    assert d.pairs == 10
+    assert d.trans_m == pytest.approx(0.006, abs=1e-12)
+    diffs = np.array([0.0] * 5 + [0.03, 0.03] + [0.0] * 3)
+    assert d.trans_se_m == pytest.approx(diffs.std(ddof=1) / np.sqrt(10), rel=1e-9)
+    assert d.rot_deg == pytest.approx(0.0, abs=1e-9) and d.rot_se_deg == pytest.approx(0.0, abs=1e-9)
+    # swapped: the same difference with the opposite sign
+    back = paired_rpe_difference(gt, b, gt)
+    assert back.trans_m == pytest.approx(-0.006, abs=1e-12) and back.trans_se_m == pytest.approx(d.trans_se_m)
+
+
+def test_paired_rpe_difference_rejects_short_or_unequal_input() -> None:
+    gt = straight_line(5)
+    with pytest.raises(DatasetError, match="at least 3 poses"):
+        paired_rpe_difference(gt[:2], gt[:2], gt[:2])
+    with pytest.raises(DatasetError):
+        paired_rpe_difference(gt, gt, gt[:4])
 
 
 # --- short paths and bad input --------------------------------------------------------------

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from odom.errors import DatasetError
-from odom.metrics import RunMetrics, evaluate_trajectory
+from odom.metrics import RunMetrics, evaluate_trajectory, paired_rpe_difference
 from odom.report import ReportData, comparison_table, load_result, write_report
 from odom.trajectory import write_kitti_poses
 
@@ -151,6 +151,10 @@ def test_compare_tool_names_both_methods(tmp_path: Path) -> None:
     assert len(rows) == 2
     assert f"{m_rienet.kitti_t_rel_pct:.3f}" in rows[0] and f"{m_kiss.kitti_t_rel_pct:.3f}" in rows[1]
     assert m_kiss.kitti_t_rel_pct > m_rienet.kitti_t_rel_pct
+    # the second run paired with the first against the ground truth of the folder that has it
+    d = paired_rpe_difference(gt, _drifting(gt, 1.01), _drifting(gt, 1.03))
+    assert d.trans_m > 0.0
+    assert f"kiss-icp − rienet: rotation {d.rot_deg:+.5f} ± {d.rot_se_deg:.5f} deg, translation {d.trans_m:+.5f} ± {d.trans_se_m:.5f} m per frame (199 frame pairs)" in table
     _check_png(out / "comparison.png")
     assert load_result(tmp_path / "kiss_01").gt_poses is None
 
