@@ -197,20 +197,60 @@ class PairedRpeDifference:
     trans_se_m: float
 
 
-def paired_rpe_difference(gt_poses: np.ndarray, est_a: np.ndarray, est_b: np.ndarray) -> PairedRpeDifference:
-    """RPE(b) - RPE(a), frame pair by frame pair, against the same ground truth."""
-    rot_a, trans_a = relative_pose_errors(gt_poses, est_a)
-    rot_b, trans_b = relative_pose_errors(gt_poses, est_b)
-    n = len(rot_a)
+def paired_difference(rot_a: np.ndarray, trans_a: np.ndarray, rot_b: np.ndarray, trans_b: np.ndarray) -> PairedRpeDifference:
+    """From per-frame RPE arrays (F-1,) of two runs over the same frames."""
+    arrays = [np.asarray(x, dtype=np.float64) for x in (rot_a, trans_a, rot_b, trans_b)]
+    n = len(arrays[0])
+    if any(x.shape != (n,) for x in arrays):
+        raise DatasetError(f"paired RPE: per-frame arrays of different lengths {[x.shape for x in arrays]}")
     if n < 2:
-        raise DatasetError(f"a paired RPE difference needs at least 3 poses, got {n + 1}")
+        raise DatasetError(f"a paired RPE difference needs at least 2 frame pairs (3 poses), got {n}")
 
     def mean_se(d: np.ndarray) -> tuple[float, float]:
         return float(d.mean()), float(d.std(ddof=1) / np.sqrt(len(d)))
 
-    rot, rot_se = mean_se(rot_b - rot_a)
-    trans, trans_se = mean_se(trans_b - trans_a)
+    rot, rot_se = mean_se(arrays[2] - arrays[0])
+    trans, trans_se = mean_se(arrays[3] - arrays[1])
     return PairedRpeDifference(n, rot, rot_se, trans, trans_se)
+
+
+def paired_rpe_difference(gt_poses: np.ndarray, est_a: np.ndarray, est_b: np.ndarray) -> PairedRpeDifference:
+    """RPE(b) - RPE(a), frame pair by frame pair, against the same ground truth."""
+    if len(gt_poses) < 3:
+        raise DatasetError(f"a paired RPE difference needs at least 3 poses, got {len(gt_poses)}")
+    return paired_difference(*relative_pose_errors(gt_poses, est_a), *relative_pose_errors(gt_poses, est_b))
+
+
+RPE_CSV_HEADER = "motion,rpe_rot_deg,rpe_trans_m"
+
+
+def write_rpe_per_frame(path: str | Path, traj: TrajectoryMetrics) -> None:
+    """rpe_per_frame.csv: the per-frame RPE of each motion i -> i+1, as metrics.json's means use them."""
+    rows = [RPE_CSV_HEADER] + [f"{i},{r:.9g},{t:.9g}" for i, (r, t) in
+                               enumerate(zip(traj.rpe_rot_deg_per_frame, traj.rpe_trans_m_per_frame))]
+    Path(path).write_text("\n".join(rows) + "\n")
+
+
+def read_rpe_per_frame(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """(rotation deg, translation m) per motion from a rpe_per_frame.csv."""
+    path = Path(path)
+    try:
+        lines = path.read_text().splitlines()
+    except OSError as exc:
+        raise DatasetError(f"{path}: cannot read per-frame RPE ({exc.strerror})") from exc
+    if not lines or lines[0].strip() != RPE_CSV_HEADER:
+        raise DatasetError(f"{path}: not a per-frame RPE file (first line must be {RPE_CSV_HEADER!r})")
+    rot, trans = [], []
+    for k, line in enumerate(lines[1:], start=2):
+        parts = line.split(",")
+        try:
+            if len(parts) != 3 or int(parts[0]) != k - 2:
+                raise ValueError
+            rot.append(float(parts[1]))
+            trans.append(float(parts[2]))
+        except ValueError:
+            raise DatasetError(f"{path}: line {k}: expected '{k - 2},<deg>,<m>', got {line!r}") from None
+    return np.array(rot), np.array(trans)
 
 
 def evaluate_trajectory(gt_poses: np.ndarray, est_poses: np.ndarray) -> TrajectoryMetrics:

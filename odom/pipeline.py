@@ -14,7 +14,7 @@ from odom.config import PipelineConfig, dump_config
 from odom.datasets.base import Sequence
 from odom.errors import BadScanError
 from odom.frontend import FrameEstimate, Frontend, FrontendSummary, get_frontend
-from odom.metrics import RunMetrics, TrajectoryMetrics, evaluate_trajectory, peak_rss_mb
+from odom.metrics import RunMetrics, TrajectoryMetrics, evaluate_trajectory, peak_rss_mb, write_rpe_per_frame
 from odom.report import ReportData, write_report
 from odom.trajectory import PoseWriter, lidar_to_camera, relative, rotation_angle_deg, write_kitti_poses
 from odom.visualize import FrameView, Visualizer, get_visualizer
@@ -137,6 +137,8 @@ class OdometryPipeline:
             icp_seeded_by_rienet=s.icp_seeded_by_rienet,
         )
         metrics.to_json(self.output_dir / "metrics.json")
+        if traj is not None:
+            write_rpe_per_frame(self.output_dir / "rpe_per_frame.csv", traj)
         return metrics, traj
 
     def _write_report(self, poses: np.ndarray, metrics: RunMetrics, traj: TrajectoryMetrics | None) -> None:

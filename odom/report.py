@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from odom.errors import DatasetError
-from odom.metrics import RunMetrics, TrajectoryMetrics, paired_rpe_difference
+from odom.metrics import RunMetrics, TrajectoryMetrics, paired_difference, read_rpe_per_frame
 from odom.trajectory import cumulative_distance, read_kitti_poses, rotation_angle_deg
 
 DPI = 100
@@ -309,6 +309,7 @@ class ResultRun:
     metrics: RunMetrics
     poses: np.ndarray  # (F, 4, 4) as in poses_kitti.txt
     gt_poses: np.ndarray | None  # (F', 4, 4) from gt_poses_kitti.txt when present
+    rpe: tuple[np.ndarray, np.ndarray] | None = None  # per-frame (deg, m) from rpe_per_frame.csv when present
 
 
 def load_result(result_dir: Path) -> ResultRun:
@@ -319,7 +320,9 @@ def load_result(result_dir: Path) -> ResultRun:
     poses = read_kitti_poses(result_dir / "poses_kitti.txt")
     gt_file = result_dir / "gt_poses_kitti.txt"
     gt = read_kitti_poses(gt_file) if gt_file.is_file() else None
-    return ResultRun(name=result_dir.name, metrics=metrics, poses=poses, gt_poses=gt)
+    rpe_file = result_dir / "rpe_per_frame.csv"
+    rpe = read_rpe_per_frame(rpe_file) if rpe_file.is_file() else None
+    return ResultRun(name=result_dir.name, metrics=metrics, poses=poses, gt_poses=gt, rpe=rpe)
 
 
 def _label(run: ResultRun, runs: Sequence[ResultRun]) -> str:
@@ -349,18 +352,18 @@ def comparison_table(runs: Sequence[ResultRun]) -> str:
 
 
 def paired_rpe_lines(runs: Sequence[ResultRun]) -> list[str]:
-    """Markdown lines: each later run's per-frame RPE minus the first's, mean +- standard error,
-    against the ground truth of whichever folder has it (runs of another length are skipped)."""
-    gt = next((r.gt_poses for r in runs if r.gt_poses is not None), None)
-    if gt is None or len(runs) < 2 or len(gt) < 3:
+    """Markdown lines: each later run's per-frame RPE minus the first's (rpe_per_frame.csv, the
+    errors metrics.json averages), mean +- standard error over the frame pairs."""
+    if len(runs) < 2 or runs[0].rpe is None:
         return []
     first = runs[0]
     rows = []
     for run in runs[1:]:
-        if len(run.poses) != len(gt) or len(first.poses) != len(gt):
-            rows.append(f"- {run.name}: not paired ({len(run.poses)} and {len(first.poses)} poses, ground truth {len(gt)})")
+        if run.rpe is None or len(run.rpe[0]) != len(first.rpe[0]):
+            why = "no rpe_per_frame.csv" if run.rpe is None else f"{len(run.rpe[0])} against {len(first.rpe[0])} frame pairs"
+            rows.append(f"- {_label(run, runs)}: not paired ({why})")
             continue
-        d = paired_rpe_difference(gt, first.poses, run.poses)
+        d = paired_difference(*first.rpe, *run.rpe)
         rows.append(
             f"- {_label(run, runs)} − {_label(first, runs)}: rotation {d.rot_deg:+.5f} ± {d.rot_se_deg:.5f} deg, "
             f"translation {d.trans_m:+.5f} ± {d.trans_se_m:.5f} m per frame ({d.pairs} frame pairs)"

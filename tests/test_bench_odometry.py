@@ -117,3 +117,27 @@ def test_bench_speed_tool_writes_json(kitti_root: Path, tmp_path: Path) -> None:
     assert data["frames"] == 3 and data["candidate"] == "rienet-only" and len(data["rounds"]) == 1
     assert data["ratio"] == data["rounds"][0]["candidate_ms"] / data["rounds"][0]["baseline_ms"]
     assert "rienet-only / kiss-icp on kitti/01 (3 frames)" in proc.stdout
+
+
+def test_bench_pairs_each_method_rpe_with_kiss_icp(kitti_root: Path, tmp_path: Path) -> None:
+    """The table's paired columns: rienet-only's per-frame RPE minus kiss-icp's over the same frames."""
+    from odom.metrics import paired_difference, read_rpe_per_frame
+
+    out = tmp_path / "bench"
+    proc = bench("kitti/01", "--data-root", str(kitti_root), "--frames", "0:5", "--output", str(out),
+                 "--methods", "kiss-icp,rienet-only")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    kiss, learned = json.loads((out / "odometry.json").read_text())
+    assert "rpe_rot_diff_vs_kiss_icp_deg" not in kiss
+    folder = out / "kitti_01"
+    rot_k, trans_k = read_rpe_per_frame(folder / "kiss-icp" / "rpe_per_frame.csv")
+    rot_l, trans_l = read_rpe_per_frame(folder / "rienet-only" / "rpe_per_frame.csv")
+    assert rot_k.shape == trans_l.shape == (4,)
+    assert abs(trans_k.mean() - kiss["rpe_trans_m"]) < 1e-8 and abs(rot_l.mean() - learned["rpe_rot_deg"]) < 1e-8
+    d = paired_difference(rot_k, trans_k, rot_l, trans_l)
+    assert learned["rpe_trans_diff_vs_kiss_icp_m"] == d.trans_m and learned["rpe_rot_diff_se_deg"] == d.rot_se_deg
+    # the paired mean is the difference of the two RPE means
+    assert abs(d.trans_m - (learned["rpe_trans_m"] - kiss["rpe_trans_m"])) < 1e-8
+    table = (out / "odometry.md").read_text().splitlines()
+    assert table[2].endswith("| n/a | n/a |")
+    assert table[3].endswith(f"| {d.rot_deg:+.5f} ± {d.rot_se_deg:.5f} | {d.trans_m:+.5f} ± {d.trans_se_m:.5f} |")

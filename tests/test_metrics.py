@@ -20,8 +20,11 @@ from odom.metrics import (
     end_position_error,
     evaluate_trajectory,
     kitti_devkit_errors,
+    paired_difference,
     paired_rpe_difference,
     peak_rss_mb,
+    read_rpe_per_frame,
+    write_rpe_per_frame,
     relative_pose_errors,
 )
 from odom.trajectory import cumulative_distance, read_kitti_poses, write_kitti_poses
@@ -206,8 +209,31 @@ def test_paired_rpe_difference_rejects_short_or_unequal_input() -> None:
     gt = straight_line(5)
     with pytest.raises(DatasetError, match="at least 3 poses"):
         paired_rpe_difference(gt[:2], gt[:2], gt[:2])
+    with pytest.raises(DatasetError, match="different lengths"):
+        paired_difference(np.zeros(4), np.zeros(4), np.zeros(3), np.zeros(4))
     with pytest.raises(DatasetError):
         paired_rpe_difference(gt, gt, gt[:4])
+
+
+def test_rpe_per_frame_csv_round_trip_and_bad_files(tmp_path: Path) -> None:
+    gt = straight_line(6)
+    est = gt.copy()
+    est[3:, 0, 3] += 0.1
+    traj = evaluate_trajectory(gt, est)
+    path = tmp_path / "rpe_per_frame.csv"
+    write_rpe_per_frame(path, traj)
+    rot, trans = read_rpe_per_frame(path)
+    np.testing.assert_allclose(trans, [0.0, 0.0, 0.1, 0.0, 0.0], atol=1e-9)
+    assert rot.shape == (5,) and trans.mean() == pytest.approx(traj.rpe_trans_m, abs=1e-9)
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join(lines[:3] + ["7,0.1,0.2"] + lines[4:]) + "\n")
+    with pytest.raises(DatasetError, match=r"rpe_per_frame.csv: line 4: expected '2,<deg>,<m>'"):
+        read_rpe_per_frame(path)
+    path.write_text("a,b\n")
+    with pytest.raises(DatasetError, match="not a per-frame RPE file"):
+        read_rpe_per_frame(path)
+    with pytest.raises(DatasetError, match="cannot read"):
+        read_rpe_per_frame(tmp_path / "missing.csv")
 
 
 # --- short paths and bad input --------------------------------------------------------------

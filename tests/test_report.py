@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from odom.errors import DatasetError
-from odom.metrics import RunMetrics, evaluate_trajectory, paired_rpe_difference
-from odom.report import ReportData, comparison_table, load_result, write_report
+from odom.metrics import RunMetrics, evaluate_trajectory, paired_rpe_difference, write_rpe_per_frame
+from odom.report import ReportData, comparison_table, load_result, write_comparison, write_report
 from odom.trajectory import write_kitti_poses
 
 REPO = Path(__file__).resolve().parents[1]
@@ -125,10 +125,10 @@ def test_report_rejects_mismatched_ground_truth() -> None:
 def _fake_result(folder: Path, method: str, gt: np.ndarray, scale: float, with_gt: bool) -> RunMetrics:
     folder.mkdir(parents=True)
     est = _drifting(gt, scale)
-    metrics = RunMetrics.from_trajectory_metrics(
-        evaluate_trajectory(gt, est), method=method, seconds_per_frame=0.05, fallbacks=0
-    )
+    traj = evaluate_trajectory(gt, est)
+    metrics = RunMetrics.from_trajectory_metrics(traj, method=method, seconds_per_frame=0.05, fallbacks=0)
     metrics.to_json(folder / "metrics.json")
+    write_rpe_per_frame(folder / "rpe_per_frame.csv", traj)
     write_kitti_poses(folder / "poses_kitti.txt", est)
     if with_gt:
         write_kitti_poses(folder / "gt_poses_kitti.txt", gt)
@@ -157,6 +157,10 @@ def test_compare_tool_names_both_methods(tmp_path: Path) -> None:
     assert f"kiss-icp − rienet: rotation {d.rot_deg:+.5f} ± {d.rot_se_deg:.5f} deg, translation {d.trans_m:+.5f} ± {d.trans_se_m:.5f} m per frame (199 frame pairs)" in table
     _check_png(out / "comparison.png")
     assert load_result(tmp_path / "kiss_01").gt_poses is None
+    # a folder without per-frame RPE is named, not paired
+    (tmp_path / "kiss_01" / "rpe_per_frame.csv").unlink()
+    md, _ = write_comparison(tmp_path / "cmp2", [tmp_path / "rienet_01", tmp_path / "kiss_01"])
+    assert "- kiss-icp: not paired (no rpe_per_frame.csv)" in md.read_text()
 
 
 def test_compare_tool_fails_in_one_line(tmp_path: Path) -> None:

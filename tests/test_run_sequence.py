@@ -38,6 +38,12 @@ def test_kiss_icp_on_kitti01_metrics(kiss_run: Path) -> None:
     assert m["kitti_t_rel_pct"] is None  # 39 m is shorter than the devkit's 100 m segments
     assert 35.0 < m["path_m"] < 45.0
     assert m["ate_rmse_m"] < 0.2
+    # rpe_per_frame.csv holds the per-frame errors the RPE means average
+    from odom.metrics import read_rpe_per_frame
+
+    rot, trans = read_rpe_per_frame(kiss_run / "rpe_per_frame.csv")
+    assert rot.shape == trans.shape == (39,)
+    assert abs(rot.mean() - m["rpe_rot_deg"]) < 1e-8 and abs(trans.mean() - m["rpe_trans_m"]) < 1e-8
 
 
 def test_kiss_icp_outputs(kiss_run: Path, kitti_root: Path) -> None:

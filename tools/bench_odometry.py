@@ -5,7 +5,8 @@ Each (method, sequence) runs as its own run_sequence process, so peak RSS is per
 ratio is seconds per frame against kiss-icp on the same sequence in the same invocation. With
 --repeat N the methods run in N alternating rounds (kiss-icp first in each), and the times and
 ratios are the medians over the rounds: on a shared machine a single pair of runs can differ by
-20 % from load alone.
+20 % from load alone. Each learned method's per-frame RPE is also paired with kiss-icp's, frame by
+frame, as a mean difference and its standard error.
 """
 
 from __future__ import annotations
@@ -108,6 +109,34 @@ def summarise(spec: str, methods: list[str], runs: dict[str, list[dict]]) -> lis
     return rows
 
 
+def add_paired_rpe(rows: list[dict], folders: dict[str, Path]) -> None:
+    """Each non-baseline row gains its per-frame RPE minus kiss-icp's, paired frame by frame over
+    their round-1 runs' rpe_per_frame.csv (mean and standard error; odom.metrics.paired_difference)."""
+    from odom.metrics import paired_difference, read_rpe_per_frame
+
+    base_file = folders["kiss-icp"] / "rpe_per_frame.csv" if "kiss-icp" in folders else None
+    if base_file is None or not base_file.is_file():
+        return
+    base = read_rpe_per_frame(base_file)
+    for row in rows:
+        name = row["method"]
+        run_file = folders[name] / "rpe_per_frame.csv" if name in folders else None
+        if name == "kiss-icp" or run_file is None or not run_file.is_file():
+            continue
+        run = read_rpe_per_frame(run_file)
+        if len(run[0]) != len(base[0]) or len(run[0]) < 2:
+            continue
+        d = paired_difference(*base, *run)
+        row.update(rpe_rot_diff_vs_kiss_icp_deg=d.rot_deg, rpe_rot_diff_se_deg=d.rot_se_deg,
+                   rpe_trans_diff_vs_kiss_icp_m=d.trans_m, rpe_trans_diff_se_m=d.trans_se_m)
+
+
+def paired_cell(row: dict, key: str, se_key: str) -> str:
+    if row.get(key) is None:
+        return "n/a"
+    return f"{row[key]:+.5f} ± {row[se_key]:.5f}"
+
+
 def main() -> int:
     from odom.errors import ConfigError
 
@@ -132,12 +161,18 @@ def main() -> int:
                     failed.append(f"{spec} {label}")
                 elif m:
                     runs[name].append(dict(m, bench_round=r))
-        rows += summarise(spec, methods, runs)
+        spec_rows = summarise(spec, methods, runs)
+        add_paired_rpe(spec_rows, {name: args.output / spec.replace("/", "_") / name for name in methods if runs[name]})
+        rows += spec_rows
     args.output.mkdir(parents=True, exist_ok=True)
     (args.output / "odometry.json").write_text(json.dumps(rows, indent=2))
     cols = ["sequence"] + KEYS + ["time_ratio_to_kiss_icp"]
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    lines += ["| " + " | ".join(fmt(r.get(c)) for c in cols) + " |" for r in rows]
+    paired = ["rpe_rot_deg - kiss-icp (paired, ± SE)", "rpe_trans_m - kiss-icp (paired, ± SE)"]
+    lines = ["| " + " | ".join(cols + paired) + " |", "|" + "---|" * (len(cols) + len(paired))]
+    lines += ["| " + " | ".join([fmt(r.get(c)) for c in cols]
+                                + [paired_cell(r, "rpe_rot_diff_vs_kiss_icp_deg", "rpe_rot_diff_se_deg"),
+                                   paired_cell(r, "rpe_trans_diff_vs_kiss_icp_m", "rpe_trans_diff_se_m")]) + " |"
+              for r in rows]
     table = "\n".join(lines) + "\n"
     (args.output / "odometry.md").write_text(table)
     print(table)
