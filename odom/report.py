@@ -354,9 +354,12 @@ def comparison_table(runs: Sequence[ResultRun]) -> str:
 def paired_rpe_lines(runs: Sequence[ResultRun]) -> list[str]:
     """Markdown lines: each later run's per-frame RPE minus the first's (rpe_per_frame.csv, the
     errors metrics.json averages), mean +- standard error over the frame pairs."""
-    if len(runs) < 2 or runs[0].rpe is None:
+    if len(runs) < 2:
         return []
     first = runs[0]
+    if first.rpe is None or len(first.rpe[0]) < 2:
+        why = "no rpe_per_frame.csv" if first.rpe is None else f"{len(first.rpe[0])} frame pair"
+        return ["", f"Per-frame RPE not paired: the first run, {first.name}, has {why}."]
     rows = []
     for run in runs[1:]:
         if run.rpe is None or len(run.rpe[0]) != len(first.rpe[0]):

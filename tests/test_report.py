@@ -161,6 +161,8 @@ def test_compare_tool_names_both_methods(tmp_path: Path) -> None:
     (tmp_path / "kiss_01" / "rpe_per_frame.csv").unlink()
     md, _ = write_comparison(tmp_path / "cmp2", [tmp_path / "rienet_01", tmp_path / "kiss_01"])
     assert "- kiss-icp: not paired (no rpe_per_frame.csv)" in md.read_text()
+    md, _ = write_comparison(tmp_path / "cmp3", [tmp_path / "kiss_01", tmp_path / "rienet_01"])
+    assert "Per-frame RPE not paired: the first run, kiss_01, has no rpe_per_frame.csv." in md.read_text()
 
 
 def test_compare_tool_fails_in_one_line(tmp_path: Path) -> None:
