@@ -231,10 +231,10 @@ class LearnedFrontend:
         """The registration covariance, or with the motion prior on its running average: the prior
         weighs each frame against its neighbours, so frame-to-frame noise in the weights becomes
         bias (mapping.config.MotionPriorConfig.odometry_covariance_average)."""
-        prior = self.config.mapping.pose_graph.motion_prior
-        if not prior.enabled or prior.odometry_covariance_average >= 1.0:
+        if not self.config.mapping.pose_graph.motion_prior.enabled:
             return cov
-        # clamped first, so that the average is of what the factors would have carried
+        # clamped first, so that the average is of what the factors would have carried; at rate 1
+        # the average is the newest covariance itself
         return self._cov_average.update(clamp_covariance(cov, self.graph.config))
 
     def _add_motion_prior(self, j: int, stamp: float) -> None:
