@@ -86,6 +86,13 @@ class FallbackConfig(StrictModel):
     seed_icp_beyond_thresholds: float | None = Field(None, ge=0.0)
     max_prediction_dev_m: float = 1.5  # RIENet vs constant-velocity prediction
     max_prediction_dev_deg: float = 5.0
+    # ICP beyond the bounds above (from the prediction) still stands when its point-to-plane fit to
+    # the previous scan (Registrar.fit_error) is below this fraction of the prediction's: the scan
+    # itself then says the motion changed (a start while moving, a dropped frame, a hard brake).
+    # Without it a start at 2 m per frame (KITTI 01 at every second frame) kept the zero-velocity
+    # prediction for good: 4.7 deg / 2.0 m per frame against kiss-icp's 0.063 deg / 3.2 cm
+    # (docs/results.md, session 16). None: ICP beyond the bounds is always rejected.
+    icp_beyond_bounds_fit_ratio: float | None = Field(0.8, gt=0.0)
     max_icp_dev_m: float = 0.5  # ICP refinement moving the RIENet estimate by more than this
     max_icp_dev_deg: float = 2.0
     # A motion-model fallback factor gets the constant-velocity model's own per-frame

@@ -144,7 +144,8 @@ class LearnedFrontend:
             seeds = check.ok and self._departs_from_prediction(res.transform, predicted_rel)
             self._seeds += seeds
             with self._timed("refine_ms"):
-                pose = self._refine(scan, source, estimate if seeds else prev_pose @ predicted_rel, predicted_rel)
+                pose = self._refine(scan, source, estimate if seeds else prev_pose @ predicted_rel, predicted_rel,
+                                    current)
             if pose is None:  # ICP left the motion model's bounds: keep RIENet's estimate or the prediction
                 motion_only = not check.ok
                 if check.ok:  # RIENet's estimate stands, trusted less
@@ -256,15 +257,27 @@ class LearnedFrontend:
         return np.diag([fb.motion_sigma_rot_rad**2] * 3 + [fb.motion_sigma_trans_m**2] * 3)
 
     def _refine(self, scan: np.ndarray, source: np.ndarray, guess: np.ndarray,
-                predicted_rel: np.ndarray) -> np.ndarray | None:
-        """kiss-icp from the guess; None (and no map update) when ICP leaves the motion model's bounds."""
+                predicted_rel: np.ndarray, current: PreparedCloud) -> np.ndarray | None:
+        """kiss-icp from the guess; None (and no map update) when ICP leaves the motion model's bounds
+        without fitting the previous scan clearly better than the prediction does."""
         fb = self.config.odometry.fallback
         icp = self.kiss.align(source, guess)
         dev_m, dev_deg = motion_deviation(self._odom[-1] @ predicted_rel, icp)
-        if dev_m > fb.max_prediction_dev_m or dev_deg > fb.max_prediction_dev_deg:
+        if (dev_m > fb.max_prediction_dev_m or dev_deg > fb.max_prediction_dev_deg) and not self._fits_better(
+                relative(self._odom[-1], icp), predicted_rel, current):
             return None
         self.kiss.commit(scan, icp)
         return icp
+
+    def _fits_better(self, rel: np.ndarray, predicted_rel: np.ndarray, current: PreparedCloud) -> bool:
+        """Whether T_{j-1, j} = rel fits the previous scan by fallback.icp_beyond_bounds_fit_ratio
+        better than the prediction: the scan's evidence that the motion really changed."""
+        ratio = self.config.odometry.fallback.icp_beyond_bounds_fit_ratio
+        if ratio is None:
+            return False
+        fit, fit_prediction = self.registrar.fit_error([rel, predicted_rel], current, self._prev)
+        log.info("ICP beyond the motion model's bounds: fit %.3f m against the prediction's %.3f m", fit, fit_prediction)
+        return fit < ratio * fit_prediction
 
     # -- checks ----------------------------------------------------------------------------------
     def _check(self, res: RegistrationResult, guess: np.ndarray, source: PreparedCloud, target: PreparedCloud) -> Check:

@@ -435,3 +435,35 @@ def test_motion_prior_averages_the_odometry_covariances(kitti_root: Path) -> Non
         corr = (1.0 - w) * corr + w * c / np.outer(sd, sd)
         np.testing.assert_allclose(u, corr * np.exp(0.5 * (log_var[:, None] + log_var[None, :])), rtol=1e-10, atol=0.0)
     assert np.abs(used[-1] - raw[-1]).max() > 1e-3 * np.abs(raw[-1]).max()  # it did average
+
+
+def _fast_start_runs(tmp_path: Path, ratio: float | None) -> tuple[float, float, float]:
+    """(RPE rot deg, RPE trans m, ATE m) of the odometry-only learned front end on a synthetic drive
+    that starts at 2 m per frame, where the first prediction (zero motion) is 2 m off."""
+    from odom.config import load_config
+    from odom.datasets import get_sequence
+    from odom.datasets.synthetic import SyntheticConfig
+    from odom.learned import LearnedFrontend
+    from odom.metrics import evaluate_trajectory
+
+    syn = SyntheticConfig(length_m=60, speed_min_mps=20, speed_max_mps=22, azimuth_steps=1000)
+    seq = get_sequence("synthetic/fast-start", synthetic_config=syn, cache_dir=tmp_path / "cache")
+    cfg = load_config(None)
+    cfg.odometry.fallback.icp_beyond_bounds_fit_ratio = ratio
+    cfg.odometry.keyframes.enabled = False
+    cfg.mapping.loop_closure.enabled = False
+    fe = LearnedFrontend(cfg)
+    for k in range(25):
+        fe.process(seq[k])
+    m = evaluate_trajectory(seq.gt_poses[:25], fe.finalize())
+    return m.rpe_rot_deg, m.rpe_trans_m, m.ate_rmse_m
+
+
+def test_icp_beyond_the_motion_bounds_stands_when_it_fits_better(tmp_path: Path) -> None:
+    # ICP finds the 2 m of frame 1, beyond fallback.max_prediction_dev_m (1.5 m) from the zero-motion
+    # prediction. Measured: accepted on its fit, 0.032 deg / 4.7 cm per frame and ATE 0.17 m, the same
+    # as kiss-icp alone; rejected, the prediction stays zero motion for good: 0.94 m per frame, ATE 7.3 m.
+    rot, trans, ate = _fast_start_runs(tmp_path, 0.8)
+    assert rot < 0.05 and trans < 0.07 and ate < 0.3
+    _, trans_rejected, ate_rejected = _fast_start_runs(tmp_path, None)
+    assert trans_rejected > 0.5 and ate_rejected > 3.0
