@@ -48,9 +48,30 @@ def test_frame_range_reanchors_gt(kitti_root: Path) -> None:
     full_step = np.linalg.inv(seq.gt_poses[10]) @ seq.gt_poses[15]
     np.testing.assert_allclose(sub.gt_poses[5], full_step, atol=1e-9)
     assert sub.timestamps[0] == 0.0
-    assert parse_frames("5:", 40) == (5, 40) and parse_frames(":12", 40) == (0, 12)
+    assert parse_frames("5:", 40) == range(5, 40) and parse_frames(":12", 40) == range(0, 12)
+    assert parse_frames(None, 40) == range(40) and parse_frames("0:99", 40) == range(40)
     with pytest.raises(DatasetError, match="--frames"):
         parse_frames("9:3", 40)
+
+
+def test_frame_step_drops_frames(kitti_root: Path) -> None:
+    seq = get_sequence("kitti/01", kitti_root)
+    frames = parse_frames("3:20:4", len(seq))
+    assert list(frames) == [3, 7, 11, 15, 19]
+    sub = FrameRange(seq, frames.start, frames.stop, frames.step)
+    assert len(sub) == 5 and sub[4].index == 4
+    np.testing.assert_array_equal(sub[2].points, seq[11].points)
+    np.testing.assert_allclose(sub.gt_poses[3], np.linalg.inv(seq.gt_poses[3]) @ seq.gt_poses[15], atol=1e-9)
+    np.testing.assert_allclose(sub.timestamps, seq.timestamps[3:20:4] - seq.timestamps[3], atol=1e-12)
+    assert sub[1].timestamp == pytest.approx(seq.timestamps[7] - seq.timestamps[3])
+    with pytest.raises(IndexError):
+        sub[5]
+    assert parse_frames("::2", 7) == range(0, 7, 2)
+    for bad in ("0:10:0", "0:10:-1", "0:10:x", "1:2:3:4"):
+        with pytest.raises(DatasetError, match="--frames"):
+            parse_frames(bad, 40)
+    with pytest.raises(DatasetError, match="step"):
+        FrameRange(seq, 0, 10, 0)
 
 
 def _copy_sample(kitti_root: Path, tmp: Path, frames: int = 3) -> Path:

@@ -63,6 +63,22 @@ def test_rienet_no_worse_than_kiss_icp_on_kitti01(kitti_runs: dict[str, Path]) -
     assert ours["ate_rmse_m"] < 0.1
 
 
+def test_rienet_tracks_kitti01_at_every_second_frame(kitti_root: Path, tmp_path: Path) -> None:
+    # 2 m per frame from a zero-motion first prediction, with the frames' real timestamps. Measured
+    # (session 16): rienet 0.0633 deg / 3.18 cm, ATE 0.043 m; kiss-icp 0.0634 deg / 3.24 cm. Before ICP
+    # beyond the motion bounds could stand on its fit: 4.67 deg / 1.98 m per frame, ATE 10.6 m.
+    outs = {}
+    for method in ("kiss-icp", "rienet"):
+        outs[method] = tmp_path / method
+        run_tool("kitti/01", "--data-root", str(kitti_root), "--frames", "0:40:2", "--method", method,
+                 "--output", str(outs[method]))
+    kiss, ours = metrics(outs["kiss-icp"]), metrics(outs["rienet"])
+    assert ours["frames"] == kiss["frames"] == 20
+    assert read_kitti_poses(outs["rienet"] / "gt_poses_kitti.txt").shape == (20, 4, 4)
+    assert ours["rpe_rot_deg"] <= kiss["rpe_rot_deg"] * 1.02 and ours["rpe_trans_m"] <= kiss["rpe_trans_m"] * 1.02
+    assert ours["ate_rmse_m"] < 0.06
+
+
 def test_rienet_only_tracks_kitti01_with_guided_matching(kitti_runs: dict[str, Path]) -> None:
     m = metrics(kitti_runs["rienet-only"])
     # Measured 2026-12-14: RPE 0.253 deg / 9.5 cm per frame, ATE 0.448 m, 29 motion-model frames.

@@ -24,7 +24,7 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("spec", help="kitti/NN, synthetic/NAME or a folder of scans")
     p.add_argument("--method", choices=["rienet", "rienet-only"], default="rienet", help="the method timed against kiss-icp")
     p.add_argument("--data-root", type=Path, default=None)
-    p.add_argument("--frames", default=None, help=f"A:B, a frame range (default the first {DEFAULT_FRAMES}; every scan is held in memory)")
+    p.add_argument("--frames", default=None, help=f"A:B or A:B:STEP, the frames (default the first {DEFAULT_FRAMES}; every scan is held in memory)")
     p.add_argument("--config", type=Path, default=None, help="pipeline YAML for the learned method (default configs/default.yaml)")
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--no-keyframes", action="store_true")
@@ -44,10 +44,10 @@ def main() -> int:
     baseline.odometry.method = "kiss-icp"
     seq = get_sequence(args.spec, args.data_root, synthetic_config=candidate.data.synthetic,
                        cache_dir=candidate.data.cache_dir, correct_kitti_scan=candidate.data.correct_kitti_scan)
-    start, stop = parse_frames(args.frames or f"0:{min(len(seq), DEFAULT_FRAMES)}", len(seq))
+    selected = parse_frames(args.frames or f"0:{min(len(seq), DEFAULT_FRAMES)}", len(seq))
     if args.frames is None and len(seq) > DEFAULT_FRAMES:
-        print(f"timing frames 0:{stop} of {len(seq)} (every scan is held in memory); pass --frames for others")
-    frames = [seq[i] for i in range(start, stop)]
+        print(f"timing frames 0:{selected.stop} of {len(seq)} (every scan is held in memory); pass --frames for others")
+    frames = [seq[i] for i in selected]
     from tqdm import tqdm
 
     with tqdm(total=args.rounds * len(frames), desc=f"{args.method} vs kiss-icp", unit="frame") as bar:

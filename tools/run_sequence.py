@@ -20,7 +20,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--method", choices=["rienet", "rienet-only", "kiss-icp"], default=None,
                    help="default: rienet (from the config)")
     p.add_argument("--data-root", type=Path, default=None, help="KITTI root (default $KITTI_ROOT)")
-    p.add_argument("--frames", default=None, help="A:B, a frame range")
+    p.add_argument("--frames", default=None, help="A:B or A:B:STEP, the frames to run (a step above 1 drops frames)")
     p.add_argument("--config", type=Path, default=None, help="pipeline YAML (default configs/default.yaml)")
     p.add_argument("--output", type=Path, default=None,
                    help="results folder (default results/<spec>/<timestamp>/ plus a 'latest' link)")
@@ -97,9 +97,9 @@ def main() -> int:
     )
     if bar is not None:
         bar.close()
-    start, stop = parse_frames(args.frames, len(seq))
-    if (start, stop) != (0, len(seq)):
-        seq = FrameRange(seq, start, stop)
+    frames = parse_frames(args.frames, len(seq))
+    if frames != range(len(seq)):
+        seq = FrameRange(seq, frames.start, frames.stop, frames.step)
     out = args.output or default_output(args.spec)
     result = OdometryPipeline(seq, config, out, progress=not args.no_progress).run()
     m = result.metrics

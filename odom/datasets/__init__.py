@@ -25,26 +25,29 @@ def default_cache_dir() -> Path:
 
 
 class FrameRange:
-    """Frames [start, stop) of a sequence, re-indexed from 0; ground truth re-anchored on the first frame."""
+    """Frames start, start + step, ... below stop of a sequence, re-indexed from 0; ground truth
+    re-anchored on the first frame. A step above 1 drops frames, as a slow or lossy sensor would."""
 
-    def __init__(self, seq: Sequence, start: int, stop: int) -> None:
+    def __init__(self, seq: Sequence, start: int, stop: int, step: int = 1) -> None:
         if not 0 <= start < stop <= len(seq):
             raise DatasetError(f"{seq.name}: frames {start}:{stop} outside 0:{len(seq)}")
-        self._seq, self._start, self._stop = seq, start, stop
+        if step < 1:
+            raise DatasetError(f"{seq.name}: frame step {step} must be at least 1")
+        self._seq, self._frames = seq, range(start, stop, step)
         self.name = seq.name
 
     def __len__(self) -> int:
-        return self._stop - self._start
+        return len(self._frames)
 
     def __getitem__(self, index: int) -> Frame:
         if not 0 <= index < len(self):
             raise IndexError(index)
-        f = self._seq[self._start + index]
-        return Frame(index, f.timestamp - float(self._seq.timestamps[self._start]), f.points, f.intensity, f.path)
+        f = self._seq[self._frames[index]]
+        return Frame(index, f.timestamp - float(self._seq.timestamps[self._frames.start]), f.points, f.intensity, f.path)
 
     @property
     def timestamps(self) -> np.ndarray:
-        t = self._seq.timestamps[self._start : self._stop]
+        t = self._seq.timestamps[self._frames.start : self._frames.stop : self._frames.step]
         return t - t[0]
 
     @property
@@ -52,7 +55,7 @@ class FrameRange:
         gt = self._seq.gt_poses
         if gt is None:
             return None
-        gt = gt[self._start : self._stop]
+        gt = gt[self._frames.start : self._frames.stop : self._frames.step]
         return np.linalg.inv(gt[0]) @ gt
 
     @property
@@ -60,19 +63,24 @@ class FrameRange:
         return self._seq.calibration
 
 
-def parse_frames(text: str | None, length: int) -> tuple[int, int]:
-    """'A:B' (either side optional) to a [start, stop) pair clipped to the sequence."""
+def parse_frames(text: str | None, length: int) -> range:
+    """'A:B' or 'A:B:STEP' (A and B optional) to the frames it selects, clipped to the sequence."""
     if not text:
-        return 0, length
+        return range(length)
     try:
-        a, b = text.split(":")
-        start = int(a) if a else 0
-        stop = min(int(b), length) if b else length
+        parts = text.split(":")
+        if len(parts) not in (2, 3):
+            raise ValueError(text)
+        start = int(parts[0]) if parts[0] else 0
+        stop = min(int(parts[1]), length) if parts[1] else length
+        step = int(parts[2]) if len(parts) == 3 and parts[2] else 1
     except ValueError as exc:
-        raise DatasetError(f"--frames '{text}': expected A:B with integers") from exc
+        raise DatasetError(f"--frames '{text}': expected A:B or A:B:STEP with integers") from exc
     if not 0 <= start < stop:
         raise DatasetError(f"--frames '{text}': empty or negative range for a sequence of {length} frames")
-    return start, stop
+    if step < 1:
+        raise DatasetError(f"--frames '{text}': the step must be at least 1")
+    return range(start, stop, step)
 
 
 def get_sequence(
