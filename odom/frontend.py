@@ -39,6 +39,8 @@ class FrameEstimate:
 class FrontendSummary:
     fallbacks: int = 0
     icp_seeded_by_rienet: int | None = None  # frames whose ICP started from RIENet's estimate
+    # frames whose ICP left the motion model's bounds and stood on its fit (a start while moving, a dropped frame)
+    icp_beyond_motion_model: int | None = None
     keyframes: int | None = None
     loop_closures: int | None = None
     mean_inlier_weight: float | None = None

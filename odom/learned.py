@@ -84,6 +84,7 @@ class LearnedFrontend:
         self._targets: OrderedDict[int, VerificationTarget] = OrderedDict()  # kf_id -> target, least recent first
         self._fallbacks = 0
         self._seeds = 0  # frames whose ICP started from RIENet's estimate
+        self._beyond = 0  # frames whose ICP left the motion model's bounds and stood on its fit
         self._weights: list[float] = []
         self._graph_errors: tuple[float | None, float | None] = (None, None)
         self._stage_s: defaultdict[str, float] = defaultdict(float)  # StageTimes field -> seconds
@@ -263,9 +264,10 @@ class LearnedFrontend:
         fb = self.config.odometry.fallback
         icp = self.kiss.align(source, guess)
         dev_m, dev_deg = motion_deviation(self._odom[-1] @ predicted_rel, icp)
-        if (dev_m > fb.max_prediction_dev_m or dev_deg > fb.max_prediction_dev_deg) and not self._fits_better(
-                relative(self._odom[-1], icp), predicted_rel, current):
-            return None
+        if dev_m > fb.max_prediction_dev_m or dev_deg > fb.max_prediction_dev_deg:
+            if not self._fits_better(relative(self._odom[-1], icp), predicted_rel, current):
+                return None
+            self._beyond += 1
         self.kiss.commit(scan, icp)
         return icp
 
@@ -443,6 +445,7 @@ class LearnedFrontend:
         return FrontendSummary(
             fallbacks=self._fallbacks,
             icp_seeded_by_rienet=self._seeds if self.refine else None,
+            icp_beyond_motion_model=self._beyond if self.refine else None,
             keyframes=len(self._keyframes),
             loop_closures=len(self.graph.loop_closure_pairs()),
             mean_inlier_weight=float(np.mean(self._weights)) if self._weights else None,

@@ -317,6 +317,7 @@ class RunMetrics:
     loop_closures: int | None = None
     fallbacks: int | None = None
     icp_seeded_by_rienet: int | None = None  # frames whose kiss-icp refinement started from RIENet's estimate
+    icp_beyond_motion_model: int | None = None  # frames whose ICP left the motion model's bounds and stood on its fit
     graph_recoveries: int | None = None  # ISAM2 failures absorbed by a batch re-solve (learned methods)
     mean_inlier_weight: float | None = None
     kitti_reason: str | None = None
@@ -339,10 +340,12 @@ class RunMetrics:
         stage_ms: StageTimes | None = None,
         graph_recoveries: int | None = None,
         icp_seeded_by_rienet: int | None = None,
+        icp_beyond_motion_model: int | None = None,
     ) -> RunMetrics:
         counts = dict(
             graph_recoveries=graph_recoveries,
             icp_seeded_by_rienet=icp_seeded_by_rienet,
+            icp_beyond_motion_model=icp_beyond_motion_model,
             stage_ms=stage_ms,
             seconds_per_frame=seconds_per_frame,
             peak_rss_mb=peak_rss_mb,
@@ -420,6 +423,7 @@ def format_metrics_table(run: RunMetrics) -> str:
         ("loop closures", run.loop_closures, "d"),
         ("fallbacks", run.fallbacks, "d"),
         ("ICP seeded by RIENet", run.icp_seeded_by_rienet, "d"),
+        ("ICP beyond the motion model", run.icp_beyond_motion_model, "d"),
         ("pose graph recoveries", run.graph_recoveries, "d"),
         ("mean inlier weight", run.mean_inlier_weight, ".3f"),
     ]

@@ -135,6 +135,7 @@ class OdometryPipeline:
             stage_ms=s.stage_ms,
             graph_recoveries=s.graph_recoveries,
             icp_seeded_by_rienet=s.icp_seeded_by_rienet,
+            icp_beyond_motion_model=s.icp_beyond_motion_model,
         )
         metrics.to_json(self.output_dir / "metrics.json")
         if traj is not None:

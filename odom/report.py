@@ -255,6 +255,7 @@ def _run_table(data: ReportData) -> list[str]:
         ("loop closures", str(len(data.loop_pairs))),
         ("fallbacks to kiss-icp", _fmt(run.fallbacks if run is not None else None)),
         ("ICP seeded by RIENet", _fmt(run.icp_seeded_by_rienet if run is not None else None)),
+        ("ICP beyond the motion model, kept on its fit", _fmt(run.icp_beyond_motion_model if run is not None else None)),
         ("mean inlier weight", _fmt(mean_w)),
         ("seconds per frame", _fmt(spf, 4)),
         ("frames per second", _fmt(1.0 / spf if spf else None, 2)),

@@ -53,6 +53,9 @@ def test_every_method_writes_its_outputs(kitti_runs: dict[str, Path]) -> None:
         assert (kitti_runs[method] / "map.ply").is_file()
     # 39 m of driving with keyframes every 4 m (or on an inlier-ratio drop).
     assert metrics(kitti_runs["rienet"])["keyframes"] >= 8
+    # every 1 m step is within the motion model's bounds, the first (1.3 m from zero motion) too
+    assert metrics(kitti_runs["rienet"])["icp_beyond_motion_model"] == 0
+    assert metrics(kitti_runs["rienet-only"])["icp_beyond_motion_model"] is None
 
 
 def test_rienet_no_worse_than_kiss_icp_on_kitti01(kitti_runs: dict[str, Path]) -> None:
@@ -77,6 +80,7 @@ def test_rienet_tracks_kitti01_at_every_second_frame(kitti_root: Path, tmp_path:
     assert read_kitti_poses(outs["rienet"] / "gt_poses_kitti.txt").shape == (20, 4, 4)
     assert ours["rpe_rot_deg"] <= kiss["rpe_rot_deg"] * 1.02 and ours["rpe_trans_m"] <= kiss["rpe_trans_m"] * 1.02
     assert ours["ate_rmse_m"] < 0.06
+    assert ours["icp_beyond_motion_model"] >= 1 and kiss["icp_beyond_motion_model"] is None
 
 
 def test_rienet_only_tracks_kitti01_with_guided_matching(kitti_runs: dict[str, Path]) -> None:
@@ -333,7 +337,8 @@ def test_motion_model_fallback_gets_the_motion_model_covariance(kitti_root: Path
 
     cfg = load_config(None)
     cfg.odometry.rienet_weights = "none"  # random init: RIENet fails the checks
-    cfg.odometry.fallback.max_prediction_dev_m = 0.0  # and every ICP result is "too far" from the prediction
+    cfg.odometry.fallback.max_prediction_dev_m = 0.0  # and every ICP result is "too far" from the prediction,
+    cfg.odometry.fallback.icp_beyond_bounds_fit_ratio = None  # with no exception for a better fit
     cfg.odometry.keyframes.enabled = False
     seq = get_sequence("kitti/01", kitti_root)
     fe = LearnedFrontend(cfg)
@@ -453,8 +458,8 @@ def test_motion_prior_averages_the_odometry_covariances(kitti_root: Path) -> Non
     assert np.abs(used[-1] - raw[-1]).max() > 1e-3 * np.abs(raw[-1]).max()  # it did average
 
 
-def _fast_start_runs(tmp_path: Path, ratio: float | None) -> tuple[float, float, float]:
-    """(RPE rot deg, RPE trans m, ATE m) of the odometry-only learned front end on a synthetic drive
+def _fast_start_runs(tmp_path: Path, ratio: float | None) -> tuple[float, float, float, int]:
+    """(RPE rot deg, RPE trans m, ATE m, frames whose ICP stood beyond the motion bounds) of the odometry-only learned front end on a synthetic drive
     that starts at 2 m per frame, where the first prediction (zero motion) is 2 m off."""
     from odom.config import load_config
     from odom.datasets import get_sequence
@@ -472,14 +477,15 @@ def _fast_start_runs(tmp_path: Path, ratio: float | None) -> tuple[float, float,
     for k in range(25):
         fe.process(seq[k])
     m = evaluate_trajectory(seq.gt_poses[:25], fe.finalize())
-    return m.rpe_rot_deg, m.rpe_trans_m, m.ate_rmse_m
+    return m.rpe_rot_deg, m.rpe_trans_m, m.ate_rmse_m, fe.summary().icp_beyond_motion_model
 
 
 def test_icp_beyond_the_motion_bounds_stands_when_it_fits_better(tmp_path: Path) -> None:
     # ICP finds the 2 m of frame 1, beyond fallback.max_prediction_dev_m (1.5 m) from the zero-motion
     # prediction. Measured: accepted on its fit, 0.032 deg / 4.7 cm per frame and ATE 0.17 m, the same
     # as kiss-icp alone; rejected, the prediction stays zero motion for good: 0.94 m per frame, ATE 7.3 m.
-    rot, trans, ate = _fast_start_runs(tmp_path, 0.8)
+    rot, trans, ate, beyond = _fast_start_runs(tmp_path, 0.8)
     assert rot < 0.05 and trans < 0.07 and ate < 0.3
-    _, trans_rejected, ate_rejected = _fast_start_runs(tmp_path, None)
-    assert trans_rejected > 0.5 and ate_rejected > 3.0
+    assert beyond == 1  # frame 1 only: from then on the prediction carries the speed
+    _, trans_rejected, ate_rejected, beyond_rejected = _fast_start_runs(tmp_path, None)
+    assert trans_rejected > 0.5 and ate_rejected > 3.0 and beyond_rejected == 0

@@ -31,7 +31,7 @@ VARIANTS: dict[str, list[str]] = {
 }
 KEYS = ["method", "frames", "path_m", "kitti_t_rel_pct", "kitti_r_rel_deg_per_100m", "ate_rmse_m", "end_error_m", "rpe_rot_deg",
         "rpe_trans_m", "seconds_per_frame", "peak_rss_mb", "keyframes", "loop_closures", "fallbacks", "icp_seeded_by_rienet",
-        "mean_inlier_weight"]
+        "icp_beyond_motion_model", "mean_inlier_weight"]
 
 
 def parse_args() -> argparse.Namespace:
