@@ -156,6 +156,23 @@ def test_the_seeding_gate_starts_icp_from_rienet_only_beyond_kiss_icps_threshold
     assert np.abs(gated - never).max() > 1e-7 and np.abs(always - gated).max() > 1e-7
 
 
+def test_icp_beyond_the_bounds_stands_only_where_the_scan_fits_it(kitti_root: Path) -> None:
+    from odom.trajectory import relative
+
+    fe, seq = _odometry_only_frontend(kitti_root)
+    for k in range(3):
+        fe.process(seq[k])  # the previous scan is now frame 2
+    true_rel = relative(seq.gt_poses[2], seq.gt_poses[3])  # ~1 m forward
+    scan = fe.registrar.prepare(seq[3].points)
+    noise = np.random.default_rng(0).uniform(-40, 40, (30000, 3))
+    garbage = fe.registrar.prepare(noise)
+    assert fe._fits_better(true_rel, np.eye(4), scan)  # the true motion against a zero-motion guess
+    assert not fe._fits_better(np.eye(4), true_rel, scan)  # and not the other way round
+    assert not fe._fits_better(true_rel, np.eye(4), garbage)  # uniform noise fits neither
+    fe.config.odometry.fallback.icp_beyond_bounds_fit_ratio = None
+    assert not fe._fits_better(true_rel, np.eye(4), scan)  # switched off
+
+
 def test_the_odometry_chain_stays_on_so3(kitti_root: Path) -> None:
     """synthetic/08 rienet-only crashed at frame 121 on a singular rotation: the chain composes with
     rigid inverses (R^T), which double a rotation's deviation from SO(3) every motion-model frame."""
