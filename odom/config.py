@@ -114,6 +114,11 @@ class OdometryConfig(StrictModel):
     # 2048). On validation pairs from a 0.25 m / 0.8 deg guess: 0.21 m / 0.40 deg against the dense
     # map's 2.5 m / 2.3 deg, at 16 against 44 ms (registration/weights/MODEL_CARD.md).
     guided_candidates: int | None = Field(8, ge=1)
+    # Predict the motion since the last scan over as many sensor periods as the timestamps say have
+    # passed (odom.kiss.FrameIntervals), not one scan's: a dropped frame doubles it. KITTI 01 with 3
+    # of every 10 frames dropped: 0.0595 -> 0.0550 deg per frame (docs/results.md, session 16).
+    # The kiss-icp baseline keeps kiss-icp's per-scan model.
+    interval_aware_prediction: bool = True
     kiss_icp: KissIcpConfig = Field(default_factory=KissIcpConfig)
     keyframes: KeyframeConfig = Field(default_factory=KeyframeConfig)
     fallback: FallbackConfig = Field(default_factory=FallbackConfig)

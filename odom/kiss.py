@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -9,7 +10,7 @@ from kiss_icp.config import load_config as kiss_load_config
 from kiss_icp.kiss_icp import KissICP
 
 from odom.config import KissIcpConfig
-from odom.trajectory import orthonormalize
+from odom.trajectory import orthonormalize, se3_power
 
 
 def get_kiss_config(config: KissIcpConfig):
@@ -50,6 +51,9 @@ class KissOdometry:
     def __init__(self, config: KissIcpConfig) -> None:
         self._kiss = KissICP(get_kiss_config(config))
         self.voxel_size = self._kiss.config.mapping.voxel_size
+        # The next scan's motion in units of the last one (FrameIntervals: 2 after a dropped frame).
+        # 1 is kiss-icp's own model, which the baseline keeps.
+        self.prediction_scale = 1.0
 
     @property
     def last_pose(self) -> np.ndarray:
@@ -58,7 +62,9 @@ class KissOdometry:
     @property
     def prediction(self) -> np.ndarray:
         """Constant-velocity prediction of the next pose."""
-        return self._kiss.last_pose @ self._kiss.last_delta
+        if self.prediction_scale == 1.0:
+            return self._kiss.last_pose @ self._kiss.last_delta
+        return self._kiss.last_pose @ se3_power(self._kiss.last_delta, self.prediction_scale)
 
     def preprocess(self, points: np.ndarray) -> Preprocessed:
         frame = self._kiss.preprocessor.preprocess(points, np.empty(0), self._kiss.last_delta)
@@ -148,3 +154,36 @@ class ScanMatcher:
             max_correspondance_distance=max_distance_m,
             kernel=max_distance_m / 3.0,
         )
+
+
+class FrameIntervals:
+    """How many sensor periods each scan comes after the previous one, from the scans' timestamps.
+
+    The period is the lower median of the recent intervals, so timestamp jitter rounds away and
+    only a gap (a dropped frame) counts: kiss-icp's per-scan constant-velocity model would predict one
+    period's motion across it."""
+
+    def __init__(self, window: int = 50) -> None:
+        self._intervals: deque[float] = deque(maxlen=window)
+        self._stamp: float | None = None
+        self._steps = 1
+
+    @property
+    def period(self) -> float:
+        """The sensor period [s]: the lower median of the recent intervals (a dropped frame only ever
+        lengthens an interval)."""
+        return float(np.quantile(np.asarray(self._intervals), 0.5, method="lower"))
+
+    def scale(self, stamp: float) -> float:
+        """The motion to predict for the scan at `stamp`, in units of the previous scan's motion."""
+        previous, self._stamp = self._stamp, stamp
+        if previous is None:
+            return 1.0
+        dt = stamp - previous
+        if not np.isfinite(dt) or dt <= 0.0:  # unusable timestamps: the per-scan model
+            steps = 1
+        else:
+            self._intervals.append(dt)
+            steps = max(1, round(dt / self.period))
+        ratio, self._steps = steps / self._steps, steps
+        return ratio

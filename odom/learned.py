@@ -19,7 +19,7 @@ from mapping.pose_graph import FactorKind, PoseGraph
 from odom.config import PipelineConfig
 from odom.datasets.base import Frame
 from odom.frontend import FrameEstimate, FrontendSummary
-from odom.kiss import KissOdometry, ScanMatcher
+from odom.kiss import FrameIntervals, KissOdometry, ScanMatcher
 from odom.metrics import StageTimes
 from odom.trajectory import orthonormalize, relative, rotation_angle_deg
 from registration.api import PreparedCloud, RegistrationResult, get_registrar
@@ -71,6 +71,7 @@ class LearnedFrontend:
         weights = None if odo.rienet_weights == "none" else odo.rienet_weights
         self.registrar = get_registrar(config.registration, weights=weights)
         self.kiss = KissOdometry(odo.kiss_icp)
+        self._intervals = FrameIntervals() if odo.interval_aware_prediction else None
         self.graph = PoseGraph(config.mapping.pose_graph)
         self.loops = LoopClosureDetector(config.mapping.loop_closure)
         self.loop_enabled = config.mapping.loop_closure.enabled
@@ -102,6 +103,7 @@ class LearnedFrontend:
     def process(self, frame: Frame) -> FrameEstimate:
         t0 = time.perf_counter()
         j = frame.index
+        self._set_prediction_scale(frame.timestamp)
         pre = self.kiss.preprocess(frame.points)
         scan, source = pre.map_points, pre.source
         with self._timed("prepare_ms"):
@@ -210,6 +212,7 @@ class LearnedFrontend:
     def skip(self, index: int, timestamp: float) -> FrameEstimate:
         """Bad scan: the motion model gives the pose, with a weak factor so the graph stays connected."""
         self._fallbacks += 1
+        self._set_prediction_scale(timestamp)
         if not self._odom:
             pose = np.eye(4)
             self._odom.append(pose)
@@ -228,6 +231,10 @@ class LearnedFrontend:
         self.graph.update()
         return FrameEstimate(index, timestamp, self.graph.estimate(index), np.empty((0, 3)), 0.0,
                              fallback=True, bad_scan=True)
+
+    def _set_prediction_scale(self, stamp: float) -> None:
+        if self._intervals is not None:
+            self.kiss.prediction_scale = self._intervals.scale(stamp)
 
     def _odometry_covariance(self, cov: np.ndarray) -> np.ndarray:
         """The registration covariance, or with the motion prior on its running average: the prior

@@ -85,6 +85,28 @@ def nearest_rotation(R: np.ndarray) -> np.ndarray:
     return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
 
 
+def _so3_left_jacobian(phi: np.ndarray) -> np.ndarray:
+    """(3, 3) V(phi) with t = V(phi) u for the SE(3) exponential of the twist (phi, u)."""
+    theta = float(np.linalg.norm(phi))
+    W = np.array([[0.0, -phi[2], phi[1]], [phi[2], 0.0, -phi[0]], [-phi[1], phi[0], 0.0]])
+    if theta < 1e-6:  # series to second order
+        return np.eye(3) + 0.5 * W + W @ W / 6.0
+    return np.eye(3) + (1.0 - np.cos(theta)) / theta**2 * W + (theta - np.sin(theta)) / theta**3 * W @ W
+
+
+def se3_power(T: np.ndarray, a: float) -> np.ndarray:
+    """T^a = Exp(a Log(T)) of a rigid (4, 4) transform: the same body twist held a times as long
+    (a = 2: the motion repeated, T @ T; a = 0.5: its half). Rotations up to 180 degrees."""
+    from scipy.spatial.transform import Rotation
+
+    phi = Rotation.from_matrix(T[:3, :3]).as_rotvec()
+    u = np.linalg.solve(_so3_left_jacobian(phi), T[:3, 3])
+    out = np.eye(4)
+    out[:3, :3] = Rotation.from_rotvec(a * phi).as_matrix()
+    out[:3, 3] = _so3_left_jacobian(a * phi) @ (a * u)
+    return out
+
+
 def rotation_angle_deg(R: np.ndarray) -> np.ndarray:
     """Angle of rotation matrices (..., 3, 3) in degrees; atan2 keeps tiny angles accurate."""
     cos = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0

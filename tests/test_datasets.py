@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from odom.datasets import FrameRange, get_sequence, parse_frames
+from odom.datasets import FrameRange, FrameSelection, drop_frames, get_sequence, parse_frames
 from odom.datasets.kitti import KittiSequence, read_calibration
 from odom.errors import BadScanError, DatasetError
 from odom.trajectory import lidar_to_camera, read_kitti_poses
@@ -148,3 +148,28 @@ def test_calib_without_tr(tmp_path: Path) -> None:
 def test_unknown_spec() -> None:
     with pytest.raises(DatasetError, match="unknown sequence"):
         get_sequence("nonsense/xyz")
+
+
+def test_drop_frames_is_seeded_and_keeps_the_first() -> None:
+    a = drop_frames(range(5, 1005), 0.3, seed=1)
+    assert a == drop_frames(range(5, 1005), 0.3, seed=1) and a != drop_frames(range(5, 1005), 0.3, seed=2)
+    assert a[0] == 5 and all(x < y for x, y in zip(a, a[1:]))
+    assert 650 < len(a) < 750  # ~70 % of 1000 kept
+    assert drop_frames(range(10), 0.0) == list(range(10))
+    assert drop_frames(range(0, 40, 2), 0.99, seed=0)[0] == 0
+    for bad in (-0.1, 1.0, 1.5):
+        with pytest.raises(DatasetError, match="--drop-frames"):
+            drop_frames(range(10), bad)
+
+
+def test_frame_selection_keeps_the_gaps(kitti_root: Path) -> None:
+    seq = get_sequence("kitti/01", kitti_root)
+    sel = FrameSelection(seq, [2, 3, 7, 8])
+    assert len(sel) == 4 and sel[2].index == 2
+    np.testing.assert_array_equal(sel[2].points, seq[7].points)
+    np.testing.assert_allclose(sel.timestamps, seq.timestamps[[2, 3, 7, 8]] - seq.timestamps[2], atol=1e-12)
+    np.testing.assert_allclose(sel.gt_poses[2], np.linalg.inv(seq.gt_poses[2]) @ seq.gt_poses[7], atol=1e-9)
+    assert sel.source_indices.tolist() == [2, 3, 7, 8]
+    for bad, match in (([], "no frames"), ([3, 2], "increase"), ([0, 40], "outside"), ([-1, 2], "outside")):
+        with pytest.raises(DatasetError, match=match):
+            FrameSelection(seq, bad)

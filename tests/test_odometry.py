@@ -506,3 +506,44 @@ def test_icp_beyond_the_motion_bounds_stands_when_it_fits_better(tmp_path: Path)
     assert beyond == 1  # frame 1 only: from then on the prediction carries the speed
     _, trans_rejected, ate_rejected, beyond_rejected = _fast_start_runs(tmp_path, None)
     assert trans_rejected > 0.5 and ate_rejected > 3.0 and beyond_rejected == 0
+
+
+def test_frame_intervals_count_the_sensor_periods_since_the_last_scan() -> None:
+    from odom.kiss import FrameIntervals
+
+    iv = FrameIntervals()
+    # 10 Hz with jitter, one frame dropped before 0.5 and two before 0.9
+    stamps = [0.0, 0.101, 0.199, 0.302, 0.5, 0.6, 0.9, 1.0, 1.1]
+    scales = [iv.scale(t) for t in stamps]
+    np.testing.assert_allclose(scales, [1, 1, 1, 1, 2, 0.5, 3, 1 / 3, 1], atol=1e-12)
+    # timestamps that do not increase: the per-scan model, until they do again
+    iv2 = FrameIntervals()
+    assert [iv2.scale(t) for t in (0.0, 0.1, 0.3, 0.3, 0.4)] == [1.0, 1.0, 2.0, 0.5, 1.0]
+
+
+def test_a_dropped_frame_scales_the_prediction(kitti_root: Path) -> None:
+    """KITTI 01 frames 0-4 then 8: the constant-velocity prediction across the gap covers the four
+    sensor periods that the timestamps say have passed, not one."""
+    from odom.datasets.base import Frame
+    from odom.trajectory import relative
+
+    def run(aware: bool) -> tuple[float, float]:
+        fe, seq = _odometry_only_frontend(kitti_root)
+        fe.config.odometry.interval_aware_prediction = aware
+        fe._intervals = FrameIntervals() if aware else None
+        kept = [0, 1, 2, 3, 4, 8]
+        for new, old in enumerate(kept[:-1]):
+            f = seq[old]
+            fe.process(Frame(new, float(seq.timestamps[old]), f.points, f.intensity, f.path))
+        fe._set_prediction_scale(float(seq.timestamps[8]))
+        predicted = relative(fe._odom[-1], fe.kiss.prediction)
+        err = relative(predicted, relative(seq.gt_poses[4], seq.gt_poses[8]))
+        return float(np.linalg.norm(err[:3, 3])), fe.kiss.prediction_scale
+
+    from odom.kiss import FrameIntervals
+
+    err_aware, scale = run(True)
+    err_per_scan, scale_per_scan = run(False)
+    assert scale == 4.0 and scale_per_scan == 1.0
+    # ~1 m per frame: one period's motion is ~3 m short of the four driven
+    assert err_per_scan > 2.5 and err_aware < 0.3

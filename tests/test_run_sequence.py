@@ -102,3 +102,27 @@ def test_apply_run_options_sets_the_switches_in_place() -> None:
     off = apply_run_options(load_config(None), refine=False, keyframes=False, loop_closure=False)
     assert off.odometry.method == "rienet" and off.odometry.refine is False
     assert off.odometry.keyframes.enabled is False and off.mapping.loop_closure.enabled is False
+
+
+def test_dropped_frames_run_and_record_which(kitti_root: Path, tmp_path: Path) -> None:
+    from odom.datasets import drop_frames
+
+    out = tmp_path / "drop"
+    proc = run_tool("kitti/01", "--data-root", str(kitti_root), "--method", "kiss-icp", "--drop-frames", "0.3",
+                    "--drop-seed", "1", "--output", str(out))
+    assert proc.returncode == 0, proc.stderr
+    kept = drop_frames(range(40), 0.3, seed=1)
+    assert [int(x) for x in (out / "frames.txt").read_text().split()] == kept
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["frames"] == len(kept) == 29
+    assert read_kitti_poses(out / "poses_kitti.txt").shape == (29, 4, 4)
+    # the ground truth written beside the poses is that of the kept frames, re-anchored on the first
+    gt_all = read_kitti_poses(kitti_root / "poses" / "01.txt")
+    gt_kept = read_kitti_poses(out / "gt_poses_kitti.txt")
+    np.testing.assert_allclose(gt_kept, np.linalg.inv(gt_all[kept[0]]) @ gt_all[kept], atol=1e-6)
+    # measured: 0.0562 deg / 4.05 cm per motion over the gaps
+    assert m["rpe_rot_deg"] < 0.07 and m["rpe_trans_m"] < 0.05
+    bad = run_tool("kitti/01", "--data-root", str(kitti_root), "--drop-frames", "1.0", "--output", str(tmp_path / "bad"))
+    assert bad.returncode == 1
+    lines = bad.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--drop-frames 1.0" in lines[0]

@@ -20,6 +20,7 @@ from odom.trajectory import (
     read_tum,
     relative,
     rotation_angle_deg,
+    se3_power,
     write_kitti_poses,
     write_tum,
 )
@@ -199,3 +200,29 @@ def test_quaternion_of_a_degraded_rotation_is_that_of_its_nearest_rotation() -> 
                         [-3.95970584e-07, 3.47693289e-06, 1.84609774e-07]])
     assert np.linalg.det(crashed) <= 0 or np.linalg.det(crashed) < 1e-15
     assert abs(np.linalg.norm(rotation_to_quaternion_xyzw(crashed)) - 1.0) < 1e-9
+
+
+def test_se3_power_holds_the_body_twist() -> None:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec([0.01, -0.02, 0.3]).as_matrix()
+    T[:3, 3] = [1.2, -0.3, 0.05]
+    np.testing.assert_allclose(se3_power(T, 1.0), T, atol=1e-12)
+    np.testing.assert_allclose(se3_power(T, 2.0), T @ T, atol=1e-12)
+    np.testing.assert_allclose(se3_power(T, 3.0), T @ T @ T, atol=1e-12)
+    half = se3_power(T, 0.5)
+    np.testing.assert_allclose(half @ half, T, atol=1e-12)
+    np.testing.assert_allclose(se3_power(T, 0.0), np.eye(4), atol=1e-12)
+    np.testing.assert_allclose(se3_power(T, -1.0), invert(T), atol=1e-12)
+    # a pure translation, and a rotation below the series threshold
+    P = np.eye(4)
+    P[:3, 3] = [2.0, 0.0, 0.0]
+    np.testing.assert_allclose(se3_power(P, 2.5)[:3, 3], [5.0, 0.0, 0.0], atol=1e-12)
+    S = np.eye(4)
+    S[:3, :3] = Rotation.from_rotvec([0.0, 0.0, 1e-8]).as_matrix()
+    S[:3, 3] = [1.0, 0.0, 0.0]
+    np.testing.assert_allclose(se3_power(S, 2.0), S @ S, atol=1e-12)
+    # near a half turn
+    R = np.eye(4)
+    R[:3, :3] = Rotation.from_rotvec([0.0, 3.0, 0.0]).as_matrix()
+    R[:3, 3] = [0.5, 1.0, -2.0]
+    np.testing.assert_allclose(se3_power(se3_power(R, 0.5), 2.0), R, atol=1e-9)

@@ -40,7 +40,10 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--methods", default="kiss-icp,rienet,rienet-only,rienet-no-loop-closure",
                    help=f"comma-separated, from {', '.join(VARIANTS)}")
     p.add_argument("--data-root", type=Path, default=None)
-    p.add_argument("--frames", default=None)
+    p.add_argument("--frames", default=None, help="A:B or A:B:STEP, passed to every run")
+    p.add_argument("--drop-frames", type=float, default=None, metavar="FRACTION",
+                   help="every run drops the same frames (each but the first with this probability)")
+    p.add_argument("--drop-seed", type=int, default=None)
     p.add_argument("--config", type=Path, default=None)
     p.add_argument("--path-from", type=Path, default=None,
                    help="synthetic specs: drive the sensor along this KITTI poses file (e.g. kitti-gt-poses/08.txt)")
@@ -66,7 +69,8 @@ def run_method(spec: str, name: str, label: str, out: Path, args: argparse.Names
     """metrics.json of one run_sequence run ({} without ground truth), or None when it failed."""
     cmd = [sys.executable, str(REPO_ROOT / "tools" / "run_sequence.py"), spec, *VARIANTS[name],
            "--output", str(out), "--no-progress"]
-    for flag, value in (("--data-root", args.data_root), ("--frames", args.frames), ("--config", args.config),
+    for flag, value in (("--data-root", args.data_root), ("--frames", args.frames), ("--drop-frames", args.drop_frames),
+                        ("--drop-seed", args.drop_seed), ("--config", args.config),
                         ("--path-from", args.path_from if spec.startswith("synthetic/") else None)):
         if value is not None:
             cmd += [flag, str(value)]

@@ -21,6 +21,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="default: rienet (from the config)")
     p.add_argument("--data-root", type=Path, default=None, help="KITTI root (default $KITTI_ROOT)")
     p.add_argument("--frames", default=None, help="A:B or A:B:STEP, the frames to run (a step above 1 drops frames)")
+    p.add_argument("--drop-frames", type=float, default=0.0, metavar="FRACTION",
+                   help="drop each frame but the first with this probability, as a lossy sensor link would")
+    p.add_argument("--drop-seed", type=int, default=0, help="seed of --drop-frames")
     p.add_argument("--config", type=Path, default=None, help="pipeline YAML (default configs/default.yaml)")
     p.add_argument("--output", type=Path, default=None,
                    help="results folder (default results/<spec>/<timestamp>/ plus a 'latest' link)")
@@ -70,7 +73,7 @@ def default_output(spec: str) -> Path:
 
 def main() -> int:
     args = parse_args()
-    from odom.datasets import FrameRange, get_sequence, parse_frames
+    from odom.datasets import FrameRange, FrameSelection, drop_frames, get_sequence, parse_frames
     from odom.pipeline import OdometryPipeline
 
     config = resolve_config(args)
@@ -98,9 +101,14 @@ def main() -> int:
     if bar is not None:
         bar.close()
     frames = parse_frames(args.frames, len(seq))
-    if frames != range(len(seq)):
+    if args.drop_frames:
+        seq = FrameSelection(seq, drop_frames(frames, args.drop_frames, args.drop_seed))
+    elif frames != range(len(seq)):
         seq = FrameRange(seq, frames.start, frames.stop, frames.step)
     out = args.output or default_output(args.spec)
+    if isinstance(seq, FrameSelection):  # which scans of the sequence the poses are of, one per line
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "frames.txt").write_text("".join(f"{i}\n" for i in seq.source_indices))
     result = OdometryPipeline(seq, config, out, progress=not args.no_progress).run()
     m = result.metrics
     print(f"{config.odometry.method} on {args.spec}: {m.frames} frames, {m.seconds_per_frame * 1e3:.0f} ms/frame")

@@ -17,37 +17,47 @@ from odom.trajectory import invert
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
-__all__ = ["Calibration", "Frame", "Sequence", "FrameRange", "get_sequence", "parse_frames", "default_cache_dir"]
+__all__ = ["Calibration", "Frame", "Sequence", "FrameRange", "FrameSelection", "drop_frames", "get_sequence", "parse_frames",
+           "default_cache_dir"]
 
 
 def default_cache_dir() -> Path:
     return Path(os.environ.get("LIDAR_ODOM_CACHE", REPO_ROOT / ".cache"))
 
 
-class FrameRange:
-    """Frames start, start + step, ... below stop of a sequence, re-indexed from 0; ground truth
-    re-anchored on the first frame. A step above 1 drops frames, as a slow or lossy sensor would."""
+class FrameSelection:
+    """The given frames of a sequence (increasing indices), re-indexed from 0; ground truth
+    re-anchored on the first. Gaps in the indices are dropped frames, as a slow or lossy sensor
+    would deliver them: the timestamps keep the gaps."""
 
-    def __init__(self, seq: Sequence, start: int, stop: int, step: int = 1) -> None:
-        if not 0 <= start < stop <= len(seq):
-            raise DatasetError(f"{seq.name}: frames {start}:{stop} outside 0:{len(seq)}")
-        if step < 1:
-            raise DatasetError(f"{seq.name}: frame step {step} must be at least 1")
-        self._seq, self._frames = seq, range(start, stop, step)
+    def __init__(self, seq: Sequence, indices: list[int] | range) -> None:
+        idx = np.asarray(indices, dtype=np.int64)
+        if len(idx) == 0:
+            raise DatasetError(f"{seq.name}: no frames selected")
+        if idx[0] < 0 or idx[-1] >= len(seq):
+            raise DatasetError(f"{seq.name}: frames {int(idx[0])}..{int(idx[-1])} outside 0:{len(seq)}")
+        if np.any(np.diff(idx) <= 0):
+            raise DatasetError(f"{seq.name}: selected frames must increase")
+        self._seq, self._idx = seq, idx
         self.name = seq.name
 
     def __len__(self) -> int:
-        return len(self._frames)
+        return len(self._idx)
 
     def __getitem__(self, index: int) -> Frame:
         if not 0 <= index < len(self):
             raise IndexError(index)
-        f = self._seq[self._frames[index]]
-        return Frame(index, f.timestamp - float(self._seq.timestamps[self._frames.start]), f.points, f.intensity, f.path)
+        f = self._seq[int(self._idx[index])]
+        return Frame(index, f.timestamp - float(self._seq.timestamps[self._idx[0]]), f.points, f.intensity, f.path)
+
+    @property
+    def source_indices(self) -> np.ndarray:
+        """(F,) each selected frame's index in the full sequence."""
+        return self._idx.copy()
 
     @property
     def timestamps(self) -> np.ndarray:
-        t = self._seq.timestamps[self._frames.start : self._frames.stop : self._frames.step]
+        t = np.asarray(self._seq.timestamps)[self._idx]
         return t - t[0]
 
     @property
@@ -55,12 +65,33 @@ class FrameRange:
         gt = self._seq.gt_poses
         if gt is None:
             return None
-        gt = gt[self._frames.start : self._frames.stop : self._frames.step]
+        gt = gt[self._idx]
         return np.linalg.inv(gt[0]) @ gt
 
     @property
     def calibration(self) -> Calibration | None:
         return self._seq.calibration
+
+
+class FrameRange(FrameSelection):
+    """Frames start, start + step, ... below stop of a sequence (see FrameSelection)."""
+
+    def __init__(self, seq: Sequence, start: int, stop: int, step: int = 1) -> None:
+        if not 0 <= start < stop <= len(seq):
+            raise DatasetError(f"{seq.name}: frames {start}:{stop} outside 0:{len(seq)}")
+        if step < 1:
+            raise DatasetError(f"{seq.name}: frame step {step} must be at least 1")
+        super().__init__(seq, range(start, stop, step))
+
+
+def drop_frames(frames: range | list[int], fraction: float, seed: int = 0) -> list[int]:
+    """`frames` with each but the first dropped with probability `fraction`, seeded: a lossy link."""
+    if not 0.0 <= fraction < 1.0:
+        raise DatasetError(f"--drop-frames {fraction}: expected a fraction in [0, 1)")
+    frames = list(frames)
+    keep = np.random.default_rng(seed).random(len(frames)) >= fraction
+    keep[:1] = True  # the run starts at the first frame asked for
+    return [f for f, k in zip(frames, keep) if k]
 
 
 def parse_frames(text: str | None, length: int) -> range:
