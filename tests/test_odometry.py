@@ -547,3 +547,31 @@ def test_a_dropped_frame_scales_the_prediction(kitti_root: Path) -> None:
     assert scale == 4.0 and scale_per_scan == 1.0
     # ~1 m per frame: one period's motion is ~3 m short of the four driven
     assert err_per_scan > 2.5 and err_aware < 0.3
+
+
+@pytest.mark.slow
+def test_dropped_frames_at_speed_do_not_derail_the_learned_front_end(tmp_path: Path) -> None:
+    """150 m at 12-15 m/s with 30 % of the frames dropped: kiss-icp predicts one frame's motion across
+    each gap and, its adaptive threshold tight after smooth driving, locks on short. Measured (session
+    16): kiss-icp ATE 1.55 m and 10.1 cm per motion; the learned front end 0.12 m and 3.1 cm, and
+    with interval_aware_prediction off exactly kiss-icp's chain again."""
+    from odom.config import load_config
+    from odom.datasets import FrameSelection, drop_frames, get_sequence
+    from odom.datasets.synthetic import SyntheticConfig
+    from odom.frontend import KissIcpFrontend
+    from odom.learned import LearnedFrontend
+    from odom.metrics import evaluate_trajectory
+
+    syn = SyntheticConfig(length_m=150, speed_min_mps=12, speed_max_mps=15, azimuth_steps=1000)
+    seq = get_sequence("synthetic/drops", synthetic_config=syn, cache_dir=tmp_path / "cache")
+    sel = FrameSelection(seq, drop_frames(range(len(seq)), 0.3, seed=1))
+    cfg = load_config(None)
+    cfg.odometry.keyframes.enabled = False
+    cfg.mapping.loop_closure.enabled = False
+    results = {}
+    for name, frontend in (("kiss-icp", KissIcpFrontend(cfg)), ("rienet", LearnedFrontend(cfg))):
+        for k in range(len(sel)):
+            frontend.process(sel[k])
+        results[name] = evaluate_trajectory(sel.gt_poses, frontend.finalize())
+    assert results["kiss-icp"].ate_rmse_m > 1.0 and results["kiss-icp"].rpe_trans_m > 0.07
+    assert results["rienet"].ate_rmse_m < 0.25 and results["rienet"].rpe_trans_m < 0.045
