@@ -150,6 +150,34 @@ def read_kitti_poses(path: str | Path) -> np.ndarray:
     return poses
 
 
+def write_frame_indices(path: str | Path, indices) -> None:
+    """frames.txt: one source frame index per line, the frames a run's poses are of."""
+    Path(path).write_text("".join(f"{int(i)}\n" for i in indices))
+
+
+def read_frame_indices(path: str | Path, length: int | None = None) -> list[int]:
+    """The indices of a frames.txt, checked to increase and, given `length`, to lie in 0:length."""
+    path = Path(path)
+    try:
+        lines = path.read_text().splitlines()
+    except OSError as exc:
+        raise DatasetError(f"{path}: cannot read the frame list ({exc.strerror})") from exc
+    out: list[int] = []
+    for n, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            i = int(line)
+        except ValueError:
+            raise DatasetError(f"{path}:{n}: expected one frame index per line, got {line.strip()!r}") from None
+        if i < 0 or (length is not None and i >= length) or (out and i <= out[-1]):
+            raise DatasetError(f"{path}:{n}: frame {i} is negative, not increasing or beyond the {length} poses")
+        out.append(i)
+    if not out:
+        raise DatasetError(f"{path}: no frame indices")
+    return out
+
+
 def format_kitti_pose(T: np.ndarray) -> str:
     return " ".join(f"{v:.9e}" for v in T[:3, :4].reshape(-1))
 

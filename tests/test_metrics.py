@@ -382,3 +382,35 @@ def test_evaluate_tool_bad_input_exits_1_with_path(tmp_path: Path) -> None:
     proc = run_tool(str(missing), str(tmp_path / "gt.txt"), cwd=tmp_path)
     assert proc.returncode == 1
     assert str(missing) in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_evaluate_tool_takes_the_kept_frames(tmp_path: Path) -> None:
+    from odom.trajectory import write_frame_indices
+
+    rel = pose(Rotation.from_euler("y", 0.2, degrees=True).as_matrix(), (0.0, 0.0, 1.0))
+    gt = integrate(np.repeat(rel[None], 60, axis=0))  # 61 poses
+    kept = [3, 4, 6, 9, 10, 11, 15, 20, 40, 41]
+    est = np.linalg.inv(gt[kept[0]]) @ gt[kept]  # a perfect run over the kept frames
+    run = tmp_path / "run"
+    run.mkdir()
+    write_kitti_poses(tmp_path / "gt.txt", gt)
+    write_kitti_poses(run / "poses_kitti.txt", est)
+    proc = run_tool("gt.txt", "run/poses_kitti.txt", "--json", "m.json", cwd=tmp_path)
+    assert proc.returncode == 1 and "61" in proc.stderr and "10" in proc.stderr  # lengths differ, no frame list
+    write_frame_indices(run / "frames.txt", kept)
+    proc = run_tool("gt.txt", "run/poses_kitti.txt", "--json", "m.json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "frames.txt" in proc.stdout
+    data = json.loads((tmp_path / "m.json").read_text())
+    assert data["frames"] == 10
+    assert data["ate_rmse_m"] < 1e-6 and data["rpe_trans_m"] < 1e-6 and data["end_error_m"] < 1e-6
+    # the wrong frames give the error they should: motions of 1-20 m against 1-2 m
+    write_frame_indices(tmp_path / "other.txt", list(range(10)))
+    proc = run_tool("gt.txt", "run/poses_kitti.txt", "--json", "m2.json", "--frames", "other.txt", cwd=tmp_path)
+    assert proc.returncode == 0 and json.loads((tmp_path / "m2.json").read_text())["rpe_trans_m"] > 1.0
+    (tmp_path / "bad.txt").write_text("0\n5\nx\n")
+    proc = run_tool("gt.txt", "run/poses_kitti.txt", "--frames", "bad.txt", cwd=tmp_path)
+    assert proc.returncode == 1 and "bad.txt:3" in proc.stderr
+    (tmp_path / "late.txt").write_text("0\n61\n")
+    proc = run_tool("gt.txt", "run/poses_kitti.txt", "--frames", "late.txt", cwd=tmp_path)
+    assert proc.returncode == 1 and "late.txt:2" in proc.stderr

@@ -13,9 +13,11 @@ if str(REPO_ROOT) not in sys.path:
 
 import argparse  # noqa: E402
 
+import numpy as np  # noqa: E402
+
 from odom.errors import OdomError  # noqa: E402
 from odom.metrics import RunMetrics, evaluate_trajectory, format_metrics_table  # noqa: E402
-from odom.trajectory import camera_to_lidar, read_kitti_poses  # noqa: E402
+from odom.trajectory import camera_to_lidar, read_frame_indices, read_kitti_poses  # noqa: E402
 
 CALIB_HELP = (
     "KITTI calib.txt whose Tr line (velodyne -> cam0) converts both files from the camera to the "
@@ -35,10 +37,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, default=None, help="write the metrics.json keys to this file")
     parser.add_argument("--calib", type=Path, default=None, help=CALIB_HELP)
     parser.add_argument("--method", default="unknown", help="method name stored in the JSON (default: unknown)")
+    parser.add_argument("--frames", type=Path, default=None,
+                        help="frames.txt of a run with --frames A:B:STEP or --drop-frames: the GT lines its poses "
+                             "are of (default: the est file's frames.txt, when the lengths differ)")
     args = parser.parse_args(argv)
     try:
         gt = read_kitti_poses(args.gt)
         est = read_kitti_poses(args.est)
+        beside = args.est.parent / "frames.txt"
+        if args.frames is None and len(gt) != len(est) and beside.is_file():
+            args.frames = beside
+            print(f"{len(est)} estimated against {len(gt)} GT poses: evaluating the frames in {beside}")
+        if args.frames is not None:
+            idx = read_frame_indices(args.frames, len(gt))
+            gt = np.linalg.inv(gt[idx[0]]) @ gt[idx]  # re-anchored on the first kept frame, as the run's
         if args.calib is not None:
             from odom.datasets.kitti import read_calibration  # pulls in pykitti: only when asked
 

@@ -74,6 +74,7 @@ def default_output(spec: str) -> Path:
 def main() -> int:
     args = parse_args()
     from odom.datasets import FrameRange, FrameSelection, drop_frames, get_sequence, parse_frames
+    from odom.trajectory import write_frame_indices
     from odom.pipeline import OdometryPipeline
 
     config = resolve_config(args)
@@ -108,7 +109,7 @@ def main() -> int:
     out = args.output or default_output(args.spec)
     if isinstance(seq, FrameSelection):  # which scans of the sequence the poses are of, one per line
         out.mkdir(parents=True, exist_ok=True)
-        (out / "frames.txt").write_text("".join(f"{i}\n" for i in seq.source_indices))
+        write_frame_indices(out / "frames.txt", seq.source_indices)
     result = OdometryPipeline(seq, config, out, progress=not args.no_progress).run()
     m = result.metrics
     print(f"{config.odometry.method} on {args.spec}: {m.frames} frames, {m.seconds_per_frame * 1e3:.0f} ms/frame")
