@@ -92,7 +92,7 @@ def test_rienet_only_tracks_kitti01_with_guided_matching(kitti_runs: dict[str, P
     assert m["fallbacks"] < 39  # RIENet's estimate was used on some frames
 
 
-def _odometry_only_frontend(kitti_root: Path, refine: bool = True, **fallback):
+def _odometry_only_frontend(kitti_root: Path, refine: bool = True, interval_aware: bool = True, **fallback):
     """(learned front end without keyframes, loop closure or motion prior, so that its graph is the
     odometry chain; KITTI 01) with `fallback` config overrides."""
     from odom.config import load_config
@@ -101,6 +101,7 @@ def _odometry_only_frontend(kitti_root: Path, refine: bool = True, **fallback):
 
     cfg = load_config(None)
     cfg.odometry.refine = refine
+    cfg.odometry.interval_aware_prediction = interval_aware
     for key, value in fallback.items():
         setattr(cfg.odometry.fallback, key, value)
     cfg.odometry.keyframes.enabled = False
@@ -528,9 +529,7 @@ def test_a_dropped_frame_scales_the_prediction(kitti_root: Path) -> None:
     from odom.trajectory import relative
 
     def run(aware: bool) -> tuple[float, float]:
-        fe, seq = _odometry_only_frontend(kitti_root)
-        fe.config.odometry.interval_aware_prediction = aware
-        fe._intervals = FrameIntervals() if aware else None
+        fe, seq = _odometry_only_frontend(kitti_root, interval_aware=aware)
         kept = [0, 1, 2, 3, 4, 8]
         for new, old in enumerate(kept[:-1]):
             f = seq[old]
@@ -539,8 +538,6 @@ def test_a_dropped_frame_scales_the_prediction(kitti_root: Path) -> None:
         predicted = relative(fe._odom[-1], fe.kiss.prediction)
         err = relative(predicted, relative(seq.gt_poses[4], seq.gt_poses[8]))
         return float(np.linalg.norm(err[:3, 3])), fe.kiss.prediction_scale
-
-    from odom.kiss import FrameIntervals
 
     err_aware, scale = run(True)
     err_per_scan, scale_per_scan = run(False)
