@@ -62,7 +62,7 @@ class KissOdometry:
     @property
     def prediction(self) -> np.ndarray:
         """Constant-velocity prediction of the next pose."""
-        if self.prediction_scale == 1.0:
+        if self.prediction_scale == 1.0:  # bit for bit kiss-icp's guess (a power of 1 rounds at 1e-16)
             return self._kiss.last_pose @ self._kiss.last_delta
         return self._kiss.last_pose @ se3_power(self._kiss.last_delta, self.prediction_scale)
 

@@ -73,7 +73,7 @@ def default_output(spec: str) -> Path:
 
 def main() -> int:
     args = parse_args()
-    from odom.datasets import FrameRange, FrameSelection, drop_frames, get_sequence, parse_frames
+    from odom.datasets import FrameSelection, drop_frames, get_sequence, parse_frames
     from odom.trajectory import write_frame_indices
     from odom.pipeline import OdometryPipeline
 
@@ -103,9 +103,9 @@ def main() -> int:
         bar.close()
     frames = parse_frames(args.frames, len(seq))
     if args.drop_frames:
-        seq = FrameSelection(seq, drop_frames(frames, args.drop_frames, args.drop_seed))
-    elif frames != range(len(seq)):
-        seq = FrameRange(seq, frames.start, frames.stop, frames.step)
+        frames = drop_frames(frames, args.drop_frames, args.drop_seed)
+    if list(frames) != list(range(len(seq))):
+        seq = FrameSelection(seq, frames)
     out = args.output or default_output(args.spec)
     if isinstance(seq, FrameSelection):  # which scans of the sequence the poses are of, one per line
         out.mkdir(parents=True, exist_ok=True)
