@@ -11,7 +11,7 @@ import numpy as np
 from odom.config import PipelineConfig
 from odom.datasets.base import Frame
 from odom.kiss import KissOdometry
-from odom.metrics import StageTimes
+from odom.metrics import FallbackCounts, FallbackReason, StageTimes
 
 
 @dataclass
@@ -23,8 +23,7 @@ class FrameEstimate:
     pose: np.ndarray  # (4, 4) online estimate T_world_sensor
     scan_local: np.ndarray  # (m, 3) down-sampled scan, sensor frame
     runtime_ms: float
-    fallback: bool = False
-    bad_scan: bool = False
+    fallback_reason: FallbackReason | None = None  # None: the pose is the learned estimate (or kiss-icp's own)
     is_keyframe: bool = False
     inlier_points: np.ndarray | None = None  # (n, 3) RIENet sampled source points, sensor frame
     inlier_weights: np.ndarray | None = None  # (n,)
@@ -34,10 +33,15 @@ class FrameEstimate:
     loop_closure: tuple[int, int] | None = None  # frame indices (old, new) closed at this frame
     map_changed: bool = False  # keyframe added or graph corrected: the map view is stale
 
+    @property
+    def fallback(self) -> bool:
+        return self.fallback_reason is not None
+
 
 @dataclass
 class FrontendSummary:
     fallbacks: int = 0
+    fallback_reasons: FallbackCounts = field(default_factory=FallbackCounts)
     icp_seeded_by_rienet: int | None = None  # frames whose ICP started from RIENet's estimate
     # frames whose ICP left the motion model's bounds and stood on its fit (a start while moving, a dropped frame)
     icp_beyond_motion_model: int | None = None
@@ -76,7 +80,7 @@ class KissIcpFrontend:
     def __init__(self, config: PipelineConfig) -> None:
         self._kiss = KissOdometry(config.odometry.kiss_icp)
         self._poses: list[np.ndarray] = []
-        self._fallbacks = 0
+        self._fallbacks = FallbackCounts()
 
     def process(self, frame: Frame) -> FrameEstimate:
         t0 = time.perf_counter()
@@ -89,14 +93,14 @@ class KissIcpFrontend:
         pose = self._kiss.prediction
         self._kiss.skip(pose)
         self._poses.append(pose.copy())
-        self._fallbacks += 1
-        return FrameEstimate(index, timestamp, pose.copy(), np.empty((0, 3)), 0.0, fallback=True, bad_scan=True)
+        self._fallbacks.add(FallbackReason.BAD_SCAN)
+        return FrameEstimate(index, timestamp, pose.copy(), np.empty((0, 3)), 0.0, fallback_reason=FallbackReason.BAD_SCAN)
 
     def finalize(self) -> np.ndarray:
         return np.asarray(self._poses)
 
     def summary(self) -> FrontendSummary:
-        return FrontendSummary(fallbacks=self._fallbacks)
+        return FrontendSummary(fallbacks=self._fallbacks.total, fallback_reasons=self._fallbacks)
 
     def map_points(self) -> np.ndarray | None:
         return None

@@ -20,7 +20,7 @@ from odom.config import PipelineConfig
 from odom.datasets.base import Frame
 from odom.frontend import FrameEstimate, FrontendSummary
 from odom.kiss import FrameIntervals, KissOdometry, ScanMatcher
-from odom.metrics import StageTimes
+from odom.metrics import FallbackCounts, FallbackReason, StageTimes
 from odom.trajectory import orthonormalize, relative, rotation_angle_deg
 from registration.api import PreparedCloud, RegistrationResult, get_registrar
 from registration.preprocess import voxel_downsample
@@ -52,7 +52,12 @@ class VerificationTarget:
 @dataclass
 class Check:
     ok: bool
-    reason: str | None = None
+    reason: str | None = None  # for the log
+    kind: FallbackReason | None = None  # for the report's count
+
+
+def failed(kind: FallbackReason, reason: str) -> Check:
+    return Check(False, reason, kind)
 
 
 def motion_deviation(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
@@ -83,7 +88,7 @@ class LearnedFrontend:
         self._keyframe: Keyframe | None = None
         self._keyframes: list[Keyframe] = []
         self._targets: OrderedDict[int, VerificationTarget] = OrderedDict()  # kf_id -> target, least recent first
-        self._fallbacks = 0
+        self._fallbacks = FallbackCounts()
         self._seeds = 0  # frames whose ICP started from RIENet's estimate
         self._beyond = 0  # frames whose ICP left the motion model's bounds and stood on its fit
         self._weights: list[float] = []
@@ -154,21 +159,21 @@ class LearnedFrontend:
                 if check.ok:  # RIENet's estimate stands, trusted less
                     weights_fit, scale = True, fb.icp_downweight
                 pose = estimate
-                check = Check(False, "icp disagrees with the motion model")
+                check = failed(FallbackReason.ICP_REJECTED, "icp disagrees with the motion model")
                 fallback = True
                 self.kiss.commit(scan, pose)
             elif check.ok:
                 dev_m, dev_deg = motion_deviation(estimate, pose)
                 if dev_m > fb.max_icp_dev_m or dev_deg > fb.max_icp_dev_deg:
                     # RIENet and ICP disagree: ICP on the local map wins, the factor is trusted less.
-                    check = Check(False, f"icp moved the estimate {dev_m:.2f} m / {dev_deg:.2f} deg")
+                    check = failed(FallbackReason.ICP_MOVED_ESTIMATE, f"icp moved the estimate {dev_m:.2f} m / {dev_deg:.2f} deg")
                     fallback, scale, weights_fit = True, fb.icp_downweight, False
         else:
             pose = estimate
             motion_only = not check.ok
             self.kiss.commit(scan, pose)
         if fallback:
-            self._fallbacks += 1
+            self._fallbacks.add(check.kind)
             log.info("frame %d: fallback (%s)", j, check.reason)
         # The chain composes with rigid inverses (R^T): a rotation off SO(3) by e is off by 2e a frame
         # later. synthetic/08 rienet-only reached a singular rotation at frame 121.
@@ -198,7 +203,7 @@ class LearnedFrontend:
             pose=est_pose,
             scan_local=source,
             runtime_ms=0.0,
-            fallback=fallback,
+            fallback_reason=check.kind if fallback else None,
             is_keyframe=is_kf,
             inlier_points=res.source_points,
             inlier_weights=res.inlier_weights,
@@ -211,7 +216,7 @@ class LearnedFrontend:
 
     def skip(self, index: int, timestamp: float) -> FrameEstimate:
         """Bad scan: the motion model gives the pose, with a weak factor so the graph stays connected."""
-        self._fallbacks += 1
+        self._fallbacks.add(FallbackReason.BAD_SCAN)
         self._set_prediction_scale(timestamp)
         if not self._odom:
             pose = np.eye(4)
@@ -230,7 +235,7 @@ class LearnedFrontend:
             self._add_motion_prior(index, timestamp)
         self.graph.update()
         return FrameEstimate(index, timestamp, self.graph.estimate(index), np.empty((0, 3)), 0.0,
-                             fallback=True, bad_scan=True)
+                             fallback_reason=FallbackReason.BAD_SCAN)
 
     def _set_prediction_scale(self, stamp: float) -> None:
         if self._intervals is not None:
@@ -293,17 +298,17 @@ class LearnedFrontend:
         """Whether RIENet's estimate (from `guess`, source -> target) may replace the guess."""
         fb = self.config.odometry.fallback
         if res.fitness.mean_weight < fb.min_mean_weight:
-            return Check(False, f"mean inlier weight {res.fitness.mean_weight:.2f} < {fb.min_mean_weight}")
+            return failed(FallbackReason.LOW_INLIER_WEIGHT, f"mean inlier weight {res.fitness.mean_weight:.2f} < {fb.min_mean_weight}")
         rmse = weighted_rmse(res)
         if rmse > fb.max_rmse_m:
-            return Check(False, f"weighted residual {rmse:.2f} m > {fb.max_rmse_m}")
+            return failed(FallbackReason.HIGH_RESIDUAL, f"weighted residual {rmse:.2f} m > {fb.max_rmse_m}")
         dev_m, dev_deg = motion_deviation(guess, res.transform)
         if dev_m > fb.max_prediction_dev_m or dev_deg > fb.max_prediction_dev_deg:
-            return Check(False, f"disagrees with the motion model by {dev_m:.2f} m / {dev_deg:.2f} deg")
+            return failed(FallbackReason.OFF_MOTION_MODEL, f"disagrees with the motion model by {dev_m:.2f} m / {dev_deg:.2f} deg")
         if fb.better_fit_ratio is not None:
             fit_rienet, fit_guess = self.registrar.fit_error([res.transform, guess], source, target)
             if fit_rienet >= fb.better_fit_ratio * fit_guess:
-                return Check(False, f"fit {fit_rienet:.3f} m, not below {fb.better_fit_ratio} x its guess's {fit_guess:.3f} m")
+                return failed(FallbackReason.NO_BETTER_FIT, f"fit {fit_rienet:.3f} m, not below {fb.better_fit_ratio} x its guess's {fit_guess:.3f} m")
         return Check(True)
 
     # -- keyframes and loop closure --------------------------------------------------------------
@@ -450,7 +455,8 @@ class LearnedFrontend:
     def summary(self) -> FrontendSummary:
         before, after = self._graph_errors
         return FrontendSummary(
-            fallbacks=self._fallbacks,
+            fallbacks=self._fallbacks.total,
+            fallback_reasons=self._fallbacks,
             icp_seeded_by_rienet=self._seeds if self.refine else None,
             icp_beyond_motion_model=self._beyond if self.refine else None,
             keyframes=len(self._keyframes),

@@ -14,6 +14,7 @@ import resource
 import sys
 import warnings
 from dataclasses import asdict, dataclass, field, fields
+from enum import StrEnum
 from pathlib import Path
 
 import numpy as np
@@ -299,6 +300,52 @@ class StageTimes:
     other_ms: float = 0.0  # kiss-icp preprocessing, checks, bookkeeping
 
 
+class FallbackReason(StrEnum):
+    """Why a frame's pose did not come from RIENet's estimate (refined by ICP when refining)."""
+
+    LOW_INLIER_WEIGHT = "low_inlier_weight"  # mean inlier weight below fallback.min_mean_weight
+    HIGH_RESIDUAL = "high_residual"  # weighted RMS residual above fallback.max_rmse_m
+    OFF_MOTION_MODEL = "off_motion_model"  # RIENet beyond the prediction's bounds (max_prediction_dev_*)
+    # RIENet passed those checks but did not fit the previous scan below better_fit_ratio x the
+    # prediction's fit: the prediction was as good, so it stood (smooth motion, not a failure)
+    NO_BETTER_FIT = "no_better_fit"
+    ICP_MOVED_ESTIMATE = "icp_moved_estimate"  # ICP moved RIENet's estimate beyond max_icp_dev_*
+    # ICP left the prediction's bounds without fitting better: RIENet's estimate or the prediction stood
+    ICP_REJECTED = "icp_rejected"
+    BAD_SCAN = "bad_scan"  # unreadable or degenerate scan: the motion model alone
+
+
+@dataclass
+class FallbackCounts:
+    """Fallback frames by reason (FallbackReason's values); each frame is counted once, under the
+    reason that decided its pose."""
+
+    low_inlier_weight: int = 0
+    high_residual: int = 0
+    off_motion_model: int = 0
+    no_better_fit: int = 0
+    icp_moved_estimate: int = 0
+    icp_rejected: int = 0
+    bad_scan: int = 0
+
+    def add(self, reason: FallbackReason) -> None:
+        setattr(self, reason.value, getattr(self, reason.value) + 1)
+
+    @property
+    def total(self) -> int:
+        return sum(getattr(self, f.name) for f in fields(self))
+
+    @property
+    def failures(self) -> int:
+        """Fallbacks where a check failed, i.e. all but no_better_fit (where the prediction fitted as well)."""
+        return self.total - self.no_better_fit
+
+    def summary(self) -> str:
+        """'no_better_fit 30, off_motion_model 2', largest first; 'none' without fallbacks."""
+        counts = sorted(((getattr(self, f.name), f.name) for f in fields(self)), key=lambda c: -c[0])
+        return ", ".join(f"{name} {n}" for n, name in counts if n) or "none"
+
+
 @dataclass
 class RunMetrics:
     """The summary written to a results folder's metrics.json. None = not applicable."""
@@ -316,6 +363,7 @@ class RunMetrics:
     keyframes: int | None = None
     loop_closures: int | None = None
     fallbacks: int | None = None
+    fallback_reasons: FallbackCounts | None = None  # fallbacks by reason (sums to fallbacks)
     icp_seeded_by_rienet: int | None = None  # frames whose kiss-icp refinement started from RIENet's estimate
     icp_beyond_motion_model: int | None = None  # frames whose ICP left the motion model's bounds and stood on its fit
     graph_recoveries: int | None = None  # ISAM2 failures absorbed by a batch re-solve (learned methods)
@@ -336,6 +384,7 @@ class RunMetrics:
         keyframes: int | None = None,
         loop_closures: int | None = None,
         fallbacks: int | None = None,
+        fallback_reasons: FallbackCounts | None = None,
         mean_inlier_weight: float | None = None,
         stage_ms: StageTimes | None = None,
         graph_recoveries: int | None = None,
@@ -352,6 +401,7 @@ class RunMetrics:
             keyframes=keyframes,
             loop_closures=loop_closures,
             fallbacks=fallbacks,
+            fallback_reasons=fallback_reasons,
             mean_inlier_weight=mean_inlier_weight,
         )
         if metrics is None:
@@ -394,6 +444,8 @@ class RunMetrics:
             kwargs["segments"] = [SegmentError(**s) for s in data.get("segments", [])]
             if data.get("stage_ms") is not None:
                 kwargs["stage_ms"] = StageTimes(**data["stage_ms"])
+            if data.get("fallback_reasons") is not None:
+                kwargs["fallback_reasons"] = FallbackCounts(**data["fallback_reasons"])
             return cls(**kwargs)
         except TypeError as exc:  # a required key missing or a segment malformed
             raise DatasetError(f"{path}: not a metrics file ({exc})") from exc
@@ -422,6 +474,7 @@ def format_metrics_table(run: RunMetrics) -> str:
         ("keyframes", run.keyframes, "d"),
         ("loop closures", run.loop_closures, "d"),
         ("fallbacks", run.fallbacks, "d"),
+        ("fallback reasons", run.fallback_reasons.summary() if run.fallback_reasons is not None else None, "s"),
         ("ICP seeded by RIENet", run.icp_seeded_by_rienet, "d"),
         ("ICP beyond the motion model", run.icp_beyond_motion_model, "d"),
         ("pose graph recoveries", run.graph_recoveries, "d"),

@@ -131,6 +131,7 @@ class OdometryPipeline:
             keyframes=s.keyframes,
             loop_closures=s.loop_closures,
             fallbacks=s.fallbacks,
+            fallback_reasons=s.fallback_reasons,
             mean_inlier_weight=mean_w,
             stage_ms=s.stage_ms,
             graph_recoveries=s.graph_recoveries,

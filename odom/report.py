@@ -253,7 +253,9 @@ def _run_table(data: ReportData) -> list[str]:
     rows = [
         ("keyframes", str(len(data.keyframe_indices))),
         ("loop closures", str(len(data.loop_pairs))),
-        ("fallbacks to kiss-icp", _fmt(run.fallbacks if run is not None else None)),
+        ("fallbacks (RIENet's estimate not used)", _fmt(run.fallbacks if run is not None else None)),
+        ("fallback reasons", run.fallback_reasons.summary() if run is not None and run.fallback_reasons is not None
+         else "n/a"),
         ("ICP seeded by RIENet", _fmt(run.icp_seeded_by_rienet if run is not None else None)),
         ("ICP beyond the motion model, kept on its fit", _fmt(run.icp_beyond_motion_model if run is not None else None)),
         ("mean inlier weight", _fmt(mean_w)),

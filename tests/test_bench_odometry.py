@@ -121,7 +121,7 @@ def test_bench_speed_tool_writes_json(kitti_root: Path, tmp_path: Path) -> None:
 
 def test_bench_pairs_each_method_rpe_with_kiss_icp(kitti_root: Path, tmp_path: Path) -> None:
     """The table's paired columns: rienet-only's per-frame RPE minus kiss-icp's over the same frames."""
-    from odom.metrics import paired_difference, read_rpe_per_frame
+    from odom.metrics import FallbackCounts, paired_difference, read_rpe_per_frame
 
     out = tmp_path / "bench"
     proc = bench("kitti/01", "--data-root", str(kitti_root), "--frames", "0:5", "--output", str(out),
@@ -139,5 +139,8 @@ def test_bench_pairs_each_method_rpe_with_kiss_icp(kitti_root: Path, tmp_path: P
     # the paired mean is the difference of the two RPE means
     assert abs(d.trans_m - (learned["rpe_trans_m"] - kiss["rpe_trans_m"])) < 1e-8
     table = (out / "odometry.md").read_text().splitlines()
-    assert table[2].endswith("| n/a | n/a |")
+    assert table[2].endswith("| none | n/a | n/a |")  # kiss-icp: no fallback reasons, no pairing
+    reasons = FallbackCounts(**learned["fallback_reasons"])
+    assert reasons.total == learned["fallbacks"] >= 1
+    assert f"| {reasons.summary()} | {d.rot_deg:+.5f}" in table[3]
     assert table[3].endswith(f"| {d.rot_deg:+.5f} ± {d.rot_se_deg:.5f} | {d.trans_m:+.5f} ± {d.trans_se_m:.5f} |")

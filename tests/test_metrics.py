@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -15,6 +16,8 @@ from scipy.spatial.transform import Rotation
 from odom.errors import DatasetError
 from odom.metrics import (
     KITTI_LENGTHS_M,
+    FallbackCounts,
+    FallbackReason,
     RunMetrics,
     absolute_trajectory_error,
     end_position_error,
@@ -321,19 +324,39 @@ def test_run_metrics_json_round_trip(tmp_path: Path) -> None:
     gt = straight_line(300)
     est = gt.copy()
     est[:, :3, 3] *= 1.01
+    reasons = FallbackCounts(no_better_fit=30, icp_moved_estimate=1, bad_scan=2)
     run = RunMetrics.from_trajectory_metrics(
-        evaluate_trajectory(gt, est), method="test", seconds_per_frame=0.05, peak_rss_mb=peak_rss_mb(), keyframes=7
+        evaluate_trajectory(gt, est), method="test", seconds_per_frame=0.05, peak_rss_mb=peak_rss_mb(), keyframes=7,
+        fallbacks=reasons.total, fallback_reasons=reasons,
     )
     path = tmp_path / "metrics.json"
     run.to_json(path)
     data = json.loads(path.read_text())
     assert RUN_METRICS_KEYS <= data.keys()
     assert data["loop_closures"] is None and data["keyframes"] == 7
+    assert data["fallbacks"] == 33 and data["fallback_reasons"]["no_better_fit"] == 30
+    assert data["fallback_reasons"]["bad_scan"] == 2 and data["fallback_reasons"]["high_residual"] == 0
     assert data["kitti_t_rel_pct"] == pytest.approx(run.kitti_t_rel_pct)
     assert RunMetrics.from_json(path) == run
     assert run.peak_rss_mb > 10.0  # this process holds numpy and scipy
     with pytest.raises(DatasetError, match="not found"):
         RunMetrics.from_json(tmp_path / "missing.json")
+    data["fallback_reasons"]["no_such_reason"] = 1
+    path.write_text(json.dumps(data))
+    with pytest.raises(DatasetError, match="metrics.json: not a metrics file"):
+        RunMetrics.from_json(path)
+
+
+def test_fallback_counts_by_reason() -> None:
+    counts = FallbackCounts()
+    assert counts.total == 0 and counts.summary() == "none"
+    for reason in [FallbackReason.NO_BETTER_FIT] * 3 + [FallbackReason.HIGH_RESIDUAL, FallbackReason.BAD_SCAN] * 2:
+        counts.add(reason)
+    assert (counts.no_better_fit, counts.high_residual, counts.bad_scan) == (3, 2, 2)
+    assert counts.total == 7 and counts.failures == 4  # all but the frames where the prediction fitted as well
+    assert counts.summary() == "no_better_fit 3, high_residual 2, bad_scan 2"  # largest first, ties in field order
+    # every reason has its own counter
+    assert {r.value for r in FallbackReason} == {f.name for f in dataclasses.fields(FallbackCounts)}
 
 
 def run_tool(*args: str, cwd: Path) -> subprocess.CompletedProcess:

@@ -55,6 +55,16 @@ def test_every_method_writes_its_outputs(kitti_runs: dict[str, Path]) -> None:
     assert metrics(kitti_runs["rienet"])["keyframes"] >= 8
     # every 1 m step is within the motion model's bounds, the first (1.3 m from zero motion) too
     assert metrics(kitti_runs["rienet"])["icp_beyond_motion_model"] == 0
+    for method, out in kitti_runs.items():
+        m = metrics(out)
+        assert sum(m["fallback_reasons"].values()) == m["fallbacks"], method
+    assert metrics(kitti_runs["kiss-icp"])["fallbacks"] == 0  # its only fallback is an unusable scan
+    # On this smooth highway almost every fallback is the prediction fitting the previous scan as
+    # well as RIENet's estimate, not a failed check (measured: 31 of 32, and one ICP moved the estimate).
+    ours = metrics(kitti_runs["rienet"])
+    reasons = ours["fallback_reasons"]
+    assert reasons["no_better_fit"] >= 28 and ours["fallbacks"] - reasons["no_better_fit"] <= 3
+    assert reasons["bad_scan"] == reasons["icp_rejected"] == 0
     assert metrics(kitti_runs["rienet-only"])["icp_beyond_motion_model"] is None
 
 
@@ -133,7 +143,7 @@ def _kiss_icp_first_ten_frames(kitti_root: Path) -> np.ndarray:
 def test_the_fit_check_decides_when_rienet_replaces_the_prediction(kitti_root: Path) -> None:
     # RIENet would need a 1e9 times better fit: ICP always starts from the prediction
     never, never_summary = _first_ten_frames(kitti_root, better_fit_ratio=1e-9)
-    assert never_summary.fallbacks == 9
+    assert never_summary.fallbacks == 9 == never_summary.fallback_reasons.no_better_fit
     np.testing.assert_allclose(never, _kiss_icp_first_ten_frames(kitti_root), atol=1e-6)  # then the chain is kiss-icp's
     default, default_summary = _first_ten_frames(kitti_root, better_fit_ratio=0.8)
     # the prediction of frame 1 is zero motion: RIENet fits ~1.3 m of driving far better
@@ -221,6 +231,8 @@ def test_garbage_scan_midway_falls_back(tmp_path: Path) -> None:
     m = metrics(out)
     assert m["frames"] == 40
     assert m["fallbacks"] >= 1
+    assert sum(m["fallback_reasons"].values()) == m["fallbacks"]
+    assert m["fallbacks"] > m["fallback_reasons"]["no_better_fit"]  # the noise scan failed a check
     assert m["rpe_trans_m"] < 0.15 and m["rpe_rot_deg"] < 0.5
 
 
@@ -365,7 +377,7 @@ def test_motion_model_fallback_gets_the_motion_model_covariance(kitti_root: Path
     fe.graph.add_between = lambda i, j, T, cov, kind, scale=1.0: (factors.append((cov, scale)), add(i, j, T, cov, kind, scale))
     for k in range(6):
         fe.process(seq[k])
-    assert fe.summary().fallbacks == 5 and len(factors) == 5
+    assert fe.summary().fallbacks == 5 == fe.summary().fallback_reasons.icp_rejected and len(factors) == 5
     expected = np.diag([0.05**2] * 3 + [0.5**2] * 3)
     for cov, scale in factors:
         np.testing.assert_array_equal(cov, expected)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from odom.errors import DatasetError
-from odom.metrics import RunMetrics, evaluate_trajectory, paired_rpe_difference, write_rpe_per_frame
+from odom.metrics import FallbackCounts, RunMetrics, evaluate_trajectory, paired_rpe_difference, write_rpe_per_frame
 from odom.report import ReportData, comparison_table, load_result, write_comparison, write_report
 from odom.trajectory import write_kitti_poses
 
@@ -61,7 +61,8 @@ def long_run() -> ReportData:
         mean_inlier_weight=w,
         trajectory_metrics=metrics,
         run_metrics=RunMetrics.from_trajectory_metrics(
-            metrics, method="rienet", seconds_per_frame=0.1234, peak_rss_mb=812.0, fallbacks=3
+            metrics, method="rienet", seconds_per_frame=0.1234, peak_rss_mb=812.0, fallbacks=3,
+            fallback_reasons=FallbackCounts(no_better_fit=2, off_motion_model=1),
         ),
     )
 
@@ -78,7 +79,8 @@ def test_report_files_and_numbers(tmp_path: Path, long_run: ReportData) -> None:
     assert f"| ATE RMSE [m] | {m.ate_rmse_m:.3f} |" in text
     assert "| keyframes | 30 |" in text
     assert "| loop closures | 2 |" in text
-    assert "| fallbacks to kiss-icp | 3 |" in text
+    assert "| fallbacks (RIENet's estimate not used) | 3 |" in text
+    assert "| fallback reasons | no_better_fit 2, off_motion_model 1 |" in text
     assert "| seconds per frame | 0.1234 |" in text
     assert "| total run time [s] | 37.0 |" in text  # 300 frames x 0.1234 s
     assert "| peak RSS [MiB] | 812 |" in text

@@ -141,6 +141,14 @@ def paired_cell(row: dict, key: str, se_key: str) -> str:
     return f"{row[key]:+.5f} ± {row[se_key]:.5f}"
 
 
+def reasons_cell(row: dict) -> str:
+    """metrics.json's fallback_reasons, largest first (odom.metrics.FallbackCounts.summary)."""
+    from odom.metrics import FallbackCounts
+
+    reasons = row.get("fallback_reasons")
+    return "n/a" if reasons is None else FallbackCounts(**reasons).summary()
+
+
 def main() -> int:
     from odom.errors import ConfigError
 
@@ -171,10 +179,11 @@ def main() -> int:
     args.output.mkdir(parents=True, exist_ok=True)
     (args.output / "odometry.json").write_text(json.dumps(rows, indent=2))
     cols = ["sequence"] + KEYS + ["time_ratio_to_kiss_icp"]
-    paired = ["rpe_rot_deg - kiss-icp (paired, ± SE)", "rpe_trans_m - kiss-icp (paired, ± SE)"]
+    paired = ["fallback reasons", "rpe_rot_deg - kiss-icp (paired, ± SE)", "rpe_trans_m - kiss-icp (paired, ± SE)"]
     lines = ["| " + " | ".join(cols + paired) + " |", "|" + "---|" * (len(cols) + len(paired))]
     lines += ["| " + " | ".join([fmt(r.get(c)) for c in cols]
-                                + [paired_cell(r, "rpe_rot_diff_vs_kiss_icp_deg", "rpe_rot_diff_se_deg"),
+                                + [reasons_cell(r),
+                                   paired_cell(r, "rpe_rot_diff_vs_kiss_icp_deg", "rpe_rot_diff_se_deg"),
                                    paired_cell(r, "rpe_trans_diff_vs_kiss_icp_m", "rpe_trans_diff_se_m")]) + " |"
               for r in rows]
     table = "\n".join(lines) + "\n"
