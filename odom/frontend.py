@@ -24,6 +24,7 @@ class FrameEstimate:
     scan_local: np.ndarray  # (m, 3) down-sampled scan, sensor frame
     runtime_ms: float
     fallback_reason: FallbackReason | None = None  # None: the pose is the learned estimate (or kiss-icp's own)
+    fallback_detail: str | None = None  # the failed check in words, for the viewer and the log
     is_keyframe: bool = False
     inlier_points: np.ndarray | None = None  # (n, 3) RIENet sampled source points, sensor frame
     inlier_weights: np.ndarray | None = None  # (n,)
@@ -36,6 +37,9 @@ class FrameEstimate:
     @property
     def fallback(self) -> bool:
         return self.fallback_reason is not None
+
+
+BAD_SCAN_DETAIL = "unusable scan: the motion model gives the pose"
 
 
 @dataclass
@@ -94,7 +98,8 @@ class KissIcpFrontend:
         self._kiss.skip(pose)
         self._poses.append(pose.copy())
         self._fallbacks.add(FallbackReason.BAD_SCAN)
-        return FrameEstimate(index, timestamp, pose.copy(), np.empty((0, 3)), 0.0, fallback_reason=FallbackReason.BAD_SCAN)
+        return FrameEstimate(index, timestamp, pose.copy(), np.empty((0, 3)), 0.0, fallback_reason=FallbackReason.BAD_SCAN,
+                             fallback_detail=BAD_SCAN_DETAIL)
 
     def finalize(self) -> np.ndarray:
         return np.asarray(self._poses)

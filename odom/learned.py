@@ -18,7 +18,7 @@ from mapping.noise import CovarianceAverage, clamp_covariance
 from mapping.pose_graph import FactorKind, PoseGraph
 from odom.config import PipelineConfig
 from odom.datasets.base import Frame
-from odom.frontend import FrameEstimate, FrontendSummary
+from odom.frontend import BAD_SCAN_DETAIL, FrameEstimate, FrontendSummary
 from odom.kiss import FrameIntervals, KissOdometry, ScanMatcher
 from odom.metrics import FallbackCounts, FallbackReason, StageTimes
 from odom.trajectory import orthonormalize, relative, rotation_angle_deg
@@ -204,6 +204,7 @@ class LearnedFrontend:
             scan_local=source,
             runtime_ms=0.0,
             fallback_reason=check.kind if fallback else None,
+            fallback_detail=check.reason if fallback else None,
             is_keyframe=is_kf,
             inlier_points=res.source_points,
             inlier_weights=res.inlier_weights,
@@ -235,7 +236,7 @@ class LearnedFrontend:
             self._add_motion_prior(index, timestamp)
         self.graph.update()
         return FrameEstimate(index, timestamp, self.graph.estimate(index), np.empty((0, 3)), 0.0,
-                             fallback_reason=FallbackReason.BAD_SCAN)
+                             fallback_reason=FallbackReason.BAD_SCAN, fallback_detail=BAD_SCAN_DETAIL)
 
     def _set_prediction_scale(self, stamp: float) -> None:
         if self._intervals is not None:

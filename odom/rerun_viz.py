@@ -11,6 +11,9 @@ Entities (tests and the default blueprint rely on these paths):
   world/keyframes                                            Points3D
   world/loop_closures                                        LineStrips3D
   metrics/{mean_inlier_weight,inlier_ratio,runtime_ms,fallback,trans_err_m,rot_err_deg}  Scalars
+  log/fallbacks                                              TextLog, one line per fallback frame: its
+                                                             reason and check (WARN for a failed check,
+                                                             INFO where the prediction fitted as well)
 
 Cost: re-sending the whole trajectory strip every frame is O(F^2) over a run, so the full strip
 goes out every ``trajectory_every_n`` frames and a short tail strip in between. Scans are strided
@@ -44,6 +47,7 @@ ENTITY_PATHS = (
     "world/loop_closures",
 ) + tuple(f"metrics/{m}" for m in METRICS)
 
+FALLBACK_LOG = "log/fallbacks"
 _ESTIMATE_COLOR = (255, 140, 0)
 _GT_COLOR = (60, 160, 255)
 _SCAN_COLOR = (170, 170, 170)
@@ -60,6 +64,7 @@ def default_blueprint() -> rrb.Blueprint:
         ),
         rrb.TimeSeriesView(origin="metrics", contents=["metrics/runtime_ms"], name="runtime (ms)"),
         rrb.TimeSeriesView(origin="metrics", contents=["metrics/fallback"], name="fallback"),
+        rrb.TextLogView(origin=FALLBACK_LOG, name="fallback reasons"),
         rrb.TimeSeriesView(
             origin="metrics", contents=["metrics/trans_err_m", "metrics/rot_err_deg"], name="error vs GT"
         ),
@@ -191,6 +196,11 @@ class RerunVisualizer:
         self._scalar("inlier_ratio", view.inlier_ratio)
         self._scalar("runtime_ms", view.runtime_ms)
         self._scalar("fallback", 1.0 if view.fallback else 0.0)
+        if view.fallback_reason is not None:
+            # no_better_fit is the prediction fitting as well as RIENet (smooth motion), not a failure
+            level = rr.TextLogLevel.INFO if view.fallback_reason == "no_better_fit" else rr.TextLogLevel.WARN
+            text = f"frame {view.index}: {view.fallback_reason}" + (f" ({view.fallback_detail})" if view.fallback_detail else "")
+            rec.log(FALLBACK_LOG, rr.TextLog(text, level=level))
         self._scalar("trans_err_m", view.trans_err_m)
         self._scalar("rot_err_deg", view.rot_err_deg)
 
@@ -280,7 +290,7 @@ def benchmark_logging(
             view = FrameView(
                 index=i, timestamp=0.1 * i, pose=pose, gt_pose=pose, scan_local=scan,
                 inlier_points=src, inlier_weights=weights, pseudo_targets=src + 0.05,
-                mean_inlier_weight=0.6, inlier_ratio=0.5, runtime_ms=100.0, fallback=False,
+                mean_inlier_weight=0.6, inlier_ratio=0.5, runtime_ms=100.0,
                 trans_err_m=0.1, rot_err_deg=0.2, is_keyframe=i % 5 == 0,
             )  # fmt: skip
             viz.log_frame(view)

@@ -58,7 +58,9 @@ class FrameView:
     pose: np.ndarray  # (4, 4) T_world_sensor, current estimate
     scan_local: np.ndarray  # (N, 3) sensor frame
     runtime_ms: float  # front end + back end time of this frame
-    fallback: bool = False  # the learned registration was rejected for kiss-icp
+    # why the pose is not the learned estimate (odom.metrics.FallbackReason's value), None when it is
+    fallback_reason: str | None = None
+    fallback_detail: str | None = None  # the failed check in words
     is_keyframe: bool = False
     gt_pose: np.ndarray | None = None  # (4, 4) T_world_sensor
     inlier_points: np.ndarray | None = None  # (n, 3) RIENet sampled source points, sensor frame
@@ -69,6 +71,10 @@ class FrameView:
     inlier_ratio: float | None = None
     trans_err_m: float | None = None  # against ground truth, when it exists
     rot_err_deg: float | None = None
+
+    @property
+    def fallback(self) -> bool:
+        return self.fallback_reason is not None
 
 
 @runtime_checkable

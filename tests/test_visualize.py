@@ -46,7 +46,8 @@ def _views(n: int = N_FRAMES) -> list[FrameView]:
                 mean_inlier_weight=0.5,
                 inlier_ratio=0.4,
                 runtime_ms=50.0 + i,
-                fallback=i == 3,
+                fallback_reason={3: "off_motion_model", 5: "no_better_fit"}.get(i),
+                fallback_detail="disagrees with the motion model by 2.00 m / 0.10 deg" if i == 3 else None,
                 trans_err_m=0.1,
                 rot_err_deg=0.05 * i,
                 is_keyframe=i % 3 == 0,
@@ -118,6 +119,26 @@ def test_final_strips_hold_every_frame(rrd_file: Path) -> None:
     gt = _last_strip(rrd_file, "world/trajectory/ground_truth")
     assert gt.shape == (N_FRAMES, 3)
     assert gt[5, 0] == pytest.approx(_pose(5)[0, 3] + 0.1, abs=1e-5)
+
+
+def test_fallback_reasons_are_logged_as_text(rrd_file: Path) -> None:
+    from odom.rerun_viz import FALLBACK_LOG
+
+    rows = []
+    for chunk in _chunks(rrd_file, FALLBACK_LOG):
+        batch = chunk.to_record_batch()
+        rows += zip(batch.column("frame").to_pylist(), batch.column("TextLog:text").to_pylist(),
+                    batch.column("TextLog:level").to_pylist())
+    rows = [(f, t[0], lv[0]) for f, t, lv in sorted(rows)]
+    assert rows == [
+        (3, "frame 3: off_motion_model (disagrees with the motion model by 2.00 m / 0.10 deg)", "WARN"),
+        (5, "frame 5: no_better_fit", "INFO"),
+    ]
+    fallback = []
+    for chunk in _chunks(rrd_file, "metrics/fallback"):
+        batch = chunk.to_record_batch()
+        fallback += zip(batch.column("frame").to_pylist(), batch.column("Scalars:scalars").to_pylist())
+    assert [f for f, v in sorted(fallback) if v[0] == 1.0] == [3, 5]
 
 
 def test_strip_is_not_resent_every_frame(rrd_file: Path) -> None:
