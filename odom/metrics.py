@@ -280,6 +280,51 @@ def evaluate_trajectory(gt_poses: np.ndarray, est_poses: np.ndarray) -> Trajecto
     )
 
 
+@dataclass
+class KittiSetResult:
+    """Devkit errors over several sequences. The KITTI devkit's overall figure averages every segment of
+    every sequence alike, so long sequences weigh more; papers' tables often give the plain mean of
+    the per-sequence figures instead (KISS-ICP's "mean over 00-10"). Both are here."""
+
+    sequences: list[str]
+    frames: int
+    path_m: float
+    segments: int  # devkit segments in all (0: every path shorter than 100 m)
+    t_rel_pct: float | None  # over all segments, the devkit's overall figure
+    r_rel_deg_per_100m: float | None
+    mean_t_rel_pct: float | None  # mean over the sequences that have segments
+    mean_r_rel_deg_per_100m: float | None
+    ate_rmse_m: float  # over every frame of every sequence (each aligned on its own)
+    rpe_rot_deg: float  # mean over every motion of every sequence
+    rpe_trans_m: float
+
+
+def combine_sequences(names: list[str], results: list[TrajectoryMetrics]) -> KittiSetResult:
+    """The devkit's overall errors (and the per-sequence means) of several sequences' metrics."""
+    if len(names) != len(results) or not results:
+        raise DatasetError(f"combine_sequences: {len(names)} names for {len(results)} results")
+    segs = [s for r in results for s in r.segments]
+    count = sum(s.count for s in segs)
+    with_segments = [r for r in results if r.kitti_t_rel_pct is not None]
+    ate_sq = sum(float(np.sum(r.ate_per_frame_m**2)) for r in results)
+    frames = sum(r.frames for r in results)
+    motions = sum(len(r.rpe_rot_deg_per_frame) for r in results)
+    return KittiSetResult(
+        sequences=list(names),
+        frames=frames,
+        path_m=float(sum(r.path_m for r in results)),
+        segments=count,
+        t_rel_pct=sum(s.count * s.t_rel_pct for s in segs) / count if count else None,
+        r_rel_deg_per_100m=sum(s.count * s.r_rel_deg_per_100m for s in segs) / count if count else None,
+        mean_t_rel_pct=float(np.mean([r.kitti_t_rel_pct for r in with_segments])) if with_segments else None,
+        mean_r_rel_deg_per_100m=(float(np.mean([r.kitti_r_rel_deg_per_100m for r in with_segments]))
+                                 if with_segments else None),
+        ate_rmse_m=float(np.sqrt(ate_sq / frames)),
+        rpe_rot_deg=float(sum(r.rpe_rot_deg_per_frame.sum() for r in results) / motions),
+        rpe_trans_m=float(sum(r.rpe_trans_m_per_frame.sum() for r in results) / motions),
+    )
+
+
 def peak_rss_mb() -> float:
     """Peak resident memory of this process in MiB (ru_maxrss is KiB on Linux, bytes on macOS)."""
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
@@ -491,4 +536,26 @@ def format_metrics_table(run: RunMetrics) -> str:
             f"{s.length_m:>10.0f}  {s.t_rel_pct:>9.4f}  {s.r_rel_deg_per_100m:>17.4f}  {s.count:>8d}"
             for s in run.segments
         ]
+    return "\n".join(lines)
+
+
+def format_sequence_table(names: list[str], runs: list[RunMetrics], overall: KittiSetResult) -> str:
+    """A markdown table of several sequences' metrics, with the set's overall errors below it."""
+
+    def num(value: float | None, fmt: str) -> str:
+        return "n/a" if value is None else format(value, fmt)
+
+    lines = ["| sequence | frames | path [m] | t_rel [%] | r_rel [deg/100 m] | ATE [m] | RPE rot [deg] | RPE trans [m] |",
+             "|---|---|---|---|---|---|---|---|"]
+    for name, r in zip(names, runs):
+        lines.append(f"| {name} | {r.frames} | {num(r.path_m, '.1f')} | {num(r.kitti_t_rel_pct, '.4f')} | "
+                     f"{num(r.kitti_r_rel_deg_per_100m, '.4f')} | {num(r.ate_rmse_m, '.4f')} | "
+                     f"{num(r.rpe_rot_deg, '.5f')} | {num(r.rpe_trans_m, '.5f')} |")
+    o = overall
+    lines.append(f"| all ({len(names)}) | {o.frames} | {o.path_m:.1f} | {num(o.t_rel_pct, '.4f')} | "
+                 f"{num(o.r_rel_deg_per_100m, '.4f')} | {o.ate_rmse_m:.4f} | {o.rpe_rot_deg:.5f} | {o.rpe_trans_m:.5f} |")
+    lines += ["", f"'all': the KITTI devkit's overall errors, every one of the {o.segments} segments weighing alike "
+              "(ATE over every frame, each sequence aligned on its own; RPE over every motion).",
+              f"Mean of the per-sequence figures: t_rel {num(o.mean_t_rel_pct, '.4f')} %, "
+              f"r_rel {num(o.mean_r_rel_deg_per_100m, '.4f')} deg/100 m."]
     return "\n".join(lines)

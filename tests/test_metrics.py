@@ -437,3 +437,64 @@ def test_evaluate_tool_takes_the_kept_frames(tmp_path: Path) -> None:
     (tmp_path / "late.txt").write_text("0\n61\n")
     proc = run_tool("gt.txt", "run/poses_kitti.txt", "--frames", "late.txt", cwd=tmp_path)
     assert proc.returncode == 1 and "late.txt:2" in proc.stderr
+
+
+def test_evaluate_tool_on_a_set_of_sequences(tmp_path: Path) -> None:
+    """Folder mode: every GT sequence with an estimate, and the devkit's overall errors, in which every
+    segment of every sequence weighs alike (not the mean of the per-sequence figures)."""
+    gt_dir, est_dir = tmp_path / "poses", tmp_path / "est"
+    gt_dir.mkdir()
+    est_dir.mkdir()
+    # 00: 1200 m with 1 % scale drift; 01: 450 m with 3 %; 02: ground truth without an estimate
+    for name, n, scale in (("00", 1201, 1.01), ("01", 451, 1.03)):
+        write_kitti_poses(gt_dir / f"{name}.txt", straight_line(n))
+        write_kitti_poses(est_dir / f"{name}.txt", straight_line(n, step_m=scale))
+    write_kitti_poses(gt_dir / "02.txt", straight_line(300))
+    out = tmp_path / "set.json"
+    proc = run_tool(str(gt_dir), str(est_dir), "--json", str(out), "--method", "drift", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(out.read_text())
+    assert sorted(data["sequences"]) == ["00", "01"]
+    seq = {name: evaluate_trajectory(straight_line(n), straight_line(n, step_m=scale))
+           for name, n, scale in (("00", 1201, 1.01), ("01", 451, 1.03))}
+    for name, m in seq.items():
+        assert data["sequences"][name]["kitti_t_rel_pct"] == pytest.approx(m.kitti_t_rel_pct, rel=1e-12)
+    # a segment ends on the first frame beyond start + length, so it is a metre longer: 1.0041 % and 3.0202 %
+    assert seq["00"].kitti_t_rel_pct == pytest.approx(1.0041, abs=1e-4)
+    assert seq["01"].kitti_t_rel_pct == pytest.approx(3.0202, abs=1e-4)
+    o = data["overall"]
+    # segments start every 10 frames and need the path beyond start + length: 00 has 110 of 100 m,
+    # 100 of 200 m, ... 40 of 800 m (600); 01 has 35, 25, 15 and 5 (80)
+    assert [s.count for s in seq["00"].segments] == [110, 100, 90, 80, 70, 60, 50, 40]
+    assert [s.count for s in seq["01"].segments] == [35, 25, 15, 5]
+    assert o["segments"] == 680 and o["frames"] == 1652 and o["path_m"] == pytest.approx(1650.0)
+    every_segment = [s.count * s.t_rel_pct for m in seq.values() for s in m.segments]
+    assert o["t_rel_pct"] == pytest.approx(sum(every_segment) / 680, rel=1e-12)
+    assert o["t_rel_pct"] == pytest.approx(1.2413, abs=1e-4)  # 00's segments outnumber 01's 600 to 80
+    assert o["mean_t_rel_pct"] == pytest.approx((seq["00"].kitti_t_rel_pct + seq["01"].kitti_t_rel_pct) / 2, rel=1e-12)
+    assert o["r_rel_deg_per_100m"] == pytest.approx(0.0, abs=1e-9)
+    assert o["rpe_trans_m"] == pytest.approx((1200 * 0.01 + 450 * 0.03) / 1650, rel=1e-6)
+    assert f"| all (2) | 1652 | 1650.0 | {o['t_rel_pct']:.4f} |" in proc.stdout
+
+    # run_sequence's results layout is found too: kitti_NN/latest/poses_kitti.txt
+    runs = tmp_path / "results"
+    (runs / "kitti_01" / "20261215").mkdir(parents=True)
+    write_kitti_poses(runs / "kitti_01" / "20261215" / "poses_kitti.txt", straight_line(451, step_m=1.03))
+    (runs / "kitti_01" / "latest").symlink_to("20261215")
+    proc = run_tool(str(gt_dir), str(runs), "--json", str(out), cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert list(json.loads(out.read_text())["sequences"]) == ["01"]
+
+    # bad input: one error line naming the folder or file
+    proc = run_tool(str(gt_dir), str(tmp_path / "poses" / "00.txt"), cwd=tmp_path)
+    assert proc.returncode == 1 and "00.txt: not a folder" in proc.stderr
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    proc = run_tool(str(gt_dir), str(empty), cwd=tmp_path)
+    assert proc.returncode == 1 and f"{empty}: no estimate" in proc.stderr
+    write_kitti_poses(est_dir / "01.txt", straight_line(400))
+    proc = run_tool(str(gt_dir), str(est_dir), cwd=tmp_path)
+    assert proc.returncode == 1 and "01.txt: 400 poses, but" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
+    proc = run_tool(str(gt_dir), str(est_dir), "--frames", "x.txt", cwd=tmp_path)
+    assert proc.returncode == 1 and "is a folder" in proc.stderr

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Compare an estimated KITTI pose file against ground truth: devkit, ATE and RPE metrics."""
+"""Compare estimated KITTI poses against ground truth: devkit, ATE and RPE metrics, for one sequence or a set."""
 
 from __future__ import annotations
 
@@ -12,11 +12,19 @@ if str(REPO_ROOT) not in sys.path:
     sys.path.insert(0, str(REPO_ROOT))
 
 import argparse  # noqa: E402
+import json  # noqa: E402
+from dataclasses import asdict  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from odom.errors import OdomError  # noqa: E402
-from odom.metrics import RunMetrics, evaluate_trajectory, format_metrics_table  # noqa: E402
+from odom.errors import DatasetError, OdomError  # noqa: E402
+from odom.metrics import (  # noqa: E402
+    RunMetrics,
+    combine_sequences,
+    evaluate_trajectory,
+    format_metrics_table,
+    format_sequence_table,
+)
 from odom.trajectory import camera_to_lidar, read_frame_indices, read_kitti_poses  # noqa: E402
 
 CALIB_HELP = (
@@ -30,10 +38,67 @@ CALIB_HELP = (
 )
 
 
+def load_pair(gt_path: Path, est_path: Path, frames: Path | None, calib: Path | None) -> tuple[np.ndarray, np.ndarray]:
+    """GT and estimate as (F, 4, 4) stacks of the same frames: by `frames` (or the estimate's
+    frames.txt when the lengths differ) the GT lines the estimate is of."""
+    gt = read_kitti_poses(gt_path)
+    est = read_kitti_poses(est_path)
+    beside = est_path.parent / "frames.txt"
+    if frames is None and len(gt) != len(est) and beside.is_file():
+        frames = beside
+        print(f"{est_path}: {len(est)} estimated against {len(gt)} GT poses: evaluating the frames in {beside}")
+    if frames is not None:
+        idx = read_frame_indices(frames, len(gt))
+        gt = np.linalg.inv(gt[idx[0]]) @ gt[idx]  # re-anchored on the first kept frame, as the run's
+    if len(gt) != len(est):
+        raise DatasetError(f"{est_path}: {len(est)} poses, but {gt_path} has {len(gt)}")
+    if calib is not None:
+        from odom.datasets.kitti import read_calibration  # pulls in pykitti: only when asked
+
+        Tr = read_calibration(calib).Tr
+        gt, est = camera_to_lidar(gt, Tr), camera_to_lidar(est, Tr)
+    return gt, est
+
+
+def estimate_file(est_dir: Path, name: str) -> Path | None:
+    """The estimate of sequence `name` in est_dir: NN.txt (the KITTI submission layout), or the latest
+    run_sequence result, kitti_NN/latest/poses_kitti.txt."""
+    for path in (est_dir / f"{name}.txt", est_dir / f"kitti_{name}" / "latest" / "poses_kitti.txt"):
+        if path.is_file():
+            return path
+    return None
+
+
+def evaluate_folders(gt_dir: Path, est_dir: Path, method: str, json_path: Path | None) -> None:
+    """Every sequence of gt_dir (NN.txt) that est_dir has an estimate of, and the set's overall errors."""
+    if not est_dir.is_dir():
+        raise DatasetError(f"{est_dir}: not a folder (the ground truth {gt_dir} is one: pass a folder of estimates)")
+    pairs = [(p.stem, p, estimate_file(est_dir, p.stem)) for p in sorted(gt_dir.glob("*.txt"))]
+    pairs = [(name, gt, est) for name, gt, est in pairs if est is not None]
+    if not pairs:
+        raise DatasetError(f"{est_dir}: no estimate of any sequence in {gt_dir} (looked for NN.txt and "
+                           "kitti_NN/latest/poses_kitti.txt)")
+    names, results, runs = [], [], []
+    for name, gt_path, est_path in pairs:
+        traj = evaluate_trajectory(*load_pair(gt_path, est_path, None, None))
+        names.append(name)
+        results.append(traj)
+        runs.append(RunMetrics.from_trajectory_metrics(traj, method=method))
+    overall = combine_sequences(names, results)
+    print(format_sequence_table(names, runs, overall))
+    if json_path is not None:
+        data = {"method": method, "overall": asdict(overall),
+                "sequences": {name: asdict(run) for name, run in zip(names, runs)}}
+        json_path.write_text(json.dumps(data, indent=2) + "\n")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("gt", type=Path, help="ground-truth KITTI poses file (3x4 row-major per line)")
-    parser.add_argument("est", type=Path, help="estimated KITTI poses file, same frame and length as GT")
+    parser.add_argument("gt", type=Path, help="ground-truth KITTI poses file (3x4 row-major per line), or a folder "
+                                              "of them (poses/NN.txt) to evaluate a set of sequences")
+    parser.add_argument("est", type=Path, help="estimated KITTI poses file, same frame and length as GT; with a GT "
+                                               "folder, a folder of NN.txt or of run_sequence results "
+                                               "(kitti_NN/latest/poses_kitti.txt)")
     parser.add_argument("--json", type=Path, default=None, help="write the metrics.json keys to this file")
     parser.add_argument("--calib", type=Path, default=None, help=CALIB_HELP)
     parser.add_argument("--method", default="unknown", help="method name stored in the JSON (default: unknown)")
@@ -42,20 +107,12 @@ def main(argv: list[str] | None = None) -> int:
                              "are of (default: the est file's frames.txt, when the lengths differ)")
     args = parser.parse_args(argv)
     try:
-        gt = read_kitti_poses(args.gt)
-        est = read_kitti_poses(args.est)
-        beside = args.est.parent / "frames.txt"
-        if args.frames is None and len(gt) != len(est) and beside.is_file():
-            args.frames = beside
-            print(f"{len(est)} estimated against {len(gt)} GT poses: evaluating the frames in {beside}")
-        if args.frames is not None:
-            idx = read_frame_indices(args.frames, len(gt))
-            gt = np.linalg.inv(gt[idx[0]]) @ gt[idx]  # re-anchored on the first kept frame, as the run's
-        if args.calib is not None:
-            from odom.datasets.kitti import read_calibration  # pulls in pykitti: only when asked
-
-            Tr = read_calibration(args.calib).Tr
-            gt, est = camera_to_lidar(gt, Tr), camera_to_lidar(est, Tr)
+        if args.gt.is_dir():
+            if args.frames is not None or args.calib is not None:
+                raise DatasetError(f"{args.gt} is a folder: --frames and --calib take one sequence's file")
+            evaluate_folders(args.gt, args.est, args.method, args.json)
+            return 0
+        gt, est = load_pair(args.gt, args.est, args.frames, args.calib)
         metrics = evaluate_trajectory(gt, est)
         run = RunMetrics.from_trajectory_metrics(metrics, method=args.method)
         print(format_metrics_table(run))
