@@ -299,29 +299,32 @@ class KittiSetResult:
     rpe_trans_m: float
 
 
-def combine_sequences(names: list[str], results: list[TrajectoryMetrics]) -> KittiSetResult:
-    """The devkit's overall errors (and the per-sequence means) of several sequences' metrics."""
-    if len(names) != len(results) or not results:
-        raise DatasetError(f"combine_sequences: {len(names)} names for {len(results)} results")
-    segs = [s for r in results for s in r.segments]
+def combine_sequences(names: list[str], runs: list[RunMetrics]) -> KittiSetResult:
+    """The devkit's overall errors (and the per-sequence means) of several sequences' metrics, exact
+    from each one's per-length segment means and counts, RMSE and per-frame means."""
+    if len(names) != len(runs) or not runs:
+        raise DatasetError(f"combine_sequences: {len(names)} names for {len(runs)} results")
+    missing = [name for name, r in zip(names, runs) if r.path_m is None]
+    if missing:
+        raise DatasetError(f"combine_sequences: no ground-truth metrics for {', '.join(missing)}")
+    segs = [s for r in runs for s in r.segments]
     count = sum(s.count for s in segs)
-    with_segments = [r for r in results if r.kitti_t_rel_pct is not None]
-    ate_sq = sum(float(np.sum(r.ate_per_frame_m**2)) for r in results)
-    frames = sum(r.frames for r in results)
-    motions = sum(len(r.rpe_rot_deg_per_frame) for r in results)
+    with_segments = [r for r in runs if r.kitti_t_rel_pct is not None]
+    frames = sum(r.frames for r in runs)
+    motions = sum(r.frames - 1 for r in runs)
     return KittiSetResult(
         sequences=list(names),
         frames=frames,
-        path_m=float(sum(r.path_m for r in results)),
+        path_m=float(sum(r.path_m for r in runs)),
         segments=count,
         t_rel_pct=sum(s.count * s.t_rel_pct for s in segs) / count if count else None,
         r_rel_deg_per_100m=sum(s.count * s.r_rel_deg_per_100m for s in segs) / count if count else None,
         mean_t_rel_pct=float(np.mean([r.kitti_t_rel_pct for r in with_segments])) if with_segments else None,
         mean_r_rel_deg_per_100m=(float(np.mean([r.kitti_r_rel_deg_per_100m for r in with_segments]))
                                  if with_segments else None),
-        ate_rmse_m=float(np.sqrt(ate_sq / frames)),
-        rpe_rot_deg=float(sum(r.rpe_rot_deg_per_frame.sum() for r in results) / motions),
-        rpe_trans_m=float(sum(r.rpe_trans_m_per_frame.sum() for r in results) / motions),
+        ate_rmse_m=float(np.sqrt(sum(r.frames * r.ate_rmse_m**2 for r in runs) / frames)),
+        rpe_rot_deg=float(sum((r.frames - 1) * r.rpe_rot_deg for r in runs) / motions),
+        rpe_trans_m=float(sum((r.frames - 1) * r.rpe_trans_m for r in runs) / motions),
     )
 
 

@@ -144,3 +144,27 @@ def test_bench_pairs_each_method_rpe_with_kiss_icp(kitti_root: Path, tmp_path: P
     assert reasons.total == learned["fallbacks"] >= 1
     assert f"| {reasons.summary()} | {d.rot_deg:+.5f}" in table[3]
     assert table[3].endswith(f"| {d.rot_deg:+.5f} ± {d.rot_se_deg:.5f} | {d.trans_m:+.5f} ± {d.trans_se_m:.5f} |")
+
+
+def test_bench_adds_the_set_of_sequences(kitti_root: Path, tmp_path: Path) -> None:
+    """Several sequences: an 'all (N)' row per method, combined exactly from the sequences' rows."""
+    root = tmp_path / "kitti"
+    (root / "sequences").mkdir(parents=True)
+    (root / "poses").mkdir()
+    for name in ("01", "02"):  # 02: the same 40 real frames under another name
+        (root / "sequences" / name).symlink_to((kitti_root / "sequences" / "01").resolve())
+        (root / "poses" / f"{name}.txt").write_text((kitti_root / "poses" / "01.txt").read_text())
+    out = tmp_path / "bench"
+    proc = bench("kitti/01", "kitti/02", "--data-root", str(root), "--frames", "0:5", "--output", str(out),
+                 "--methods", "kiss-icp")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rows = json.loads((out / "odometry.json").read_text())
+    assert [r["sequence"] for r in rows] == ["kitti/01", "kitti/02", "all (2)"]
+    one, two, both = rows
+    assert both["frames"] == 10 and both["path_m"] == one["path_m"] + two["path_m"]
+    assert abs(both["rpe_trans_m"] - (4 * one["rpe_trans_m"] + 4 * two["rpe_trans_m"]) / 8) < 1e-12
+    assert abs(both["ate_rmse_m"] - ((5 * one["ate_rmse_m"] ** 2 + 5 * two["ate_rmse_m"] ** 2) / 10) ** 0.5) < 1e-12
+    assert both["kitti_t_rel_pct"] is None and both["segments"] == 0  # 5 frames: no 100 m segment
+    assert both["fallbacks"] == 0 and both["time_ratio_to_kiss_icp"] == 1.0
+    table = (out / "odometry.md").read_text().splitlines()
+    assert table[4].startswith("| all (2) | kiss-icp | 10 |")

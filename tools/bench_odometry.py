@@ -135,6 +135,42 @@ def add_paired_rpe(rows: list[dict], folders: dict[str, Path]) -> None:
                    rpe_trans_diff_vs_kiss_icp_m=d.trans_m, rpe_trans_diff_se_m=d.trans_se_m)
 
 
+COUNTS = ("keyframes", "loop_closures", "fallbacks", "icp_seeded_by_rienet", "icp_beyond_motion_model")
+
+
+def set_rows(rows: list[dict], metrics_files: dict[tuple[str, str], Path]) -> list[dict]:
+    """With several sequences, one 'all (N)' row per method: the devkit's overall errors over every
+    segment of its sequences (odom.metrics.combine_sequences), frame-weighted time, summed counts."""
+    from odom.metrics import RunMetrics, combine_sequences
+
+    out = []
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    for name in methods:
+        mine = [r for r in rows if r["method"] == name and r.get("path_m") is not None]
+        if len(mine) < 2:
+            continue
+        runs = [RunMetrics.from_json(metrics_files[(r["sequence"], name)]) for r in mine]
+        o = combine_sequences([r["sequence"] for r in mine], runs)
+        frames = sum(r["frames"] for r in mine)
+        spf = sum(r["frames"] * r["seconds_per_frame"] for r in mine) / frames
+        row = dict(sequence=f"all ({len(mine)})", method=name, frames=frames, path_m=o.path_m,
+                   kitti_t_rel_pct=o.t_rel_pct, kitti_r_rel_deg_per_100m=o.r_rel_deg_per_100m,
+                   mean_t_rel_pct=o.mean_t_rel_pct, mean_r_rel_deg_per_100m=o.mean_r_rel_deg_per_100m,
+                   segments=o.segments, ate_rmse_m=o.ate_rmse_m, rpe_rot_deg=o.rpe_rot_deg, rpe_trans_m=o.rpe_trans_m,
+                   seconds_per_frame=spf, peak_rss_mb=max(r["peak_rss_mb"] for r in mine))
+        for key in COUNTS:
+            values = [r.get(key) for r in mine]
+            row[key] = None if any(v is None for v in values) else sum(values)
+        reasons = [r.get("fallback_reasons") for r in mine]
+        if all(x is not None for x in reasons):
+            row["fallback_reasons"] = {k: sum(x[k] for x in reasons) for k in reasons[0]}
+        out.append(row)
+    base = next((r for r in out if r["method"] == "kiss-icp"), None)
+    for row in out:
+        row["time_ratio_to_kiss_icp"] = row["seconds_per_frame"] / base["seconds_per_frame"] if base else None
+    return out
+
+
 def paired_cell(row: dict, key: str, se_key: str) -> str:
     if row.get(key) is None:
         return "n/a"
@@ -162,6 +198,7 @@ def main() -> int:
     if args.repeat < 1:
         raise ConfigError(f"--repeat must be at least 1, got {args.repeat}")
     rows, failed = [], []
+    metrics_files: dict[tuple[str, str], Path] = {}
     for spec in args.specs:
         runs: dict[str, list[dict]] = {name: [] for name in methods}
         for r in range(1, args.repeat + 1):
@@ -176,6 +213,9 @@ def main() -> int:
         spec_rows = summarise(spec, methods, runs)
         add_paired_rpe(spec_rows, {name: args.output / spec.replace("/", "_") / name for name in methods if runs[name]})
         rows += spec_rows
+        metrics_files.update({(spec, name): args.output / spec.replace("/", "_") / name / "metrics.json"
+                              for name in methods if runs[name]})
+    rows += set_rows(rows, metrics_files)
     args.output.mkdir(parents=True, exist_ok=True)
     (args.output / "odometry.json").write_text(json.dumps(rows, indent=2))
     cols = ["sequence"] + KEYS + ["time_ratio_to_kiss_icp"]

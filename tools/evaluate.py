@@ -78,13 +78,10 @@ def evaluate_folders(gt_dir: Path, est_dir: Path, method: str, json_path: Path |
     if not pairs:
         raise DatasetError(f"{est_dir}: no estimate of any sequence in {gt_dir} (looked for NN.txt and "
                            "kitti_NN/latest/poses_kitti.txt)")
-    names, results, runs = [], [], []
-    for name, gt_path, est_path in pairs:
-        traj = evaluate_trajectory(*load_pair(gt_path, est_path, None, None))
-        names.append(name)
-        results.append(traj)
-        runs.append(RunMetrics.from_trajectory_metrics(traj, method=method))
-    overall = combine_sequences(names, results)
+    names = [name for name, _, _ in pairs]
+    runs = [RunMetrics.from_trajectory_metrics(evaluate_trajectory(*load_pair(gt, est, None, None)), method=method)
+            for _, gt, est in pairs]
+    overall = combine_sequences(names, runs)
     print(format_sequence_table(names, runs, overall))
     if json_path is not None:
         data = {"method": method, "overall": asdict(overall),
