@@ -34,8 +34,9 @@ class KissIcpConfig(StrictModel):
 
     max_range_m: float = 100.0
     min_range_m: float = 0.0
-    # kiss-icp deskews only scans with per-point timestamps. KITTI .bin scans carry none (kiss-icp's own
-    # KITTI loader passes none either) and neither does the synthetic sensor, so no run here deskews.
+    # kiss-icp deskews only scans with per-point times: .pcd/.ply scans with a t/timestamp/time field
+    # (as kiss-icp's generic loader reads them) and synthetic sequences with data.synthetic.sweep_distortion.
+    # KITTI .bin scans carry none (kiss-icp's own KITTI loader passes none either).
     deskew: bool = True
     voxel_size_m: float | None = None  # None: max_range / 100, as kiss-icp does
     max_points_per_voxel: int = 20

@@ -88,7 +88,7 @@ class KissIcpFrontend:
 
     def process(self, frame: Frame) -> FrameEstimate:
         t0 = time.perf_counter()
-        step = self._kiss.step(frame.points)
+        step = self._kiss.step(frame.points, point_times=frame.point_times)
         self._poses.append(step.pose.copy())
         ms = (time.perf_counter() - t0) * 1e3
         return FrameEstimate(frame.index, frame.timestamp, step.pose.copy(), step.source, ms)

@@ -54,6 +54,9 @@ class KissOdometry:
         # The next scan's motion in units of the last one (FrameIntervals: 2 after a dropped frame).
         # 1 is kiss-icp's own model, which the baseline keeps.
         self.prediction_scale = 1.0
+        # Sensor periods the last motion spans (2 after a dropped frame): deskewing takes one sweep's
+        # share of it. 1 is kiss-icp's own model.
+        self.delta_periods = 1
 
     @property
     def last_pose(self) -> np.ndarray:
@@ -66,13 +69,20 @@ class KissOdometry:
             return self._kiss.last_pose @ self._kiss.last_delta
         return self._kiss.last_pose @ se3_power(self._kiss.last_delta, self.prediction_scale)
 
-    def preprocess(self, points: np.ndarray) -> Preprocessed:
-        frame = self._kiss.preprocessor.preprocess(points, np.empty(0), self._kiss.last_delta)
+    def preprocess(self, points: np.ndarray, point_times: np.ndarray | None = None) -> Preprocessed:
+        """Range crop and, with per-point times (any unit: kiss-icp normalises them over the scan),
+        deskewing to the scan's last instant by the constant-velocity motion of one sweep."""
+        delta = self._kiss.last_delta
+        if self.delta_periods != 1:
+            delta = se3_power(delta, 1.0 / self.delta_periods)
+        times = np.empty(0) if point_times is None else np.asarray(point_times, dtype=np.float64)
+        frame = self._kiss.preprocessor.preprocess(points, times, delta)
         source, frame_ds = self._kiss.voxelize(frame)
         return Preprocessed(frame, frame_ds, source)
 
-    def step(self, points: np.ndarray, initial_guess: np.ndarray | None = None) -> KissStep:
-        pre = self.preprocess(points)
+    def step(self, points: np.ndarray, initial_guess: np.ndarray | None = None,
+             point_times: np.ndarray | None = None) -> KissStep:
+        pre = self.preprocess(points, point_times)
         return self.register(pre.map_points, pre.source, initial_guess)
 
     def register(self, frame: np.ndarray, source: np.ndarray, initial_guess: np.ndarray | None = None) -> KissStep:
@@ -167,6 +177,11 @@ class FrameIntervals:
         self._intervals: deque[float] = deque(maxlen=window)
         self._stamp: float | None = None
         self._steps = 1
+
+    @property
+    def steps(self) -> int:
+        """Sensor periods between the last two scans given to scale()."""
+        return self._steps
 
     @property
     def period(self) -> float:

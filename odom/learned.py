@@ -109,7 +109,7 @@ class LearnedFrontend:
         t0 = time.perf_counter()
         j = frame.index
         self._set_prediction_scale(frame.timestamp)
-        pre = self.kiss.preprocess(frame.points)
+        pre = self.kiss.preprocess(frame.points, frame.point_times)
         scan, source = pre.map_points, pre.source
         with self._timed("prepare_ms"):
             current = self.registrar.prepare(pre.full)  # RIENet's own 0.3 m voxels, as in training
@@ -240,6 +240,7 @@ class LearnedFrontend:
 
     def _set_prediction_scale(self, stamp: float) -> None:
         if self._intervals is not None:
+            self.kiss.delta_periods = self._intervals.steps  # what the motion model's last delta spans
             self.kiss.prediction_scale = self._intervals.scale(stamp)
 
     def _odometry_covariance(self, cov: np.ndarray) -> np.ndarray:

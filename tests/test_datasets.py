@@ -173,3 +173,59 @@ def test_frame_selection_keeps_the_gaps(kitti_root: Path) -> None:
     for bad, match in (([], "no frames"), ([3, 2], "increase"), ([0, 40], "outside"), ([-1, 2], "outside")):
         with pytest.raises(DatasetError, match=match):
             FrameSelection(seq, bad)
+
+
+def _write_o3d(path: Path, points: np.ndarray, **fields: np.ndarray) -> None:
+    import open3d as o3d
+
+    pcd = o3d.t.geometry.PointCloud(o3d.core.Tensor(points.astype(np.float32)))
+    for name, values in fields.items():
+        pcd.point[name] = o3d.core.Tensor(values.astype(np.float32).reshape(-1, 1))
+    assert o3d.t.io.write_point_cloud(str(path), pcd)
+
+
+def test_scan_folders_read_per_point_times(tmp_path: Path) -> None:
+    """.pcd/.ply time fields (the names kiss-icp's generic loader takes) reach Frame.point_times."""
+    folder = tmp_path / "scans"
+    folder.mkdir()
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-20, 20, (500, 3))
+    times = np.linspace(1000.0, 1000.1, 500)  # absolute stamps: kiss-icp normalises over the scan
+    _write_o3d(folder / "000.pcd", pts, t=times - 1000.0, intensity=np.full(500, 0.25))
+    _write_o3d(folder / "001.ply", pts, timestamp=times - 1000.0)
+    _write_o3d(folder / "002.ply", pts, time=np.full(500, 0.05))  # one instant: nothing to deskew
+    nan_pts = pts.copy()
+    nan_pts[:10] = np.nan
+    bad_times = times - 1000.0
+    bad_times[10:20] = np.nan
+    _write_o3d(folder / "003.ply", nan_pts, t=bad_times)
+    _write_o3d(folder / "004.ply", pts)  # no time field
+    seq = get_sequence(str(folder))
+    first = seq[0]
+    np.testing.assert_allclose(first.points, pts, atol=1e-5)
+    np.testing.assert_allclose(first.point_times, times - 1000.0, atol=1e-6)
+    np.testing.assert_allclose(first.intensity, 0.25)
+    np.testing.assert_allclose(seq[1].point_times, times - 1000.0, atol=1e-6)
+    assert seq[2].point_times is None and seq[4].point_times is None
+    both = seq[3]  # points with a NaN coordinate or time are dropped together
+    assert both.points.shape == (480, 3) and both.point_times.shape == (480,)
+    np.testing.assert_allclose(both.point_times, (times - 1000.0)[20:], atol=1e-6)
+
+
+def test_kitti_layout_reads_ply_scans(kitti_root: Path, tmp_path: Path) -> None:
+    """A KITTI-layout sequence whose velodyne/ holds .ply scans (synthetic sweeps, converted data)."""
+    root = tmp_path / "kitti"
+    seq_dir = root / "sequences" / "01"
+    (seq_dir / "velodyne").mkdir(parents=True)
+    for name in ("calib.txt", "times.txt"):
+        shutil.copy(kitti_root / "sequences" / "01" / name, seq_dir / name)
+    pts = np.random.default_rng(1).uniform(-20, 20, (300, 3))
+    for k in range(3):
+        _write_o3d(seq_dir / "velodyne" / f"{k:06d}.ply", pts, t=np.linspace(0.0, 0.1, 300))
+    seq = KittiSequence(root, "01", correct_scan=False)
+    assert len(seq) == 3 and seq[2].point_times.shape == (300,)
+    (seq_dir / "velodyne" / "000000.ply").rename(seq_dir / "velodyne" / "000000.txt")
+    for f in (seq_dir / "velodyne").glob("*.ply"):
+        f.unlink()
+    with pytest.raises(DatasetError, match=r"velodyne: no \.bin, \.ply or \.pcd scans"):
+        KittiSequence(root, "01")

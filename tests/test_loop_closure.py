@@ -171,7 +171,7 @@ def test_radius_candidates_on_kitti00_ground_truth_path(kitti_gt_poses_dir) -> N
 def test_scan_context_on_real_scan(kitti_raw_dir) -> None:
     from odom.datasets.scan_io import read_scan
 
-    points, _ = read_scan(sorted(kitti_raw_dir.glob("*.bin"))[0])
+    points = read_scan(sorted(kitti_raw_dir.glob("*.bin"))[0]).points
     yaw = np.radians(33.0)  # 5.5 sectors: the worst case for the quantised shift
     R = motion(0.0, 0.0, yaw)[:3, :3]
     rotated = points @ R  # the same scene seen by a sensor turned by +yaw

@@ -529,6 +529,13 @@ def test_frame_intervals_count_the_sensor_periods_since_the_last_scan() -> None:
     stamps = [0.0, 0.101, 0.199, 0.302, 0.5, 0.6, 0.9, 1.0, 1.1]
     scales = [iv.scale(t) for t in stamps]
     np.testing.assert_allclose(scales, [1, 1, 1, 1, 2, 0.5, 3, 1 / 3, 1], atol=1e-12)
+    assert iv.steps == 1
+    steps = []
+    iv = FrameIntervals()
+    for t in stamps:
+        iv.scale(t)
+        steps.append(iv.steps)
+    assert steps == [1, 1, 1, 1, 2, 1, 3, 1, 1]
     # timestamps that do not increase: the per-scan model, until they do again
     iv2 = FrameIntervals()
     assert [iv2.scale(t) for t in (0.0, 0.1, 0.3, 0.3, 0.4)] == [1.0, 1.0, 2.0, 0.5, 1.0]
@@ -558,6 +565,22 @@ def test_a_dropped_frame_scales_the_prediction(kitti_root: Path) -> None:
     assert err_per_scan > 2.5 and err_aware < 0.3
 
 
+def test_after_a_gap_the_next_scan_is_deskewed_by_one_period(kitti_root: Path) -> None:
+    """KITTI 01 frames 0-4, 8 and 9: the motion model's last delta spans the four periods 4 -> 8 when
+    scan 9 comes, so its deskewing takes a quarter of it (odom.kiss.KissOdometry.delta_periods)."""
+    from odom.datasets.base import Frame
+
+    periods = {}
+    for aware in (True, False):
+        fe, seq = _odometry_only_frontend(kitti_root, interval_aware=aware)
+        for new, old in enumerate([0, 1, 2, 3, 4, 8, 9]):
+            f = seq[old]
+            fe.process(Frame(new, float(seq.timestamps[old]), f.points, f.intensity, f.path))
+            periods[(aware, old)] = fe.kiss.delta_periods
+    assert periods[(True, 8)] == 1 and periods[(True, 9)] == 4  # scan 8 came after the one-period 3 -> 4
+    assert {periods[(False, k)] for k in (8, 9)} == {1}  # kiss-icp's per-scan model
+
+
 @pytest.mark.slow
 def test_dropped_frames_at_speed_do_not_derail_the_learned_front_end(tmp_path: Path) -> None:
     """150 m at 12-15 m/s with 30 % of the frames dropped: kiss-icp predicts one frame's motion across
@@ -584,3 +607,53 @@ def test_dropped_frames_at_speed_do_not_derail_the_learned_front_end(tmp_path: P
         results[name] = evaluate_trajectory(sel.gt_poses, frontend.finalize())
     assert results["kiss-icp"].ate_rmse_m > 1.0 and results["kiss-icp"].rpe_trans_m > 0.07
     assert results["rienet"].ate_rmse_m < 0.25 and results["rienet"].rpe_trans_m < 0.045
+
+
+@pytest.mark.slow
+def test_scans_with_point_times_are_deskewed(tmp_path: Path) -> None:
+    """A spinning sensor at 14-15 m/s (data.synthetic.sweep_distortion: each point in the frame of its
+    own instant, with its time): kiss-icp's deskewing by the constant-velocity motion, in the
+    baseline and in the learned front end alike, against the same scans left skewed."""
+    synthetic = ("data:\n  cache_dir: {cache}\n  synthetic: {{length_m: 150, azimuth_steps: 1000, "
+                 "speed_min_mps: 14, speed_max_mps: 15, revisit: false, sweep_distortion: true}}\n")
+    on = tmp_path / "on.yaml"
+    on.write_text(synthetic.format(cache=tmp_path / "cache"))
+    off = tmp_path / "off.yaml"
+    off.write_text(on.read_text() + "odometry:\n  kiss_icp: {deskew: false}\n")
+    runs = {}
+    for name, cfg, method in (("kiss", on, "kiss-icp"), ("kiss-skewed", off, "kiss-icp"), ("rienet", on, "rienet")):
+        run_tool("synthetic/sweep", "--config", str(cfg), "--method", method, "--output", str(tmp_path / name))
+        runs[name] = metrics(tmp_path / name)
+    # measured: t_rel 0.968 % / r_rel 0.362 deg per 100 m (kiss-icp) and 0.966 / 0.358 (rienet)
+    # deskewed, 1.679 / 0.867 skewed; kiss-icp deskewing by the true motion reads 0.862 / 0.319 (a script)
+    skewed = runs["kiss-skewed"]
+    for name in ("kiss", "rienet"):
+        assert skewed["kitti_t_rel_pct"] > 1.5 * runs[name]["kitti_t_rel_pct"], name
+        assert skewed["kitti_r_rel_deg_per_100m"] > 2.0 * runs[name]["kitti_r_rel_deg_per_100m"], name
+        assert skewed["end_error_m"] > 1.5 * runs[name]["end_error_m"], name
+    assert runs["rienet"]["kitti_t_rel_pct"] < 1.05 * runs["kiss"]["kitti_t_rel_pct"]
+
+
+def test_deskewing_after_a_gap_takes_one_sweeps_share_of_the_motion() -> None:
+    """The learned front end's motion model spans two periods after a dropped frame; the sweep itself
+    lasts one, so deskewing uses the motion's square root (kiss-icp's own model would use all of it)."""
+    from odom.config import KissIcpConfig
+    from odom.kiss import KissOdometry
+    from scipy.spatial.transform import Rotation
+
+    from odom.trajectory import se3_power
+
+    rng = np.random.default_rng(0)
+    points = rng.uniform(-30, 30, (2000, 3))
+    times = rng.uniform(0.0, 0.1, 2000)
+    two = np.eye(4)
+    two[:3, :3] = Rotation.from_euler("z", 4.0, degrees=True).as_matrix()
+    two[:3, 3] = [2.8, 0.1, 0.0]  # two periods at 14 m/s
+    kiss = KissOdometry(KissIcpConfig())
+    kiss._kiss.last_delta = two
+    full = kiss.preprocess(points, times).full
+    kiss.delta_periods = 2
+    halved = kiss.preprocess(points, times).full
+    kiss.delta_periods, kiss._kiss.last_delta = 1, se3_power(two, 0.5)
+    np.testing.assert_allclose(halved, kiss.preprocess(points, times).full, atol=1e-9)
+    assert np.abs(full - halved).max() > 1.0  # the whole two-period motion would skew by over a metre

@@ -285,3 +285,53 @@ def test_sparse16_preset_gives_16_beam_scans(tmp_path: Path) -> None:
     rings = np.abs(el[:, None] - beam_elevations_deg(config)[None]).argmin(axis=1)
     assert len(np.unique(rings)) <= 16 and len(np.unique(rings)) >= 12
     assert len(scan) <= 16 * 1000
+
+
+def test_a_sweep_from_one_pose_is_the_scan_and_deskews_with_the_true_motion() -> None:
+    """The moving sensor: each column is cast from its instant's pose and kept in that instant's
+    frame. kiss-icp's deskewing with the true motion of the sweep puts the points back on the
+    static scan from the sweep's end; without it (or reversed) they lie off it."""
+    from odom.config import KissIcpConfig
+    from odom.kiss import KissOdometry
+
+    config = SyntheticConfig(length_m=100.0, azimuth_steps=1000, speed_min_mps=14.0, speed_max_mps=15.0,
+                             revisit=False)
+    path, terrain = plan_drive("sweep", config)
+    lidar = LidarSimulator(build_town(path, terrain, config, _streams("sweep", config)[1]), config)
+    T0, T1 = path.poses[29], path.poses[30]
+    static = lidar.scan(T1, np.random.default_rng(1))
+    still, frac = lidar.sweep(T1, T1, np.random.default_rng(1))
+    np.testing.assert_array_equal(still, static)  # no motion: the same rays, the same draws
+    assert 0.0 <= frac.min() < 0.01 and 0.99 < frac.max() < 1.0
+
+    step = invert(T0) @ T1
+    assert np.linalg.norm(step[:3, 3]) > 1.3  # ~14 m/s at 10 Hz
+    sweep, frac = lidar.sweep(T0, T1, np.random.default_rng(2))
+    tree = cKDTree(static[:, :3])
+    kiss = KissOdometry(KissIcpConfig(max_range_m=120.0))
+    p90 = {}
+    for name, delta in (("true", step), ("none", np.eye(4)), ("reversed", invert(step))):
+        kiss._kiss.last_delta = delta
+        d, _ = tree.query(kiss.preprocess(sweep[:, :3].astype(np.float64), frac).full)
+        p90[name] = float(np.quantile(d, 0.9))
+    # measured: 0.17, 0.52 and 0.86 m
+    assert p90["true"] < 0.25 and p90["none"] > 2 * p90["true"] and p90["reversed"] > p90["none"]
+
+
+def test_sweep_distortion_writes_timed_ply_scans_and_keeps_old_caches_valid(tmp_path: Path) -> None:
+    from odom.datasets import get_sequence
+    from odom.datasets.synthetic import _manifest
+
+    assert "sweep_distortion" not in _manifest("s", SyntheticConfig(**TINY), None)["config"]
+    config = SyntheticConfig(sweep_distortion=True, **TINY)
+    assert _manifest("s", config, None)["config"]["sweep_distortion"] is True
+    ensure_synthetic(tmp_path, "s", config)
+    velodyne = tmp_path / "sequences" / "s" / "velodyne"
+    assert len(list(velodyne.glob("*.ply"))) == 4 and not list(velodyne.glob("*.bin"))
+    seq = get_sequence("synthetic/s", cache_dir=tmp_path / "via-spec", synthetic_config=config)
+    frame = seq[2]
+    assert frame.point_times is not None and frame.point_times.shape == (len(frame.points),)
+    assert 0.0 <= frame.point_times.min() < 0.001 and 0.099 < frame.point_times.max() < 0.1  # one 10 Hz sweep
+    mtime = (velodyne / "000002.ply").stat().st_mtime_ns
+    ensure_synthetic(tmp_path, "s", config)  # fresh: not regenerated
+    assert (velodyne / "000002.ply").stat().st_mtime_ns == mtime

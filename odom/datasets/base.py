@@ -18,6 +18,9 @@ class Frame:
     points: np.ndarray  # (N, 3) float64, metres
     intensity: np.ndarray  # (N,) float32
     path: Path | None = None
+    # (N,) each point's acquisition time, any unit and offset (kiss-icp normalises them over the scan),
+    # from a per-point time field of .pcd/.ply scans; None when the scan has none (KITTI .bin)
+    point_times: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

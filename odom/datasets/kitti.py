@@ -54,9 +54,13 @@ class KittiSequence(ScanFileSequence):
             available = list_sequences(root)
             listing = ", ".join(available) if available else "none"
             raise DatasetError(f"{self.seq_dir}: sequence '{name}' not found (available in {root}: {listing})")
-        self.scan_files = sorted((self.seq_dir / "velodyne").glob("*.bin"))
+        velodyne = self.seq_dir / "velodyne"
+        # KITTI's .bin scans, or (synthetic sweeps, converted data) .ply / .pcd ones with per-point times
+        self.scan_files = sorted(velodyne.glob("*.bin"))
+        for suffix in (".ply", ".pcd"):
+            self.scan_files = self.scan_files or sorted(velodyne.glob(f"*{suffix}"))
         if not self.scan_files:
-            raise DatasetError(f"{self.seq_dir / 'velodyne'}: no .bin scans")
+            raise DatasetError(f"{velodyne}: no .bin, .ply or .pcd scans")
         self._correct = correct_scan
         self._calibration = read_calibration(self.seq_dir / "calib.txt")
         self._timestamps = self._read_times(self.seq_dir / "times.txt")

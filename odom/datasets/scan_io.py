@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -10,9 +11,18 @@ from odom.datasets.base import Frame
 from odom.errors import BadScanError
 
 SCAN_SUFFIXES = (".bin", ".pcd", ".ply")
+# Per-point time fields of .pcd/.ply scans, in the order kiss-icp's generic loader looks for them.
+TIME_FIELDS = ("t", "timestamp", "timestamps", "time", "stamps")
 
 
-def read_bin(path: Path) -> tuple[np.ndarray, np.ndarray]:
+@dataclass(frozen=True)
+class Scan:
+    points: np.ndarray  # (N, 3) float64, sensor frame
+    intensity: np.ndarray  # (N,) float32
+    times: np.ndarray | None = None  # (N,) float64 per-point acquisition times, None without a time field
+
+
+def read_bin(path: Path) -> Scan:
     """KITTI velodyne .bin: float32 x, y, z, reflectance. Returns (N,3) f64, (N,) f32."""
     size = path.stat().st_size
     if size % 16 != 0:
@@ -21,39 +31,58 @@ def read_bin(path: Path) -> tuple[np.ndarray, np.ndarray]:
             "the file is truncated or not a KITTI scan"
         )
     data = np.fromfile(path, dtype=np.float32).reshape(-1, 4)
-    return data[:, :3].astype(np.float64), data[:, 3].copy()
+    return Scan(data[:, :3].astype(np.float64), data[:, 3].copy())
 
 
-def read_o3d(path: Path) -> tuple[np.ndarray, np.ndarray]:
+def read_o3d(path: Path) -> Scan:
+    """.pcd / .ply through open3d's tensor IO, which keeps extra per-point fields: intensity (else the
+    mean colour) and a per-point time (TIME_FIELDS) for kiss-icp's deskewing."""
     import open3d as o3d
 
-    pcd = o3d.io.read_point_cloud(str(path))
-    pts = np.asarray(pcd.points, dtype=np.float64)
-    if pcd.has_colors():
-        intensity = np.asarray(pcd.colors, dtype=np.float32).mean(axis=1)
+    pcd = o3d.t.io.read_point_cloud(str(path))
+    if "positions" not in pcd.point:
+        return Scan(np.empty((0, 3)), np.empty(0, dtype=np.float32))
+    pts = pcd.point["positions"].numpy().astype(np.float64).reshape(-1, 3)
+    if "intensity" in pcd.point:
+        intensity = pcd.point["intensity"].numpy().astype(np.float32).reshape(-1)
+    elif "colors" in pcd.point:
+        intensity = pcd.point["colors"].numpy().astype(np.float32).reshape(len(pts), -1).mean(axis=1)
     else:
         intensity = np.zeros(len(pts), dtype=np.float32)
-    return pts, intensity
+    times = None
+    field = next((f for f in TIME_FIELDS if f in pcd.point), None)
+    if field is not None:
+        times = pcd.point[field].numpy().astype(np.float64).reshape(-1)
+        if len(times) != len(pts):
+            raise BadScanError(f"{path}: time field '{field}' has {len(times)} values for {len(pts)} points")
+    return Scan(pts, intensity, times)
 
 
-def read_scan(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+def read_scan(path: str | Path) -> Scan:
     """Read and validate one scan: finite points only; raises BadScanError naming the file."""
     path = Path(path)
     if not path.is_file():
         raise BadScanError(f"{path}: scan file not found")
     suffix = path.suffix.lower()
     if suffix == ".bin":
-        pts, intensity = read_bin(path)
+        scan = read_bin(path)
     elif suffix in (".pcd", ".ply"):
-        pts, intensity = read_o3d(path)
+        scan = read_o3d(path)
     else:
         raise BadScanError(f"{path}: unsupported scan format '{suffix}' (use {', '.join(SCAN_SUFFIXES)})")
-    if len(pts) == 0:
+    if len(scan.points) == 0:
         raise BadScanError(f"{path}: scan is empty")
-    finite = np.isfinite(pts).all(axis=1)
+    finite = np.isfinite(scan.points).all(axis=1)
+    times = scan.times
+    if times is not None:
+        finite &= np.isfinite(times)
     if not finite.any():
         raise BadScanError(f"{path}: every point is NaN or infinite")
-    return pts[finite], intensity[finite]
+    if times is not None:
+        times = times[finite]
+        if times.max() == times.min():  # one instant: nothing to deskew (kiss-icp would divide by zero)
+            times = None
+    return Scan(scan.points[finite], scan.intensity[finite], times)
 
 
 class ScanFileSequence:
@@ -67,8 +96,9 @@ class ScanFileSequence:
 
     def __getitem__(self, index: int) -> Frame:
         path = self.scan_files[index]
-        points, intensity = read_scan(path)
-        return Frame(index, float(self._timestamps[index]), self._correct_points(points), intensity, path)
+        scan = read_scan(path)
+        return Frame(index, float(self._timestamps[index]), self._correct_points(scan.points), scan.intensity, path,
+                     point_times=scan.times)
 
     def _correct_points(self, points: np.ndarray) -> np.ndarray:
         return points

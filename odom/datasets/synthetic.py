@@ -5,6 +5,8 @@ random streams (trajectory, scene, sensor), so changing the sensor does not move
 The cache is written as a KITTI odometry sequence so every tool reads it like KITTI:
 
     ROOT/sequences/NAME/velodyne/000000.bin ...   float32 x, y, z, reflectance
+                                                  (.ply with intensity and a per-point time t [s]
+                                                  when sweep_distortion is on)
     ROOT/sequences/NAME/calib.txt                 P0-P3 and Tr (KITTI 00-02 numbers)
     ROOT/sequences/NAME/times.txt                 1 / rate_hz spacing
     ROOT/sequences/NAME/synthetic.json            manifest, written last (no manifest = stale)
@@ -29,7 +31,7 @@ from scipy.ndimage import gaussian_filter1d
 from scipy.spatial import cKDTree
 
 from odom.errors import DatasetError
-from odom.trajectory import camera_to_lidar, invert, lidar_to_camera, read_kitti_poses
+from odom.trajectory import camera_to_lidar, invert, lidar_to_camera, read_kitti_poses, se3_power
 
 GENERATOR_VERSION = 2  # 2: dense street frontage, road-like terrain, shorter open stretch
 MANIFEST_NAME = "synthetic.json"
@@ -101,6 +103,10 @@ class SyntheticConfig(BaseModel):
     open_stretch_at: float = 0.45  # where it starts, as a fraction of the laid-out path
     path_tr: list[float] | None = None  # 12 values of Tr for path_from; None -> by its name (04-10.txt: 04-10, else 00-02)
     ground_cell_m: float = 1.0
+    # A spinning sensor on a moving car: each azimuth column is cast from the pose at its time in the
+    # sweep, which ends at the frame's pose (the instant kiss-icp deskews to), and the scans carry each
+    # point's time. Off: every ray leaves the frame's pose (a scan already motion-corrected).
+    sweep_distortion: bool = False
     threads: int = 0  # ray casting threads (0 = all); not part of the cache key
 
 
@@ -727,15 +733,36 @@ class LidarSimulator:
         self._cos_el, self._sin_el = np.cos(elev), np.sin(elev)
 
     def scan(self, T_town_lidar: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """(N, 4) float32 x, y, z, reflectance in the LiDAR frame."""
+        """(N, 4) float32 x, y, z, reflectance in the LiDAR frame, every ray from one pose."""
+        return self._cast(lambda az: T_town_lidar, rng)[0]
+
+    def sweep(self, T_start: np.ndarray, T_end: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """One rotation while the sensor moves from T_start to T_end (constant twist): (N, 4) float32
+        x, y, z, reflectance, each point in the sensor frame at its own time, and (N,) that time as a
+        fraction of the sweep in [0, 1) (the azimuth over a full turn)."""
+        delta = invert(T_start) @ T_end
+
+        def poses(az: np.ndarray) -> np.ndarray:
+            return np.stack([T_start @ se3_power(delta, a) for a in az / (2 * np.pi)])
+
+        return self._cast(poses, rng)
+
+    def _cast(self, poses: Callable[[np.ndarray], np.ndarray], rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Ray cast one turn, each azimuth column from poses(az): (A, 4, 4), or one (4, 4) for all;
+        returns the points and each one's azimuth fraction of the turn."""
         cfg = self.config
-        az = (np.arange(cfg.azimuth_steps) + rng.random()) * (2 * np.pi / cfg.azimuth_steps)
+        az = (np.arange(cfg.azimuth_steps) + rng.random()) * (2 * np.pi / cfg.azimuth_steps)  # (A,)
         dirs = np.stack([self._cos_el[:, None] * np.cos(az)[None], self._cos_el[:, None] * np.sin(az)[None],
                          np.broadcast_to(self._sin_el[:, None], (cfg.beams, cfg.azimuth_steps))], -1).reshape(-1, 3)
-        R, t = T_town_lidar[:3, :3], T_town_lidar[:3, 3] - self.offset
+        T = poses(az)
+        frac = np.tile(az / (2 * np.pi), cfg.beams)  # (B*A,) rays are ordered beam-major, column-minor
         rays = np.empty((len(dirs), 6), np.float32)
-        rays[:, :3] = t
-        rays[:, 3:] = dirs @ R.T
+        if T.ndim == 2:  # one pose
+            rays[:, :3] = T[:3, 3] - self.offset
+            rays[:, 3:] = dirs @ T[:3, :3].T
+        else:  # (A, 4, 4), one per column
+            rays[:, :3] = np.tile(T[:, :3, 3], (cfg.beams, 1)) - self.offset
+            rays[:, 3:] = np.einsum("nij,nj->ni", np.tile(T[:, :3, :3], (cfg.beams, 1, 1)), dirs)
         hit = self.scene.cast_rays(self._o3d.core.Tensor(rays), nthreads=cfg.threads)
         rng_m = hit["t_hit"].numpy().astype(np.float64)
         prim = hit["primitive_ids"].numpy()
@@ -751,10 +778,22 @@ class LidarSimulator:
         out = np.empty((int(ok.sum()), 4), np.float32)
         out[:, :3] = d_local[ok] * noisy[ok, None]
         out[:, 3] = refl[ok]
-        return out
+        return out, frac[keep][ok]
+
 
 
 # ----------------------------------------------------------------------------- cache
+
+
+def _write_timed_ply(path: Path, scan: np.ndarray, times_s: np.ndarray) -> None:
+    """A scan with intensity and a per-point time field t [s] (odom.datasets.scan_io reads it)."""
+    import open3d as o3d
+
+    pcd = o3d.t.geometry.PointCloud(o3d.core.Tensor(np.ascontiguousarray(scan[:, :3])))
+    pcd.point["intensity"] = o3d.core.Tensor(np.ascontiguousarray(scan[:, 3:4]))
+    pcd.point["t"] = o3d.core.Tensor(times_s.astype(np.float32)[:, None])
+    if not o3d.t.io.write_point_cloud(str(path), pcd):
+        raise DatasetError(f"{path}: cannot write the synthetic scan")
 
 
 def derive_seed(name: str, config: SyntheticConfig) -> int:
@@ -789,8 +828,10 @@ def _manifest(name: str, config: SyntheticConfig, path_from: Path | None) -> dic
         # By content, not by path: ../x/08.txt and /abs/x/08.txt are the same drive (the name
         # only matters through Tr, which is listed).
         src = {"sha1": digest, "tr": path_tr_values(Path(path_from), config)}
+    # sweep_distortion enters the key only when on, so caches written before the option stay valid
+    exclude = {"threads"} | (set() if config.sweep_distortion else {"sweep_distortion"})
     return {"generator_version": GENERATOR_VERSION, "name": name, "seed": derive_seed(name, config),
-            "config": config.model_dump(exclude={"threads"}), "path_from": src}
+            "config": config.model_dump(exclude=exclude), "path_from": src}
 
 
 def _is_fresh(root: Path, name: str, expected: dict) -> bool:
@@ -805,7 +846,8 @@ def _is_fresh(root: Path, name: str, expected: dict) -> bool:
     if {k: stored.get(k) for k in expected} != expected or not isinstance(frames, int):
         return False
     seq = mpath.parent
-    return (len(list((seq / "velodyne").glob("*.bin"))) == frames
+    suffix = "ply" if expected["config"].get("sweep_distortion") else "bin"
+    return (len(list((seq / "velodyne").glob(f"*.{suffix}"))) == frames
             and (Path(root) / "poses" / f"{name}.txt").is_file() and (seq / "times.txt").is_file())
 
 
@@ -834,8 +876,13 @@ def ensure_synthetic(root: Path, name: str, config: SyntheticConfig, path_from: 
     n = len(path.poses)
     T0_inv = invert(path.poses[0])
     for k, T in enumerate(path.poses):
-        scan = lidar.scan(T, rng_sensor)
-        scan.tofile(seq / "velodyne" / f"{k:06d}.bin")
+        if config.sweep_distortion:
+            # the sweep ends at this frame's pose and starts one frame's motion earlier
+            step = invert(path.poses[k - 1]) @ T if k > 0 else invert(T) @ path.poses[min(1, n - 1)]
+            scan, frac = lidar.sweep(T @ invert(step), T, rng_sensor)
+            _write_timed_ply(seq / "velodyne" / f"{k:06d}.ply", scan, frac / config.rate_hz)
+        else:
+            lidar.scan(T, rng_sensor).tofile(seq / "velodyne" / f"{k:06d}.bin")
         if progress is not None:
             progress(k + 1, n)
 
