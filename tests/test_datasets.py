@@ -10,6 +10,7 @@ import pytest
 
 from odom.datasets import FrameRange, FrameSelection, drop_frames, get_sequence, parse_frames
 from odom.datasets.kitti import KittiSequence, read_calibration
+from odom.datasets.scan_io import read_scan
 from odom.errors import BadScanError, DatasetError
 from odom.trajectory import lidar_to_camera, read_kitti_poses
 
@@ -210,6 +211,19 @@ def test_scan_folders_read_per_point_times(tmp_path: Path) -> None:
     both = seq[3]  # points with a NaN coordinate or time are dropped together
     assert both.points.shape == (480, 3) and both.point_times.shape == (480,)
     np.testing.assert_allclose(both.point_times, (times - 1000.0)[20:], atol=1e-6)
+
+
+def test_scan_colours_become_intensity(tmp_path: Path) -> None:
+    """8-bit colours (as open3d writes them) read as intensity in [0, 1]: the mean of the channels."""
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.random.default_rng(0).uniform(-5, 5, (50, 3))))
+    pcd.colors = o3d.utility.Vector3dVector(np.tile([0.2, 0.5, 0.8], (50, 1)))
+    for suffix in (".ply", ".pcd"):
+        o3d.io.write_point_cloud(str(tmp_path / f"c{suffix}"), pcd)
+        scan = read_scan(tmp_path / f"c{suffix}")
+        np.testing.assert_allclose(scan.intensity, 0.5, atol=1 / 255)
+        assert scan.times is None
 
 
 def test_kitti_layout_reads_ply_scans(kitti_root: Path, tmp_path: Path) -> None:

@@ -46,7 +46,9 @@ def read_o3d(path: Path) -> Scan:
     if "intensity" in pcd.point:
         intensity = pcd.point["intensity"].numpy().astype(np.float32).reshape(-1)
     elif "colors" in pcd.point:
-        intensity = pcd.point["colors"].numpy().astype(np.float32).reshape(len(pts), -1).mean(axis=1)
+        colors = pcd.point["colors"].numpy()
+        scale = 255.0 if colors.dtype == np.uint8 else 1.0  # the tensor IO keeps 8-bit colours as read
+        intensity = (colors.astype(np.float32) / scale).reshape(len(pts), -1).mean(axis=1)
     else:
         intensity = np.zeros(len(pts), dtype=np.float32)
     times = None
