@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import logging
+import signal
+import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -11,12 +15,13 @@ import numpy as np
 from tqdm import tqdm
 
 from odom.config import PipelineConfig, dump_config
+from odom.datasets import FrameSelection
 from odom.datasets.base import Sequence
 from odom.errors import BadScanError
 from odom.frontend import FrameEstimate, Frontend, FrontendSummary, get_frontend
 from odom.metrics import RunMetrics, TrajectoryMetrics, evaluate_trajectory, peak_rss_mb, write_rpe_per_frame
 from odom.report import ReportData, write_report
-from odom.trajectory import PoseWriter, lidar_to_camera, relative, rotation_angle_deg, write_kitti_poses
+from odom.trajectory import PoseWriter, lidar_to_camera, relative, rotation_angle_deg, write_frame_indices, write_kitti_poses
 from odom.visualize import FrameView, Visualizer, get_visualizer
 
 log = logging.getLogger(__name__)
@@ -30,6 +35,11 @@ class RunResult:
     metrics: RunMetrics
     trajectory_metrics: TrajectoryMetrics | None
     summary: FrontendSummary
+    frames_requested: int  # the sequence's length; more than len(poses) when the run was stopped early
+
+    @property
+    def interrupted(self) -> bool:
+        return len(self.poses) < self.frames_requested
 
 
 class OdometryPipeline:
@@ -40,8 +50,15 @@ class OdometryPipeline:
         output_dir: Path,
         progress: bool = True,
         visualizer: Visualizer | None = None,
+        stop_on_interrupt: bool = False,
     ) -> None:
+        """`stop_on_interrupt`: the first Ctrl-C (SIGINT) ends the run after the frame in progress,
+        and the run is finished on the frames done (graph optimised, poses, metrics, report and map
+        written; frames.txt lists them); a second Ctrl-C aborts. Only from the main thread."""
         self.sequence = sequence
+        self.stop_on_interrupt = stop_on_interrupt
+        self._stop_requested = False
+        self._frames_requested = len(sequence)
         self.config = config
         self.output_dir = Path(output_dir)
         self.progress = progress
@@ -55,10 +72,12 @@ class OdometryPipeline:
     def run(self) -> RunResult:
         self._prepare_output()
         self._process_frames()
+        self._limit_to_frames_done()
         poses = self._finalise()
         metrics, traj_metrics = self._evaluate(poses)
         self._write_report(poses, metrics, traj_metrics)
-        return RunResult(self.output_dir, poses, np.asarray(self._online), metrics, traj_metrics, self._summary)
+        return RunResult(self.output_dir, poses, np.asarray(self._online), metrics, traj_metrics, self._summary,
+                         self._frames_requested)
 
     # -- steps ---------------------------------------------------------------------------------
     def _prepare_output(self) -> None:
@@ -77,20 +96,58 @@ class OdometryPipeline:
         bar = tqdm(total=n, desc=f"{self.method} {self.sequence.name}", unit="frame", disable=not self.progress)
         t_start = time.perf_counter()
         try:
-            for i in range(n):
-                est = self._process_one(i)
-                self._online.append(est.pose)
-                self._writer.write(est.timestamp, est.pose)
-                self._inlier_means.append(np.nan if est.mean_inlier_weight is None else est.mean_inlier_weight)
-                self.visualizer.log_frame(self._view(est, gt))
-                if est.is_keyframe or est.map_changed:
-                    self._log_map_state(est)
-                bar.update(1)
-                elapsed = time.perf_counter() - t_start
-                bar.set_postfix(fps=f"{(i + 1) / max(elapsed, 1e-9):.1f}", ms=f"{est.runtime_ms:.0f}")
+            with self._interrupt_stops_the_run():
+                for i in range(n):
+                    if self._stop_requested:
+                        break
+                    est = self._process_one(i)
+                    self._online.append(est.pose)
+                    self._writer.write(est.timestamp, est.pose)
+                    self._inlier_means.append(np.nan if est.mean_inlier_weight is None else est.mean_inlier_weight)
+                    self.visualizer.log_frame(self._view(est, gt))
+                    if est.is_keyframe or est.map_changed:
+                        self._log_map_state(est)
+                    bar.update(1)
+                    elapsed = time.perf_counter() - t_start
+                    bar.set_postfix(fps=f"{(i + 1) / max(elapsed, 1e-9):.1f}", ms=f"{est.runtime_ms:.0f}")
         finally:
             bar.close()
             self._seconds = time.perf_counter() - t_start
+
+    @contextmanager
+    def _interrupt_stops_the_run(self) -> Iterator[None]:
+        """With stop_on_interrupt: the first SIGINT asks the loop to stop between frames (a frame is
+        never left half done in the front end); a second raises KeyboardInterrupt at once."""
+        if not self.stop_on_interrupt or threading.current_thread() is not threading.main_thread():
+            yield
+            return
+
+        def request_stop(signum: int, frame: object) -> None:
+            if self._stop_requested:
+                raise KeyboardInterrupt
+            self._stop_requested = True
+            log.warning("interrupted: the run ends after this frame and is finished on the %d frames done "
+                        "(Ctrl-C again to abort)", len(self._online) + 1)
+
+        previous = signal.signal(signal.SIGINT, request_stop)
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGINT, previous)
+
+    def _limit_to_frames_done(self) -> None:
+        """After an early stop, the rest of the run (graph, files, metrics, report) is of the frames done."""
+        done = len(self._online)
+        if done == len(self.sequence):
+            return
+        if done < 2:
+            raise KeyboardInterrupt  # no motion to finish a run on: as an abort
+        source = self.sequence.source_indices[:done] if isinstance(self.sequence, FrameSelection) else range(done)
+        write_frame_indices(self.output_dir / "frames.txt", source)
+        self.sequence = FrameSelection(self.sequence, range(done))
+        gt = self.sequence.gt_poses
+        if gt is not None:  # a prefix keeps the first frame: the same ground truth, cut
+            self._write_kitti(self.output_dir / "gt_poses_kitti.txt", gt)
 
     def _process_one(self, i: int) -> FrameEstimate:
         try:
@@ -164,6 +221,9 @@ class OdometryPipeline:
     def _notes(self) -> list[str]:
         s = self._summary
         notes = [f"sequence `{self.sequence.name}`, {len(self.sequence)} frames, method `{self.method}`"]
+        if len(self.sequence) < self._frames_requested:
+            notes.append(f"**stopped by Ctrl-C after {len(self.sequence)} of {self._frames_requested} frames**: "
+                         f"every figure here is of those frames")
         if s.graph_error_before is not None:
             notes.append(f"pose graph error before / after the final batch optimisation: "
                          f"{s.graph_error_before:.4g} / {s.graph_error_after:.4g}")

@@ -6,6 +6,7 @@ T_a_b = inv(T_world_a) @ T_world_b maps points of frame b into frame a.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
@@ -233,23 +234,32 @@ class PoseWriter:
 
     def __init__(self, kitti_path: Path, tum_path: Path, Tr: np.ndarray | None) -> None:
         self._Tr = Tr
-        self._kitti: IO[str] = Path(kitti_path).open("w")
-        self._tum: IO[str] = Path(tum_path).open("w")
+        self._paths = (Path(kitti_path), Path(tum_path))
+        self._kitti: IO[str] = self._paths[0].open("w")
+        self._tum: IO[str] = self._paths[1].open("w")
+
+    def _lines(self, stamp: float, T_lidar: np.ndarray) -> tuple[str, str]:
+        T_out = lidar_to_camera(T_lidar[None], self._Tr)[0] if self._Tr is not None else T_lidar
+        return format_kitti_pose(T_out) + "\n", format_tum_pose(stamp, T_out) + "\n"
 
     def write(self, stamp: float, T_lidar: np.ndarray) -> None:
-        T_out = lidar_to_camera(T_lidar[None], self._Tr)[0] if self._Tr is not None else T_lidar
-        self._kitti.write(format_kitti_pose(T_out) + "\n")
-        self._tum.write(format_tum_pose(stamp, T_out) + "\n")
+        kitti, tum = self._lines(stamp, T_lidar)
+        self._kitti.write(kitti)
+        self._tum.write(tum)
         self._kitti.flush()
         self._tum.flush()
 
     def rewrite(self, stamps: np.ndarray, poses_lidar: np.ndarray) -> None:
-        """Replace the files' contents, e.g. with the optimised poses at the end of a run."""
-        for fh in (self._kitti, self._tum):
-            fh.seek(0)
-            fh.truncate()
-        for stamp, T in zip(stamps, poses_lidar):
-            self.write(float(stamp), T)
+        """Replace the files' contents, e.g. with the optimised poses at the end of a run. Each file is
+        written beside and renamed over the old one: an interruption leaves the old or the new poses."""
+        lines = [self._lines(float(stamp), T) for stamp, T in zip(stamps, poses_lidar)]
+        self._kitti.close()
+        self._tum.close()
+        for k, path in enumerate(self._paths):
+            tmp = path.with_name(path.name + ".tmp")
+            tmp.write_text("".join(line[k] for line in lines))
+            os.replace(tmp, path)
+        self._kitti, self._tum = (path.open("a") for path in self._paths)
 
     def close(self) -> None:
         self._kitti.close()

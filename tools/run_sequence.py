@@ -110,8 +110,11 @@ def main() -> int:
     if isinstance(seq, FrameSelection):  # which scans of the sequence the poses are of, one per line
         out.mkdir(parents=True, exist_ok=True)
         write_frame_indices(out / "frames.txt", seq.source_indices)
-    result = OdometryPipeline(seq, config, out, progress=not args.no_progress).run()
+    result = OdometryPipeline(seq, config, out, progress=not args.no_progress, stop_on_interrupt=True).run()
     m = result.metrics
+    if result.interrupted:
+        print(f"stopped by Ctrl-C after {m.frames} of {result.frames_requested} frames: the run was finished on those "
+              f"(frames.txt lists them)")
     print(f"{config.odometry.method} on {args.spec}: {m.frames} frames, {m.seconds_per_frame * 1e3:.0f} ms/frame")
     if result.trajectory_metrics is not None:
         t = result.trajectory_metrics
@@ -128,7 +131,7 @@ def main() -> int:
                 time.sleep(1.0)
         except KeyboardInterrupt:
             pass
-    return 0
+    return 130 if result.interrupted else 0  # a shell's code for SIGINT: scripts chaining runs can tell
 
 
 if __name__ == "__main__":
