@@ -142,3 +142,14 @@ def test_ctrl_c_in_run_sequence_finishes_with_exit_code_130(short_sequence, tmp_
     assert "Ctrl-C again to abort" in stderr
     assert read_kitti_poses(poses).shape == (done, 4, 4)
     assert read_frame_indices(out / "frames.txt") == list(range(done))
+    # evaluate.py scores the stopped run against the matching ground-truth lines, by its frames.txt
+    # (--calib: in the LiDAR frame, as the run measures)
+    root = tmp_path / "cache" / "synthetic"
+    ev = subprocess.run([sys.executable, str(REPO / "tools" / "evaluate.py"), str(root / "poses" / "interrupt.txt"),
+                         str(poses), "--calib", str(root / "sequences" / "interrupt" / "calib.txt"), "--json",
+                         str(tmp_path / "ev.json")], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert ev.returncode == 0, ev.stderr
+    scored = json.loads((tmp_path / "ev.json").read_text())
+    ran = json.loads((out / "metrics.json").read_text())
+    assert scored["frames"] == done
+    assert scored["rpe_trans_m"] == pytest.approx(ran["rpe_trans_m"], rel=1e-6)
