@@ -25,6 +25,12 @@ from odom.trajectory import cumulative_distance, invert, rotation_angle_deg
 
 KITTI_LENGTHS_M = (100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0)
 KITTI_STEP_FRAMES = 10
+# The devkit's error-vs-speed plots: bins at 2, 4, ..., 24 m/s, each taking the segments within
+# +-2 m/s (so neighbouring bins overlap), drawn only with at least 3 segments.
+KITTI_SPEEDS_MPS = tuple(float(v) for v in range(2, 25, 2))
+KITTI_SPEED_HALF_WIDTH_MPS = 2.0
+KITTI_MIN_PLOTTED_SEGMENTS = 3
+KITTI_FRAME_PERIOD_S = 0.1  # the devkit's 10 Hz, which a segment's speed assumes
 
 
 @dataclass
@@ -38,6 +44,23 @@ class SegmentError:
 
 
 @dataclass
+class SpeedBinError:
+    """Devkit errors averaged over the segments driven at speed_mps +- 2 m/s (the devkit's
+    error-vs-speed plots). A segment's speed is its length over the time from its first frame to
+    its last plus one frame period: at 10 Hz the devkit's length over 0.1 s per frame."""
+
+    speed_mps: float
+    t_rel_pct: float
+    r_rel_deg_per_100m: float
+    count: int
+
+    @property
+    def plotted(self) -> bool:
+        """Whether the devkit draws this bin: at least 3 segments."""
+        return self.count >= KITTI_MIN_PLOTTED_SEGMENTS
+
+
+@dataclass
 class DevkitResult:
     """Devkit errors: None with a reason when the path is too short for any segment."""
 
@@ -45,6 +68,7 @@ class DevkitResult:
     r_rel_deg_per_100m: float | None
     reason: str | None
     segments: list[SegmentError]
+    speed_bins: list[SpeedBinError] = field(default_factory=list)  # every bin with a segment
 
 
 @dataclass
@@ -66,6 +90,7 @@ class TrajectoryMetrics:
     rpe_rot_deg_per_frame: np.ndarray  # (F-1,) error of the motion frame i -> i+1
     rpe_trans_m_per_frame: np.ndarray  # (F-1,)
     alignment: np.ndarray  # (4, 4) rigid transform taking the estimate onto the GT world
+    speed_bins: list[SpeedBinError] = field(default_factory=list)  # devkit errors by driving speed
 
 
 def rotation_angle_rad(R: np.ndarray) -> np.ndarray:
@@ -103,9 +128,13 @@ def kitti_devkit_errors(
     est_poses: np.ndarray,
     lengths_m: tuple[float, ...] = KITTI_LENGTHS_M,
     step_frames: int = KITTI_STEP_FRAMES,
+    timestamps: np.ndarray | None = None,
 ) -> DevkitResult:
-    """KITTI devkit t_rel (%) and r_rel (deg/100 m), averaged over all segments, and per length."""
+    """KITTI devkit t_rel (%) and r_rel (deg/100 m), averaged over all segments, per length and
+    per driving speed. `timestamps` (F,) [s] time the segments; None: frames 0.1 s apart, as the
+    devkit assumes."""
     gt, est = _check_pair(gt_poses, est_poses)
+    stamps = _frame_times(timestamps, len(gt))
     dist = cumulative_distance(gt)  # (F,)
     starts = np.arange(0, len(gt), step_frames)  # (S0,)
     lengths = np.asarray(lengths_m, dtype=np.float64)  # (L,)
@@ -136,12 +165,47 @@ def kitti_devkit_errors(
                     count=int(sel.sum()),
                 )
             )
+    # The devkit's speed is the length over (last - first + 1) frames of 0.1 s: the time from the
+    # first frame to the last plus one period.
+    speed = seg_len / (stamps[last] - stamps[first] + frame_period(stamps))  # (S,) m/s
     return DevkitResult(
         t_rel_pct=float(100.0 * t_rel.mean()),
         r_rel_deg_per_100m=float(np.degrees(r_rel.mean()) * 100.0),
         reason=None,
         segments=segments,
+        speed_bins=_speed_bins(speed, t_rel, r_rel),
     )
+
+
+def _speed_bins(speed: np.ndarray, t_rel: np.ndarray, r_rel: np.ndarray) -> list[SpeedBinError]:
+    """Per-speed means of the segments' t_rel (fraction) and r_rel (rad/m), every bin with a segment."""
+    bins = []
+    for v in KITTI_SPEEDS_MPS:
+        sel = np.abs(speed - v) < KITTI_SPEED_HALF_WIDTH_MPS
+        if sel.any():
+            bins.append(SpeedBinError(speed_mps=v, t_rel_pct=float(100.0 * t_rel[sel].mean()),
+                                      r_rel_deg_per_100m=float(np.degrees(r_rel[sel].mean()) * 100.0),
+                                      count=int(sel.sum())))
+    return bins
+
+
+def _frame_times(timestamps: np.ndarray | None, n: int) -> np.ndarray:
+    """(n,) frame times [s]: the given ones, checked, or the devkit's 10 Hz."""
+    if timestamps is None:
+        return KITTI_FRAME_PERIOD_S * np.arange(n, dtype=np.float64)
+    stamps = np.asarray(timestamps, dtype=np.float64)
+    if stamps.shape != (n,) or not np.isfinite(stamps).all() or np.any(np.diff(stamps) <= 0):
+        raise DatasetError(f"timestamps must be {n} finite, increasing values, got shape {stamps.shape}")
+    return stamps
+
+
+def frame_period(timestamps: np.ndarray | None) -> float:
+    """The sensor period [s]: the median interval of `timestamps`, the devkit's 0.1 s without usable ones."""
+    if timestamps is None or len(timestamps) < 2:
+        return KITTI_FRAME_PERIOD_S
+    steps = np.diff(np.asarray(timestamps, dtype=np.float64))
+    steps = steps[np.isfinite(steps) & (steps > 0)]
+    return float(np.median(steps)) if len(steps) else KITTI_FRAME_PERIOD_S
 
 
 def align_se3(gt_positions: np.ndarray, est_positions: np.ndarray) -> np.ndarray:
@@ -254,10 +318,12 @@ def read_rpe_per_frame(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     return np.array(rot), np.array(trans)
 
 
-def evaluate_trajectory(gt_poses: np.ndarray, est_poses: np.ndarray) -> TrajectoryMetrics:
-    """Devkit, ATE and RPE metrics of an estimate against ground truth (same frame, same length)."""
+def evaluate_trajectory(gt_poses: np.ndarray, est_poses: np.ndarray,
+                        timestamps: np.ndarray | None = None) -> TrajectoryMetrics:
+    """Devkit, ATE and RPE metrics of an estimate against ground truth (same frame, same length);
+    `timestamps` (F,) [s] time the devkit's segment speeds (None: 10 Hz)."""
     gt, est = _check_pair(gt_poses, est_poses)
-    devkit = kitti_devkit_errors(gt, est)
+    devkit = kitti_devkit_errors(gt, est, timestamps=timestamps)
     ate, ate_per_frame, T_align = absolute_trajectory_error(gt, est)
     rpe_rot, rpe_trans = relative_pose_errors(gt, est)
     path = cumulative_distance(gt)
@@ -277,6 +343,7 @@ def evaluate_trajectory(gt_poses: np.ndarray, est_poses: np.ndarray) -> Trajecto
         rpe_rot_deg_per_frame=rpe_rot,
         rpe_trans_m_per_frame=rpe_trans,
         alignment=T_align,
+        speed_bins=devkit.speed_bins,
     )
 
 
@@ -297,6 +364,7 @@ class KittiSetResult:
     ate_rmse_m: float  # over every frame of every sequence (each aligned on its own)
     rpe_rot_deg: float  # mean over every motion of every sequence
     rpe_trans_m: float
+    speed_bins: list[SpeedBinError] = field(default_factory=list)  # over every segment, as the devkit's plots
 
 
 def combine_sequences(names: list[str], runs: list[RunMetrics]) -> KittiSetResult:
@@ -325,7 +393,30 @@ def combine_sequences(names: list[str], runs: list[RunMetrics]) -> KittiSetResul
         ate_rmse_m=float(np.sqrt(sum(r.frames * r.ate_rmse_m**2 for r in runs) / frames)),
         rpe_rot_deg=float(sum((r.frames - 1) * r.rpe_rot_deg for r in runs) / motions),
         rpe_trans_m=float(sum((r.frames - 1) * r.rpe_trans_m for r in runs) / motions),
+        speed_bins=combine_speed_bins([r.speed_bins for r in runs]),
     )
+
+
+def combine_speed_bins(per_sequence: list[list[SpeedBinError]]) -> list[SpeedBinError]:
+    """The per-speed errors over every segment of several sequences, exact from each bin's mean and count."""
+    out = []
+    for v in KITTI_SPEEDS_MPS:
+        bins = [b for bins in per_sequence for b in bins if b.speed_mps == v]
+        n = sum(b.count for b in bins)
+        if n:
+            out.append(SpeedBinError(v, sum(b.count * b.t_rel_pct for b in bins) / n,
+                                     sum(b.count * b.r_rel_deg_per_100m for b in bins) / n, n))
+    return out
+
+
+def format_speed_bins(bins: list[SpeedBinError]) -> list[str]:
+    """Plain-text rows of the devkit's error-vs-speed figures (only the bins it plots: >= 3 segments)."""
+    shown = [b for b in bins if b.plotted]
+    if not shown:
+        return []
+    lines = [f"{'speed [m/s]':>11}  {'t_rel [%]':>9}  {'r_rel [deg/100 m]':>17}  {'segments':>8}"]
+    lines += [f"{b.speed_mps:>11.0f}  {b.t_rel_pct:>9.4f}  {b.r_rel_deg_per_100m:>17.4f}  {b.count:>8d}" for b in shown]
+    return lines
 
 
 def peak_rss_mb() -> float:
@@ -418,6 +509,7 @@ class RunMetrics:
     mean_inlier_weight: float | None = None
     kitti_reason: str | None = None
     segments: list[SegmentError] = field(default_factory=list)
+    speed_bins: list[SpeedBinError] = field(default_factory=list)  # devkit errors by driving speed
     stage_ms: StageTimes | None = None  # learned front end only
     end_error_m: float | None = None  # last frame's position error, first poses coincident
 
@@ -469,6 +561,7 @@ class RunMetrics:
             end_error_m=metrics.end_error_m,
             kitti_reason=metrics.kitti_reason,
             segments=list(metrics.segments),
+            speed_bins=list(metrics.speed_bins),
             **counts,
         )
 
@@ -490,6 +583,7 @@ class RunMetrics:
         try:
             kwargs = {k: v for k, v in data.items() if k in known}
             kwargs["segments"] = [SegmentError(**s) for s in data.get("segments", [])]
+            kwargs["speed_bins"] = [SpeedBinError(**b) for b in data.get("speed_bins", [])]  # older files have none
             if data.get("stage_ms") is not None:
                 kwargs["stage_ms"] = StageTimes(**data["stage_ms"])
             if data.get("fallback_reasons") is not None:
@@ -539,6 +633,9 @@ def format_metrics_table(run: RunMetrics) -> str:
             f"{s.length_m:>10.0f}  {s.t_rel_pct:>9.4f}  {s.r_rel_deg_per_100m:>17.4f}  {s.count:>8d}"
             for s in run.segments
         ]
+    speed = format_speed_bins(run.speed_bins)
+    if speed:
+        lines += ["", "by driving speed (segments within +-2 m/s; the devkit's error-vs-speed plot):", *speed]
     return "\n".join(lines)
 
 
@@ -561,4 +658,7 @@ def format_sequence_table(names: list[str], runs: list[RunMetrics], overall: Kit
               "(ATE over every frame, each sequence aligned on its own; RPE over every motion).",
               f"Mean of the per-sequence figures: t_rel {num(o.mean_t_rel_pct, '.4f')} %, "
               f"r_rel {num(o.mean_r_rel_deg_per_100m, '.4f')} deg/100 m."]
+    speed = format_speed_bins(o.speed_bins)
+    if speed:
+        lines += ["", "'all' by driving speed (segments within +-2 m/s):", "", "```", *speed, "```"]
     return "\n".join(lines)

@@ -175,7 +175,7 @@ class OdometryPipeline:
 
     def _evaluate(self, poses: np.ndarray) -> tuple[RunMetrics, TrajectoryMetrics | None]:
         gt = self.sequence.gt_poses
-        traj = evaluate_trajectory(gt, poses) if gt is not None else None
+        traj = evaluate_trajectory(gt, poses, self._segment_times()) if gt is not None else None
         s = self._summary
         weights = np.asarray(self._inlier_means)
         mean_w = float(np.nanmean(weights)) if np.isfinite(weights).any() else None
@@ -228,6 +228,14 @@ class OdometryPipeline:
             notes.append(f"pose graph error before / after the final batch optimisation: "
                          f"{s.graph_error_before:.4g} / {s.graph_error_after:.4g}")
         return notes
+
+    def _segment_times(self) -> np.ndarray | None:
+        """The frames' timestamps for the devkit's segment speeds; None (its 10 Hz) where they do
+        not increase (a sequence without times.txt, or a bad one)."""
+        stamps = np.asarray(self.sequence.timestamps, dtype=np.float64)
+        if len(stamps) != len(self.sequence) or not np.isfinite(stamps).all() or np.any(np.diff(stamps) <= 0):
+            return None
+        return stamps
 
     def _write_kitti(self, path: Path, poses: np.ndarray) -> None:
         out = lidar_to_camera(poses, self._Tr) if self._Tr is not None else poses

@@ -138,9 +138,10 @@ def _rotation_errors_deg(data: ReportData) -> np.ndarray:
 
 
 def plot_errors(path: Path, data: ReportData) -> None:
-    """Translation/rotation error over distance and the devkit per-length t_rel/r_rel bars."""
+    """Translation/rotation error over distance, and the devkit's t_rel/r_rel per segment length
+    and per driving speed."""
     plt = _pyplot()
-    fig, axes = plt.subplots(2, 2, figsize=(12, 8), dpi=DPI)
+    fig, axes = plt.subplots(3, 2, figsize=(12, 12), dpi=DPI)
     m = data.trajectory_metrics
     if data.gt_poses is None or m is None:
         for ax in axes.flat:
@@ -157,6 +158,7 @@ def plot_errors(path: Path, data: ReportData) -> None:
         axes[0, 1].set(xlabel="distance travelled [m]", ylabel="rotation error [deg]",
                        title="rotation error after alignment")  # fmt: skip
         _devkit_bars(axes[1, 0], axes[1, 1], m)
+        _speed_bars(axes[2, 0], axes[2, 1], m)
     for ax in axes.flat:
         ax.grid(True, alpha=0.3)
     fig.suptitle(f"{data.sequence} / {data.method}: errors")
@@ -181,6 +183,25 @@ def _devkit_bars(ax_t, ax_r, m: TrajectoryMetrics) -> None:
     ax_r.bar(labels, [s.r_rel_deg_per_100m for s in m.segments], color="tab:green")
     ax_r.set(xlabel="segment length [m]", ylabel="rotation error [deg/100 m]",
              title=f"KITTI r_rel per segment length (mean {_fmt(m.kitti_r_rel_deg_per_100m)} deg/100 m)")  # fmt: skip
+
+
+def _speed_bars(ax_t, ax_r, m: TrajectoryMetrics) -> None:
+    bins = [b for b in m.speed_bins if b.plotted]
+    if not bins:
+        note = m.kitti_reason or "fewer than 3 segments at any speed"
+        for ax, name in ((ax_t, "t_rel"), (ax_r, "r_rel")):
+            ax.set_xticks([])
+            ax.set_yticks([])
+            text = f"KITTI {name} per driving speed not available: {note}"
+            ax.text(0.5, 0.5, textwrap.fill(text, 45), ha="center", va="center", fontsize=11, transform=ax.transAxes)
+        return
+    speeds = [b.speed_mps for b in bins]
+    ax_t.plot(speeds, [b.t_rel_pct for b in bins], "o-", color="tab:blue")
+    ax_t.set(xlabel="speed [m/s] (segments within +-2 m/s)", ylabel="translation error [%]",
+             title="KITTI t_rel per driving speed")  # fmt: skip
+    ax_r.plot(speeds, [b.r_rel_deg_per_100m for b in bins], "o-", color="tab:green")
+    ax_r.set(xlabel="speed [m/s] (segments within +-2 m/s)", ylabel="rotation error [deg/100 m]",
+             title="KITTI r_rel per driving speed")  # fmt: skip
 
 
 def plot_inliers(path: Path, data: ReportData) -> None:
@@ -244,6 +265,15 @@ def _segments_table(m: TrajectoryMetrics | None) -> list[str]:
     return lines
 
 
+def _speed_table(m: TrajectoryMetrics | None) -> list[str]:
+    bins = [] if m is None else [b for b in m.speed_bins if b.plotted]
+    if not bins:
+        return []
+    lines = ["| speed [m/s] | t_rel [%] | r_rel [deg/100 m] | segments |", "|---|---|---|---|"]
+    lines += [f"| {b.speed_mps:.0f} ± 2 | {_fmt(b.t_rel_pct)} | {_fmt(b.r_rel_deg_per_100m)} | {b.count} |" for b in bins]
+    return lines
+
+
 def _run_table(data: ReportData) -> list[str]:
     w = data.mean_inlier_weight
     mean_w = float(np.nanmean(w)) if data.has_inlier_weights and w is not None else None
@@ -285,6 +315,12 @@ def write_report(out_dir: Path, data: ReportData) -> ReportPaths:
     segments = _segments_table(data.trajectory_metrics)
     if segments:
         lines += ["", "### KITTI devkit errors per segment length", ""] + segments
+    speeds = _speed_table(data.trajectory_metrics)
+    if speeds:
+        lines += ["", "### KITTI devkit errors per driving speed", "",
+                  "Each segment's speed is its length over its duration; a bin takes the segments within "
+                  "±2 m/s of it (neighbouring bins overlap) and is shown with 3 or more, as the devkit plots them.",
+                  ""] + speeds
     lines += ["", "## Run", ""] + _run_table(data)
     if data.notes:
         lines += [""] + [f"- {n}" for n in data.notes]

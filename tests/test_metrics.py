@@ -20,6 +20,7 @@ from odom.metrics import (
     FallbackReason,
     RunMetrics,
     absolute_trajectory_error,
+    combine_sequences,
     end_position_error,
     evaluate_trajectory,
     kitti_devkit_errors,
@@ -317,6 +318,50 @@ def test_yaw_drift_on_kitti_08_gives_expected_r_rel(gt08: np.ndarray) -> None:
     assert res.r_rel_deg_per_100m == pytest.approx(expected, rel=5e-3)
 
 
+def test_devkit_errors_by_driving_speed() -> None:
+    # 1000 m at 1 m per frame with 1 % scale drift. A segment of L metres spans L + 2 frames (it ends
+    # on the first frame beyond start + L), so its devkit speed is L / (0.1 s x (L + 2)): 9.80 m/s at
+    # 100 m to 9.975 m/s at 800 m. The +-2 m/s bins at 8 and 10 m/s both hold every segment.
+    gt, est = straight_line(1001), straight_line(1001, step_m=1.01)
+    m = evaluate_trajectory(gt, est)
+    total = sum(s.count for s in m.segments)
+    assert [b.speed_mps for b in m.speed_bins] == [8.0, 10.0]
+    for b in m.speed_bins:
+        assert b.count == total and b.plotted
+        assert b.t_rel_pct == pytest.approx(m.kitti_t_rel_pct, rel=1e-12)
+        assert b.r_rel_deg_per_100m == pytest.approx(0.0, abs=1e-9)
+    # The frames' times set the speeds: at 5 Hz they halve, at 20 Hz they double.
+    assert [b.speed_mps for b in evaluate_trajectory(gt, est, 0.2 * np.arange(1001)).speed_bins] == [4.0, 6.0]
+    assert [b.speed_mps for b in evaluate_trajectory(gt, est, 0.05 * np.arange(1001)).speed_bins] == [18.0, 20.0]
+    # A gap in the times (a dropped frame) lowers the speed of the segments spanning it.
+    stamps = 0.1 * np.arange(1001)
+    stamps[500:] += 10.0  # 10 s stopped between frames 499 and 500 (e.g. 100 dropped frames)
+    slow = {b.speed_mps: b.count for b in evaluate_trajectory(gt, est, stamps).speed_bins}
+    assert slow[10.0] < total and min(slow) <= 4.0
+    with pytest.raises(DatasetError, match="increasing"):
+        evaluate_trajectory(gt, est, np.zeros(1001))
+    with pytest.raises(DatasetError, match="1001 finite"):
+        evaluate_trajectory(gt, est, 0.1 * np.arange(1000))
+    assert evaluate_trajectory(straight_line(50), straight_line(50)).speed_bins == []  # no segment
+
+
+def test_speed_bins_of_a_set_combine_every_segment() -> None:
+    runs = {
+        "00": evaluate_trajectory(straight_line(1001), straight_line(1001, step_m=1.01)),
+        "01": evaluate_trajectory(straight_line(451), straight_line(451, step_m=1.03)),  # the same speeds
+        "02": evaluate_trajectory(straight_line(601), straight_line(601, step_m=1.02), 0.05 * np.arange(601)),
+    }
+    overall = combine_sequences(list(runs), [RunMetrics.from_trajectory_metrics(m, method="x") for m in runs.values()])
+    assert [b.speed_mps for b in overall.speed_bins] == [8.0, 10.0, 18.0, 20.0]
+    n00, n01, n02 = (sum(s.count for s in m.segments) for m in runs.values())
+    b10 = overall.speed_bins[1]
+    assert b10.count == n00 + n01
+    assert b10.t_rel_pct == pytest.approx((n00 * runs["00"].kitti_t_rel_pct + n01 * runs["01"].kitti_t_rel_pct)
+                                          / (n00 + n01), rel=1e-12)
+    assert overall.speed_bins[3].count == n02
+    assert overall.speed_bins[3].t_rel_pct == pytest.approx(runs["02"].kitti_t_rel_pct, rel=1e-12)
+
+
 # --- RunMetrics and the evaluate tool -------------------------------------------------------
 
 
@@ -337,7 +382,12 @@ def test_run_metrics_json_round_trip(tmp_path: Path) -> None:
     assert data["fallbacks"] == 33 and data["fallback_reasons"]["no_better_fit"] == 30
     assert data["fallback_reasons"]["bad_scan"] == 2 and data["fallback_reasons"]["high_residual"] == 0
     assert data["kitti_t_rel_pct"] == pytest.approx(run.kitti_t_rel_pct)
+    assert [b["speed_mps"] for b in data["speed_bins"]] == [8.0, 10.0]  # 300 m at 10 m/s
     assert RunMetrics.from_json(path) == run
+    legacy = {k: v for k, v in data.items() if k != "speed_bins"}  # metrics.json written before the bins
+    path.write_text(json.dumps(legacy))
+    assert RunMetrics.from_json(path).speed_bins == []
+    path.write_text(json.dumps(data))
     assert run.peak_rss_mb > 10.0  # this process holds numpy and scipy
     with pytest.raises(DatasetError, match="not found"):
         RunMetrics.from_json(tmp_path / "missing.json")

@@ -86,6 +86,10 @@ def test_report_files_and_numbers(tmp_path: Path, long_run: ReportData) -> None:
     assert "| peak RSS [MiB] | 812 |" in text
     assert f"| mean inlier weight | {np.nanmean(long_run.mean_inlier_weight):.3f} |" in text
     assert "| 200 |" in text  # per-segment-length row (path ~283 m: 100 and 200 m segments)
+    # ~0.94 m per 0.1 s frame: the segments' speeds fall in the 8 and 10 m/s bins
+    assert [b.speed_mps for b in m.speed_bins if b.plotted] == [8.0, 10.0]
+    bin10 = m.speed_bins[1]
+    assert f"| 10 ± 2 | {bin10.t_rel_pct:.3f} | {bin10.r_rel_deg_per_100m:.3f} | {bin10.count} |" in text
     assert "![errors](errors.png)" in text
 
 

@@ -19,6 +19,7 @@ import numpy as np  # noqa: E402
 
 from odom.errors import DatasetError, OdomError  # noqa: E402
 from odom.metrics import (  # noqa: E402
+    KITTI_FRAME_PERIOD_S,
     RunMetrics,
     combine_sequences,
     evaluate_trajectory,
@@ -38,17 +39,20 @@ CALIB_HELP = (
 )
 
 
-def load_pair(gt_path: Path, est_path: Path, frames: Path | None, calib: Path | None) -> tuple[np.ndarray, np.ndarray]:
+def load_pair(gt_path: Path, est_path: Path, frames: Path | None,
+              calib: Path | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """GT and estimate as (F, 4, 4) stacks of the same frames: by `frames` (or the estimate's
-    frames.txt when the lengths differ) the GT lines the estimate is of."""
+    frames.txt when the lengths differ) the GT lines the estimate is of; and the frames' times for
+    the devkit's segment speeds (KITTI's 10 Hz at the GT lines' indices)."""
     gt = read_kitti_poses(gt_path)
     est = read_kitti_poses(est_path)
     beside = est_path.parent / "frames.txt"
     if frames is None and len(gt) != len(est) and beside.is_file():
         frames = beside
         print(f"{est_path}: {len(est)} estimated against {len(gt)} GT poses: evaluating the frames in {beside}")
+    idx = np.arange(len(gt))
     if frames is not None:
-        idx = read_frame_indices(frames, len(gt))
+        idx = np.asarray(read_frame_indices(frames, len(gt)))
         gt = np.linalg.inv(gt[idx[0]]) @ gt[idx]  # re-anchored on the first kept frame, as the run's
     if len(gt) != len(est):
         raise DatasetError(f"{est_path}: {len(est)} poses, but {gt_path} has {len(gt)}")
@@ -57,7 +61,7 @@ def load_pair(gt_path: Path, est_path: Path, frames: Path | None, calib: Path | 
 
         Tr = read_calibration(calib).Tr
         gt, est = camera_to_lidar(gt, Tr), camera_to_lidar(est, Tr)
-    return gt, est
+    return gt, est, KITTI_FRAME_PERIOD_S * (idx - idx[0])
 
 
 def estimate_file(est_dir: Path, name: str) -> Path | None:
@@ -80,7 +84,7 @@ def evaluate_folders(gt_dir: Path, est_dir: Path, method: str, json_path: Path |
                            "kitti_NN/latest/poses_kitti.txt)")
     names = [name for name, _, _ in pairs]
     runs = [RunMetrics.from_trajectory_metrics(evaluate_trajectory(*load_pair(gt, est, None, None)), method=method)
-            for _, gt, est in pairs]
+            for _, gt, est in pairs]  # (gt, est, times)
     overall = combine_sequences(names, runs)
     print(format_sequence_table(names, runs, overall))
     if json_path is not None:
@@ -109,8 +113,7 @@ def main(argv: list[str] | None = None) -> int:
                 raise DatasetError(f"{args.gt} is a folder: --frames and --calib take one sequence's file")
             evaluate_folders(args.gt, args.est, args.method, args.json)
             return 0
-        gt, est = load_pair(args.gt, args.est, args.frames, args.calib)
-        metrics = evaluate_trajectory(gt, est)
+        metrics = evaluate_trajectory(*load_pair(args.gt, args.est, args.frames, args.calib))
         run = RunMetrics.from_trajectory_metrics(metrics, method=args.method)
         print(format_metrics_table(run))
         if args.json is not None:
