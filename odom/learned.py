@@ -107,7 +107,6 @@ class LearnedFrontend:
     # -- per frame -------------------------------------------------------------------------------
     def process(self, frame: Frame) -> FrameEstimate:
         t0 = time.perf_counter()
-        j = frame.index
         self._set_prediction_scale(frame.timestamp)
         pre = self.kiss.preprocess(frame.points, frame.point_times)
         scan, source = pre.map_points, pre.source

@@ -159,7 +159,6 @@ class GuidedMatching(nn.Module):
         B, N, _ = src.shape
         Mq = tgt.shape[1]
         cand = candidate_indices(src, tgt, candidates)  # (B, N, K)
-        K = cand.shape[-1]
         phi_c = _take(phi_q, cand)  # (B, N, K, d)
         dot = (phi_c @ phi_p.unsqueeze(-1)).squeeze(-1)  # (B, N, K)
         sq = phi_p.pow(2).sum(-1, keepdim=True) + _take(phi_q.pow(2).sum(-1, keepdim=True), cand).squeeze(-1) - 2 * dot

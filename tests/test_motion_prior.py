@@ -224,7 +224,7 @@ def test_covariance_average_rejects_bad_input() -> None:
         CovarianceAverage(0.0)
     avg = CovarianceAverage(0.1)
     with pytest.raises(MappingError, match="no covariance"):
-        avg.value
+        _ = avg.value
     with pytest.raises(MappingError, match=r"\(6, 6\)"):
         avg.update(np.eye(3))
     with pytest.raises(MappingError, match="non-positive variance"):

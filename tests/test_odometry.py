@@ -458,6 +458,7 @@ def test_motion_prior_averages_the_odometry_covariances(kitti_root: Path) -> Non
     registration covariances (mapping.noise.CovarianceAverage: a geometric mean of the variances,
     an arithmetic one of the correlations, weight max(rate, 1/n) on the n-th); with it off, each its own."""
     from mapping.noise import clamp_covariance
+    from odom.learned import LearnedFrontend
 
     def factor_covariances(enabled: bool) -> tuple[list[np.ndarray], list[np.ndarray], LearnedFrontend]:
         fe, seq = _odometry_only_frontend(kitti_root)

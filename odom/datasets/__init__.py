@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -13,7 +12,6 @@ from odom.datasets.base import Calibration, Frame, Sequence
 from odom.datasets.folder import FolderSequence
 from odom.datasets.kitti import KittiSequence
 from odom.errors import DatasetError
-from odom.trajectory import invert
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
