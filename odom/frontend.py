@@ -50,6 +50,7 @@ class FrontendSummary:
     # frames whose ICP left the motion model's bounds and stood on its fit (a start while moving, a dropped frame)
     icp_beyond_motion_model: int | None = None
     keyframes: int | None = None
+    keyframe_factors: int | None = None  # frame-to-keyframe estimates that entered the pose graph
     loop_closures: int | None = None
     mean_inlier_weight: float | None = None
     keyframe_indices: list[int] = field(default_factory=list)

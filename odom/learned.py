@@ -461,6 +461,7 @@ class LearnedFrontend:
             icp_seeded_by_rienet=self._seeds if self.refine else None,
             icp_beyond_motion_model=self._beyond if self.refine else None,
             keyframes=len(self._keyframes),
+            keyframe_factors=self.graph.factor_counts().keyframe,
             loop_closures=len(self.graph.loop_closure_pairs()),
             mean_inlier_weight=float(np.mean(self._weights)) if self._weights else None,
             keyframe_indices=[kf.frame_index for kf in self._keyframes],

@@ -500,6 +500,7 @@ class RunMetrics:
     seconds_per_frame: float | None = None
     peak_rss_mb: float | None = None
     keyframes: int | None = None
+    keyframe_factors: int | None = None  # frame-to-keyframe estimates that passed the checks and entered the graph
     loop_closures: int | None = None
     fallbacks: int | None = None
     fallback_reasons: FallbackCounts | None = None  # fallbacks by reason (sums to fallbacks)
@@ -525,6 +526,7 @@ class RunMetrics:
         loop_closures: int | None = None,
         fallbacks: int | None = None,
         fallback_reasons: FallbackCounts | None = None,
+        keyframe_factors: int | None = None,
         mean_inlier_weight: float | None = None,
         stage_ms: StageTimes | None = None,
         graph_recoveries: int | None = None,
@@ -539,6 +541,7 @@ class RunMetrics:
             seconds_per_frame=seconds_per_frame,
             peak_rss_mb=peak_rss_mb,
             keyframes=keyframes,
+            keyframe_factors=keyframe_factors,
             loop_closures=loop_closures,
             fallbacks=fallbacks,
             fallback_reasons=fallback_reasons,
@@ -614,6 +617,7 @@ def format_metrics_table(run: RunMetrics) -> str:
         ("seconds per frame", run.seconds_per_frame, ".4f"),
         ("peak RSS [MiB]", run.peak_rss_mb, ".0f"),
         ("keyframes", run.keyframes, "d"),
+        ("keyframe factors", run.keyframe_factors, "d"),
         ("loop closures", run.loop_closures, "d"),
         ("fallbacks", run.fallbacks, "d"),
         ("fallback reasons", run.fallback_reasons.summary() if run.fallback_reasons is not None else None, "s"),

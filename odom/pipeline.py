@@ -186,6 +186,7 @@ class OdometryPipeline:
             seconds_per_frame=self._seconds / max(len(poses), 1),
             peak_rss_mb=peak_rss_mb(),
             keyframes=s.keyframes,
+            keyframe_factors=s.keyframe_factors,
             loop_closures=s.loop_closures,
             fallbacks=s.fallbacks,
             fallback_reasons=s.fallback_reasons,

@@ -282,6 +282,8 @@ def _run_table(data: ReportData) -> list[str]:
     spf = run.seconds_per_frame if run is not None else None
     rows = [
         ("keyframes", str(len(data.keyframe_indices))),
+        ("keyframe factors (frame-to-keyframe estimates in the graph)",
+         _fmt(run.keyframe_factors if run is not None else None)),
         ("loop closures", str(len(data.loop_pairs))),
         ("fallbacks (RIENet's estimate not used)", _fmt(run.fallbacks if run is not None else None)),
         ("fallback reasons", run.fallback_reasons.summary() if run is not None and run.fallback_reasons is not None

@@ -53,6 +53,10 @@ def test_every_method_writes_its_outputs(kitti_runs: dict[str, Path]) -> None:
         assert (kitti_runs[method] / "map.ply").is_file()
     # 39 m of driving with keyframes every 4 m (or on an inlier-ratio drop).
     assert metrics(kitti_runs["rienet"])["keyframes"] >= 8
+    # No frame-to-keyframe estimate fits clearly better than the odometry here (measured: 0 of 10),
+    # so none enters the graph; kiss-icp keeps no graph.
+    assert metrics(kitti_runs["rienet"])["keyframe_factors"] == 0
+    assert metrics(kitti_runs["kiss-icp"])["keyframe_factors"] is None
     # every 1 m step is within the motion model's bounds, the first (1.3 m from zero motion) too
     assert metrics(kitti_runs["rienet"])["icp_beyond_motion_model"] == 0
     for method, out in kitti_runs.items():
@@ -340,7 +344,9 @@ def _keyframe_factor_count(kitti_root: Path, frames: int, **keyframes) -> tuple[
     fe = LearnedFrontend(cfg)
     for k in range(frames):
         fe.process(seq[k])
-    return fe.graph.factor_counts().keyframe, fe.summary().keyframes
+    summary = fe.summary()
+    assert summary.keyframe_factors == fe.graph.factor_counts().keyframe  # what metrics.json reports
+    return summary.keyframe_factors, summary.keyframes
 
 
 def test_keyframe_factors_cadence_and_icp_fallback(kitti_root: Path) -> None:
