@@ -167,14 +167,19 @@ def plot_errors(path: Path, data: ReportData) -> None:
     plt.close(fig)
 
 
+def _not_available(ax_t, ax_r, what: str, note: str) -> None:
+    """Blank t_rel / r_rel axes that say why the devkit breakdown `what` is missing."""
+    for ax, name in ((ax_t, "t_rel"), (ax_r, "r_rel")):
+        ax.set_xticks([])
+        ax.set_yticks([])
+        text = f"KITTI {name} per {what} not available: {note}"
+        ax.text(0.5, 0.5, textwrap.fill(text, 45), ha="center", va="center", fontsize=11, transform=ax.transAxes)
+
+
 def _devkit_bars(ax_t, ax_r, m: TrajectoryMetrics) -> None:
     if not m.segments or m.path_m < MIN_DEVKIT_PATH_M:
         note = m.kitti_reason or f"path is {m.path_m:.1f} m, shorter than {MIN_DEVKIT_PATH_M:.0f} m"
-        for ax, name in ((ax_t, "t_rel"), (ax_r, "r_rel")):
-            ax.set_xticks([])
-            ax.set_yticks([])
-            text = f"KITTI {name} per segment length not available: {note}"
-            ax.text(0.5, 0.5, textwrap.fill(text, 45), ha="center", va="center", fontsize=11, transform=ax.transAxes)
+        _not_available(ax_t, ax_r, "segment length", note)
         return
     labels = [f"{s.length_m:.0f}" for s in m.segments]
     ax_t.bar(labels, [s.t_rel_pct for s in m.segments], color="tab:blue")
@@ -188,12 +193,7 @@ def _devkit_bars(ax_t, ax_r, m: TrajectoryMetrics) -> None:
 def _speed_bars(ax_t, ax_r, m: TrajectoryMetrics) -> None:
     bins = [b for b in m.speed_bins if b.plotted]
     if not bins:
-        note = m.kitti_reason or "fewer than 3 segments at any speed"
-        for ax, name in ((ax_t, "t_rel"), (ax_r, "r_rel")):
-            ax.set_xticks([])
-            ax.set_yticks([])
-            text = f"KITTI {name} per driving speed not available: {note}"
-            ax.text(0.5, 0.5, textwrap.fill(text, 45), ha="center", va="center", fontsize=11, transform=ax.transAxes)
+        _not_available(ax_t, ax_r, "driving speed", m.kitti_reason or "fewer than 3 segments at any speed")
         return
     speeds = [b.speed_mps for b in bins]
     ax_t.plot(speeds, [b.t_rel_pct for b in bins], "o-", color="tab:blue")
