@@ -153,3 +153,25 @@ def test_ctrl_c_in_run_sequence_finishes_with_exit_code_130(short_sequence, tmp_
     ran = json.loads((out / "metrics.json").read_text())
     assert scored["frames"] == done
     assert scored["rpe_trans_m"] == pytest.approx(ran["rpe_trans_m"], rel=1e-6)
+
+
+def test_interrupt_of_a_frame_selection_lists_the_source_frames_done(short_sequence, tmp_path: Path) -> None:
+    # every second frame (--frames 0:74:2); the SIGINT comes while source frame 20 (the 11th kept) is read
+    selection = FrameSelection(InterruptOnRead(short_sequence, {20: 1}), range(0, len(short_sequence), 2))
+    out = tmp_path / "sel"
+    result = OdometryPipeline(selection, _config("kiss-icp"), out, progress=False, stop_on_interrupt=True).run()
+    assert result.interrupted and result.poses.shape == (11, 4, 4)
+    assert read_frame_indices(out / "frames.txt") == list(range(0, 22, 2))
+    expected_gt = FrameSelection(short_sequence, range(0, 22, 2)).gt_poses
+    np.testing.assert_allclose(read_kitti_poses(out / "gt_poses_kitti.txt"),
+                               read_kitti_poses(_written_kitti(tmp_path, expected_gt, selection)), atol=1e-9)
+
+
+def _written_kitti(tmp_path: Path, poses_lidar: np.ndarray, seq) -> Path:
+    """`poses_lidar` written as the pipeline writes ground truth (camera frame with the calibration)."""
+    from odom.trajectory import lidar_to_camera, write_kitti_poses
+
+    path = tmp_path / "expected_gt.txt"
+    calib = seq.calibration
+    write_kitti_poses(path, lidar_to_camera(poses_lidar, calib.Tr) if calib is not None else poses_lidar)
+    return path
