@@ -21,7 +21,8 @@ from odom.errors import BadScanError
 from odom.frontend import FrameEstimate, Frontend, FrontendSummary, get_frontend
 from odom.metrics import RunMetrics, TrajectoryMetrics, evaluate_trajectory, peak_rss_mb, write_rpe_per_frame
 from odom.report import ReportData, write_report
-from odom.trajectory import PoseWriter, lidar_to_camera, relative, rotation_angle_deg, write_frame_indices, write_kitti_poses
+from odom.trajectory import (PoseWriter, lidar_to_camera, relative, rotation_angle_deg, write_frame_indices,
+                             write_kitti_poses)
 from odom.visualize import FrameView, Visualizer, get_visualizer
 
 log = logging.getLogger(__name__)
@@ -126,8 +127,8 @@ class OdometryPipeline:
             if self._stop_requested:
                 raise KeyboardInterrupt
             self._stop_requested = True
-            log.warning("interrupted: the run ends after this frame and is finished on the %d frames done "
-                        "(Ctrl-C again to abort)", len(self._online) + 1)
+            log.warning("interrupted: the run ends after the frame in progress and is finished on the frames done "
+                        "(Ctrl-C again to abort)")
 
         previous = signal.signal(signal.SIGINT, request_stop)
         try:
