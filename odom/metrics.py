@@ -167,7 +167,8 @@ def kitti_devkit_errors(
             )
     # The devkit's speed is the length over (last - first + 1) frames of 0.1 s: the time from the
     # first frame to the last plus one period.
-    speed = seg_len / (stamps[last] - stamps[first] + frame_period(stamps))  # (S,) m/s
+    period = float(np.median(np.diff(stamps))) if len(stamps) > 1 else KITTI_FRAME_PERIOD_S
+    speed = seg_len / (stamps[last] - stamps[first] + period)  # (S,) m/s
     return DevkitResult(
         t_rel_pct=float(100.0 * t_rel.mean()),
         r_rel_deg_per_100m=float(np.degrees(r_rel.mean()) * 100.0),
@@ -189,23 +190,19 @@ def _speed_bins(speed: np.ndarray, t_rel: np.ndarray, r_rel: np.ndarray) -> list
     return bins
 
 
+def timestamps_usable(timestamps: np.ndarray, n: int) -> bool:
+    """Whether `timestamps` are n finite, increasing times that can time the devkit's segments."""
+    stamps = np.asarray(timestamps, dtype=np.float64)
+    return stamps.shape == (n,) and bool(np.isfinite(stamps).all()) and not np.any(np.diff(stamps) <= 0)
+
+
 def _frame_times(timestamps: np.ndarray | None, n: int) -> np.ndarray:
     """(n,) frame times [s]: the given ones, checked, or the devkit's 10 Hz."""
     if timestamps is None:
         return KITTI_FRAME_PERIOD_S * np.arange(n, dtype=np.float64)
-    stamps = np.asarray(timestamps, dtype=np.float64)
-    if stamps.shape != (n,) or not np.isfinite(stamps).all() or np.any(np.diff(stamps) <= 0):
-        raise DatasetError(f"timestamps must be {n} finite, increasing values, got shape {stamps.shape}")
-    return stamps
-
-
-def frame_period(timestamps: np.ndarray | None) -> float:
-    """The sensor period [s]: the median interval of `timestamps`, the devkit's 0.1 s without usable ones."""
-    if timestamps is None or len(timestamps) < 2:
-        return KITTI_FRAME_PERIOD_S
-    steps = np.diff(np.asarray(timestamps, dtype=np.float64))
-    steps = steps[np.isfinite(steps) & (steps > 0)]
-    return float(np.median(steps)) if len(steps) else KITTI_FRAME_PERIOD_S
+    if not timestamps_usable(timestamps, n):
+        raise DatasetError(f"timestamps must be {n} finite, increasing values, got shape {np.shape(timestamps)}")
+    return np.asarray(timestamps, dtype=np.float64)
 
 
 def align_se3(gt_positions: np.ndarray, est_positions: np.ndarray) -> np.ndarray:

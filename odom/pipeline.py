@@ -19,7 +19,8 @@ from odom.datasets import FrameSelection
 from odom.datasets.base import Sequence
 from odom.errors import BadScanError
 from odom.frontend import FrameEstimate, Frontend, FrontendSummary, get_frontend
-from odom.metrics import RunMetrics, TrajectoryMetrics, evaluate_trajectory, peak_rss_mb, write_rpe_per_frame
+from odom.metrics import (RunMetrics, TrajectoryMetrics, evaluate_trajectory, peak_rss_mb, timestamps_usable,
+                          write_rpe_per_frame)
 from odom.report import ReportData, write_report
 from odom.trajectory import (PoseWriter, lidar_to_camera, relative, rotation_angle_deg, write_frame_indices,
                              write_kitti_poses)
@@ -235,9 +236,7 @@ class OdometryPipeline:
         """The frames' timestamps for the devkit's segment speeds; None (its 10 Hz) where they do
         not increase (a sequence without times.txt, or a bad one)."""
         stamps = np.asarray(self.sequence.timestamps, dtype=np.float64)
-        if len(stamps) != len(self.sequence) or not np.isfinite(stamps).all() or np.any(np.diff(stamps) <= 0):
-            return None
-        return stamps
+        return stamps if timestamps_usable(stamps, len(self.sequence)) else None
 
     def _write_kitti(self, path: Path, poses: np.ndarray) -> None:
         out = lidar_to_camera(poses, self._Tr) if self._Tr is not None else poses
