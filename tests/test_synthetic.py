@@ -335,3 +335,23 @@ def test_sweep_distortion_writes_timed_ply_scans_and_keeps_old_caches_valid(tmp_
     mtime = (velodyne / "000002.ply").stat().st_mtime_ns
     ensure_synthetic(tmp_path, "s", config)  # fresh: not regenerated
     assert (velodyne / "000002.ply").stat().st_mtime_ns == mtime
+
+
+def test_path_from_folder_takes_each_names_own_poses(tmp_path: Path) -> None:
+    """--path-from FOLDER: synthetic/NAME drives along FOLDER/NAME.txt, so one folder serves 00-10."""
+    from odom.datasets import get_sequence, path_for_name
+
+    folder = tmp_path / "poses"
+    folder.mkdir()
+    for name, step in (("00", 0.5), ("07", 1.25)):  # straight drives, different speeds
+        lines = [f"1 0 0 0 0 1 0 0 0 0 1 {k * step:.6f}" for k in range(4)]
+        (folder / f"{name}.txt").write_text("\n".join(lines) + "\n")
+    assert path_for_name(folder, "07") == folder / "07.txt"
+    assert path_for_name(folder / "00.txt", "07") == folder / "00.txt"  # a file is taken as given
+    assert path_for_name(None, "07") is None
+    config = SyntheticConfig(**TINY)
+    seq = get_sequence("synthetic/07", synthetic_config=config, cache_dir=tmp_path / "cache", path_from=folder)
+    steps = np.linalg.norm(np.diff(seq.gt_poses[:, :3, 3], axis=0), axis=1)
+    np.testing.assert_allclose(steps, 1.25, atol=1e-4)  # 07.txt's speed, not 00.txt's
+    with pytest.raises(DatasetError, match=r"poses/05\.txt"):
+        get_sequence("synthetic/05", synthetic_config=config, cache_dir=tmp_path / "cache", path_from=folder)

@@ -46,7 +46,7 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--drop-seed", type=int, default=None)
     p.add_argument("--config", type=Path, default=None)
     p.add_argument("--path-from", type=Path, default=None,
-                   help="synthetic specs: drive the sensor along this KITTI poses file (e.g. kitti-gt-poses/08.txt)")
+                   help="synthetic specs: drive the sensor along this KITTI poses file (e.g. kitti-gt-poses/08.txt), or along NAME.txt of a folder of them (synthetic/00 ... synthetic/10 with kitti-gt-poses/)")
     p.add_argument("--output", type=Path, default=REPO_ROOT / "results" / "bench")
     p.add_argument("--repeat", type=int, default=1,
                    help="rounds of every method; times and the ratio to kiss-icp are medians over rounds "

@@ -28,7 +28,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--output", type=Path, default=None,
                    help="results folder (default results/<spec>/<timestamp>/ plus a 'latest' link)")
     p.add_argument("--path-from", type=Path, default=None,
-                   help="synthetic only: drive the sensor along this KITTI poses file")
+                   help="synthetic only: drive the sensor along this KITTI poses file, or, given a folder of them, along its NAME.txt")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--no-keyframes", action="store_true")
     p.add_argument("--no-loop-closure", action="store_true")

@@ -112,6 +112,21 @@ def parse_frames(text: str | None, length: int) -> range:
     return range(start, stop, step)
 
 
+def path_for_name(path_from: str | Path | None, name: str) -> Path | None:
+    """The poses file a synthetic sequence drives along: `path_from` itself, or, when it is a folder
+    of KITTI poses (kitti-gt-poses/, poses/), its NAME.txt, so synthetic/00 ... synthetic/10 each
+    take their own sequence's path."""
+    if path_from is None:
+        return None
+    path_from = Path(path_from)
+    if not path_from.is_dir():
+        return path_from
+    own = path_from / f"{name}.txt"
+    if not own.is_file():
+        raise DatasetError(f"{own}: no poses file for synthetic/{name} in the --path-from folder {path_from}")
+    return own
+
+
 def get_sequence(
     spec: str,
     data_root: str | Path | None = None,
@@ -139,6 +154,7 @@ def get_sequence(
             raise DatasetError(f"{spec}: synthetic sequences are named synthetic/NAME")
         root = Path(cache_dir or default_cache_dir()) / "synthetic"
         config = synthetic_config or SyntheticConfig()
+        path_from = path_for_name(path_from, name)
         ensure_synthetic(root, name, config, path_from=path_from, progress=progress)
         return KittiSequence(root, name, correct_scan=False)
     path = Path(spec)
