@@ -7,13 +7,17 @@ and judges the result.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from mapping.config import LoopClosureConfig
+from mapping.pose_graph import LoopClosure, measurement_error
 from odom.errors import MappingError
+from odom.metrics import LoopClosureErrors
+from odom.trajectory import relative, rotation_angle_deg
 
 PoseLookup = Mapping[int, np.ndarray] | Callable[[int], np.ndarray]
 
@@ -240,3 +244,32 @@ class LoopClosureDetector:
 
 def get_loop_closure_detector(config: LoopClosureConfig | None = None) -> LoopClosureDetector:
     return LoopClosureDetector(config or LoopClosureConfig())
+
+
+LOOP_CSV_HEADER = ("frame_a,frame_b,dx_m,dy_m,dz_m,rot_deg,sigma_rot_deg,sigma_trans_m,"
+                   "err_rot_deg,err_trans_m,mahalanobis2")
+
+
+def write_loop_closures(path: str | Path, closures: Sequence[LoopClosure],
+                        gt_poses: np.ndarray | None = None) -> LoopClosureErrors | None:
+    """loop_closures.csv: one row per loop-closure factor, its measured T_a_b (translation and
+    rotation angle), the factor's sigmas (RMS over the three axes of each block) and, with the
+    ground truth (F, 4, 4), the measurement's errors; the errors' summary, or None without
+    ground truth or closures."""
+    rows, rot, trans, m2 = [LOOP_CSV_HEADER], [], [], []
+    for c in closures:
+        C = c.covariance
+        fields = [str(c.i), str(c.j), *(f"{v:.6f}" for v in c.T_i_j[:3, 3]),
+                  f"{float(rotation_angle_deg(c.T_i_j[:3, :3])):.6f}",
+                  f"{np.degrees(np.sqrt(np.trace(C[:3, :3]) / 3)):.6g}", f"{np.sqrt(np.trace(C[3:, 3:]) / 3):.6g}"]
+        if gt_poses is not None:
+            err = measurement_error(c.T_i_j, relative(gt_poses[c.i], gt_poses[c.j]), C)
+            rot.append(err.rot_deg)
+            trans.append(err.trans_m)
+            m2.append(err.mahalanobis2)
+            fields += [f"{err.rot_deg:.6g}", f"{err.trans_m:.6g}", f"{err.mahalanobis2:.6g}"]
+        else:
+            fields += ["", "", ""]
+        rows.append(",".join(fields))
+    Path(path).write_text("\n".join(rows) + "\n")
+    return LoopClosureErrors.from_errors(rot, trans, m2) if rot else None

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import enum
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import gtsam
 import numpy as np
@@ -16,9 +16,9 @@ from gtsam.symbol_shorthand import X
 
 from mapping.config import PoseGraphConfig
 from mapping.motion_prior import motion_prior_factor, motion_prior_terms, poses_needed
-from mapping.noise import between_noise, get_robust_kernel, prior_noise
+from mapping.noise import between_noise, clamp_covariance, get_robust_kernel, prior_noise
 from odom.errors import MappingError
-from odom.trajectory import orthonormalize
+from odom.trajectory import orthonormalize, rotation_angle_deg
 
 logger = logging.getLogger(__name__)
 
@@ -51,6 +51,36 @@ class FactorCounts:
         return self.prior + self.odometry + self.keyframe + self.loop_closure + self.motion_prior
 
 
+@dataclass(frozen=True)
+class LoopClosure:
+    """One loop-closure factor as the graph weighs it."""
+
+    i: int  # frame indices
+    j: int
+    T_i_j: np.ndarray  # (4, 4) the measured inv(T_i) @ T_j
+    covariance: np.ndarray  # (6, 6) [rot, trans] after clamping and scaling: what the factor uses
+
+
+@dataclass(frozen=True)
+class MeasurementError:
+    """A relative measurement against the true relative pose."""
+
+    rot_deg: float  # angle of the rotation error
+    trans_m: float  # norm of the translation error
+    # e' C^-1 e with e = Log(inv(measured) @ true), the factor's own error: chi-square with 6
+    # degrees of freedom (mean 6) when the covariance is right, larger when it is over-confident
+    mahalanobis2: float
+
+
+def measurement_error(measured: np.ndarray, true: np.ndarray, covariance: np.ndarray) -> MeasurementError:
+    """How far a between factor's measurement (4, 4) is from the true relative pose (4, 4), in
+    degrees, metres and its own covariance (6, 6, [rot, trans])."""
+    d = np.linalg.inv(np.asarray(measured, dtype=np.float64)) @ np.asarray(true, dtype=np.float64)
+    e = gtsam.Pose3.Logmap(_as_pose3(d, "measurement error"))
+    m2 = float(e @ np.linalg.solve(np.asarray(covariance, dtype=np.float64), e))
+    return MeasurementError(float(rotation_angle_deg(d[:3, :3])), float(np.linalg.norm(d[:3, 3])), m2)
+
+
 def _as_pose3(T: np.ndarray, what: str) -> gtsam.Pose3:
     T = np.asarray(T, dtype=np.float64)
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
@@ -73,8 +103,7 @@ class PoseGraph:
         self._poses: set[int] = set()  # every added pose, updated or pending
         self._counts = {kind: 0 for kind in FactorKind}
         self._n_priors = 0
-        self._loop_pairs: list[tuple[int, int]] = []
-        self._loop_measurements: list[np.ndarray] = []  # (4, 4) T_i_j of each loop closure, in order
+        self._loops: list[LoopClosure] = []  # in the order they were added
         self.recoveries = 0  # ISAM2 failures absorbed by a batch re-solve
         # Every factor but the motion priors, as ISAM2 holds them (for re-seeding and recovery).
         self._online_graph = gtsam.NonlinearFactorGraph()
@@ -117,8 +146,8 @@ class PoseGraph:
         self._push(gtsam.BetweenFactorPose3(X(i), X(j), _as_pose3(T_i_j, f"T_{i}_{j}"), noise))
         self._counts[kind] += 1
         if kind is FactorKind.LOOP_CLOSURE:
-            self._loop_pairs.append((i, j))
-            self._loop_measurements.append(np.array(T_i_j, dtype=np.float64))
+            self._loops.append(LoopClosure(i, j, np.array(T_i_j, dtype=np.float64),
+                                           clamp_covariance(covariance, self.config) * scale))
             self._new_has_loop = True
 
     def add_motion_prior(self, indices: list[int], stamps: list[float]) -> bool:
@@ -273,11 +302,11 @@ class PoseGraph:
         )
 
     def loop_closure_pairs(self) -> list[tuple[int, int]]:
-        return list(self._loop_pairs)
+        return [(c.i, c.j) for c in self._loops]
 
-    def loop_closure_measurements(self) -> list[tuple[int, int, np.ndarray]]:
-        """(i, j, measured T_i_j) of every loop-closure factor, in the order they were added."""
-        return [(i, j, T.copy()) for (i, j), T in zip(self._loop_pairs, self._loop_measurements)]
+    def loop_closures(self) -> list[LoopClosure]:
+        """Every loop-closure factor (measurement and covariance as added, not optimised), in order."""
+        return [replace(c, T_i_j=c.T_i_j.copy(), covariance=c.covariance.copy()) for c in self._loops]
 
     def __contains__(self, i: int) -> bool:
         return i in self._poses

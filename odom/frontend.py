@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -12,6 +12,9 @@ from odom.config import PipelineConfig
 from odom.datasets.base import Frame
 from odom.kiss import KissOdometry
 from odom.metrics import FallbackCounts, FallbackReason, StageTimes
+
+if TYPE_CHECKING:  # gtsam is imported by the learned front end only
+    from mapping.pose_graph import LoopClosure
 
 
 @dataclass
@@ -55,6 +58,7 @@ class FrontendSummary:
     mean_inlier_weight: float | None = None
     keyframe_indices: list[int] = field(default_factory=list)
     loop_pairs: list[tuple[int, int]] = field(default_factory=list)
+    loop_closure_factors: list[LoopClosure] | None = None  # None: the method closes no loops
     graph_error_before: float | None = None
     graph_error_after: float | None = None
     stage_ms: StageTimes | None = None

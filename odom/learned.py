@@ -466,6 +466,7 @@ class LearnedFrontend:
             mean_inlier_weight=float(np.mean(self._weights)) if self._weights else None,
             keyframe_indices=[kf.frame_index for kf in self._keyframes],
             loop_pairs=self.graph.loop_closure_pairs(),
+            loop_closure_factors=self.graph.loop_closures(),
             graph_error_before=before,
             graph_error_after=after,
             stage_ms=self.stage_times(),

@@ -13,6 +13,7 @@ import json
 import resource
 import sys
 import warnings
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, fields
 from enum import StrEnum
 from pathlib import Path
@@ -436,6 +437,34 @@ class StageTimes:
     other_ms: float = 0.0  # kiss-icp preprocessing, checks, bookkeeping
 
 
+@dataclass
+class LoopClosureErrors:
+    """The loop-closure factors' measurements against the ground truth (metrics.json
+    loop_closure_errors; each closure is a row of loop_closures.csv)."""
+
+    count: int
+    median_rot_deg: float
+    max_rot_deg: float
+    median_trans_m: float
+    max_trans_m: float
+    # mean of e' C^-1 e over the closures, the factors' squared Mahalanobis errors: about 6 when
+    # their covariances are right, far above when they are over-confident
+    mean_mahalanobis2: float
+
+    @classmethod
+    def from_errors(cls, rot_deg: Sequence[float], trans_m: Sequence[float], mahalanobis2: Sequence[float]) -> LoopClosureErrors:
+        if not len(rot_deg) == len(trans_m) == len(mahalanobis2) > 0:
+            raise ValueError("loop-closure errors need one rotation, translation and Mahalanobis error per closure")
+        r, t = np.asarray(rot_deg, dtype=np.float64), np.asarray(trans_m, dtype=np.float64)
+        return cls(len(r), float(np.median(r)), float(r.max()), float(np.median(t)), float(t.max()),
+                   float(np.mean(mahalanobis2)))
+
+    def summary(self) -> str:
+        return (f"{self.count} vs ground truth: median {self.median_rot_deg:.3f} deg / {self.median_trans_m:.3f} m, "
+                f"max {self.max_rot_deg:.3f} deg / {self.max_trans_m:.3f} m, "
+                f"mean Mahalanobis^2 {self.mean_mahalanobis2:.3g} (6 when calibrated)")
+
+
 class FallbackReason(StrEnum):
     """Why a frame's pose did not come from RIENet's estimate (refined by ICP when refining)."""
 
@@ -510,6 +539,7 @@ class RunMetrics:
     speed_bins: list[SpeedBinError] = field(default_factory=list)  # devkit errors by driving speed
     stage_ms: StageTimes | None = None  # learned front end only
     end_error_m: float | None = None  # last frame's position error, first poses coincident
+    loop_closure_errors: LoopClosureErrors | None = None  # with ground truth and at least one closure
 
     @classmethod
     def from_trajectory_metrics(
@@ -529,8 +559,10 @@ class RunMetrics:
         graph_recoveries: int | None = None,
         icp_seeded_by_rienet: int | None = None,
         icp_beyond_motion_model: int | None = None,
+        loop_closure_errors: LoopClosureErrors | None = None,
     ) -> RunMetrics:
         counts = dict(
+            loop_closure_errors=loop_closure_errors,
             graph_recoveries=graph_recoveries,
             icp_seeded_by_rienet=icp_seeded_by_rienet,
             icp_beyond_motion_model=icp_beyond_motion_model,
@@ -586,6 +618,8 @@ class RunMetrics:
             kwargs["speed_bins"] = [SpeedBinError(**b) for b in data.get("speed_bins", [])]  # older files have none
             if data.get("stage_ms") is not None:
                 kwargs["stage_ms"] = StageTimes(**data["stage_ms"])
+            if data.get("loop_closure_errors") is not None:  # older files have none
+                kwargs["loop_closure_errors"] = LoopClosureErrors(**data["loop_closure_errors"])
             if data.get("fallback_reasons") is not None:
                 kwargs["fallback_reasons"] = FallbackCounts(**data["fallback_reasons"])
             return cls(**kwargs)
@@ -616,6 +650,7 @@ def format_metrics_table(run: RunMetrics) -> str:
         ("keyframes", run.keyframes, "d"),
         ("keyframe factors", run.keyframe_factors, "d"),
         ("loop closures", run.loop_closures, "d"),
+        ("loop closure errors", run.loop_closure_errors.summary() if run.loop_closure_errors is not None else None, "s"),
         ("fallbacks", run.fallbacks, "d"),
         ("fallback reasons", run.fallback_reasons.summary() if run.fallback_reasons is not None else None, "s"),
         ("ICP seeded by RIENet", run.icp_seeded_by_rienet, "d"),

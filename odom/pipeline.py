@@ -179,6 +179,11 @@ class OdometryPipeline:
         gt = self.sequence.gt_poses
         traj = evaluate_trajectory(gt, poses, self._segment_times()) if gt is not None else None
         s = self._summary
+        loop_errors = None
+        if s.loop_closure_factors is not None:
+            from mapping.loop_closure import write_loop_closures
+
+            loop_errors = write_loop_closures(self.output_dir / "loop_closures.csv", s.loop_closure_factors, gt)
         weights = np.asarray(self._inlier_means)
         mean_w = float(np.nanmean(weights)) if np.isfinite(weights).any() else None
         metrics = RunMetrics.from_trajectory_metrics(
@@ -197,6 +202,7 @@ class OdometryPipeline:
             graph_recoveries=s.graph_recoveries,
             icp_seeded_by_rienet=s.icp_seeded_by_rienet,
             icp_beyond_motion_model=s.icp_beyond_motion_model,
+            loop_closure_errors=loop_errors,
         )
         metrics.to_json(self.output_dir / "metrics.json")
         if traj is not None:

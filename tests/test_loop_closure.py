@@ -3,6 +3,8 @@ under yaw rotation and drift, acceptance gates."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -211,3 +213,34 @@ def test_guess_consensus_gate() -> None:
                                   correction_deg=0.2, travelled_m=10.0)
     assert on.verify(at_guess)
     assert "drift bound 0.80 m" in strict.reject_reason(at_guess)
+
+
+def test_loop_closures_csv_scores_each_measurement_against_the_ground_truth(tmp_path: Path) -> None:
+    from mapping.loop_closure import LOOP_CSV_HEADER, write_loop_closures
+    from mapping.pose_graph import LoopClosure
+
+    gt = np.tile(np.eye(4), (30, 1, 1))
+    gt[:, 0, 3] = np.arange(30) * 1.0  # a straight drive, 1 m per frame
+    cov = np.diag([0.001**2] * 3 + [0.01**2] * 3)
+    closures = []
+    for (i, j), dx in (((0, 20), 0.02), ((3, 25), 0.04), ((5, 29), 0.10)):
+        T = np.linalg.inv(gt[i]) @ gt[j]
+        T[1, 3] += dx  # sideways error of dx metres
+        closures.append(LoopClosure(i, j, T, cov))
+    path = tmp_path / "loop_closures.csv"
+    errors = write_loop_closures(path, closures, gt)
+    lines = path.read_text().splitlines()
+    assert lines[0] == LOOP_CSV_HEADER and len(lines) == 4
+    row = dict(zip(LOOP_CSV_HEADER.split(","), lines[2].split(",")))
+    assert (int(row["frame_a"]), int(row["frame_b"])) == (3, 25)
+    assert float(row["dx_m"]) == pytest.approx(22.0) and float(row["dy_m"]) == pytest.approx(0.04)
+    assert float(row["err_trans_m"]) == pytest.approx(0.04, rel=1e-5)
+    assert float(row["sigma_trans_m"]) == pytest.approx(0.01) and float(row["sigma_rot_deg"]) == pytest.approx(np.degrees(0.001))
+    assert errors.count == 3
+    assert errors.median_trans_m == pytest.approx(0.04, rel=1e-5) and errors.max_trans_m == pytest.approx(0.10, rel=1e-5)
+    assert errors.max_rot_deg == pytest.approx(0.0, abs=1e-9)
+    assert errors.mean_mahalanobis2 == pytest.approx(np.mean([2**2, 4**2, 10**2]), rel=1e-4)
+    # without ground truth: the measurements only, and no summary
+    assert write_loop_closures(path, closures, None) is None
+    assert path.read_text().splitlines()[1].endswith(",,,")
+    assert write_loop_closures(path, [], gt) is None and path.read_text().splitlines() == [LOOP_CSV_HEADER]

@@ -18,6 +18,7 @@ from odom.metrics import (
     KITTI_LENGTHS_M,
     FallbackCounts,
     FallbackReason,
+    LoopClosureErrors,
     RunMetrics,
     absolute_trajectory_error,
     combine_sequences,
@@ -372,13 +373,16 @@ def test_run_metrics_json_round_trip(tmp_path: Path) -> None:
     reasons = FallbackCounts(no_better_fit=30, icp_moved_estimate=1, bad_scan=2)
     run = RunMetrics.from_trajectory_metrics(
         evaluate_trajectory(gt, est), method="test", seconds_per_frame=0.05, peak_rss_mb=peak_rss_mb(), keyframes=7,
-        fallbacks=reasons.total, fallback_reasons=reasons,
+        fallbacks=reasons.total, fallback_reasons=reasons, loop_closures=3,
+        loop_closure_errors=LoopClosureErrors.from_errors([0.1, 0.3, 0.2], [0.02, 0.01, 0.05], [4.0, 8.0, 9.0]),
     )
     path = tmp_path / "metrics.json"
     run.to_json(path)
     data = json.loads(path.read_text())
     assert RUN_METRICS_KEYS <= data.keys()
-    assert data["loop_closures"] is None and data["keyframes"] == 7
+    assert data["loop_closures"] == 3 and data["keyframes"] == 7
+    assert data["loop_closure_errors"] == dict(count=3, median_rot_deg=0.2, max_rot_deg=0.3, median_trans_m=0.02,
+                                               max_trans_m=0.05, mean_mahalanobis2=7.0)
     assert data["fallbacks"] == 33 and data["fallback_reasons"]["no_better_fit"] == 30
     assert data["fallback_reasons"]["bad_scan"] == 2 and data["fallback_reasons"]["high_residual"] == 0
     assert data["kitti_t_rel_pct"] == pytest.approx(run.kitti_t_rel_pct)
@@ -387,6 +391,9 @@ def test_run_metrics_json_round_trip(tmp_path: Path) -> None:
     legacy = {k: v for k, v in data.items() if k != "speed_bins"}  # metrics.json written before the bins
     path.write_text(json.dumps(legacy))
     assert RunMetrics.from_json(path).speed_bins == []
+    legacy = {k: v for k, v in data.items() if k != "loop_closure_errors"}  # written before the closures' errors
+    path.write_text(json.dumps(legacy))
+    assert RunMetrics.from_json(path).loop_closure_errors is None
     path.write_text(json.dumps(data))
     assert run.peak_rss_mb > 10.0  # this process holds numpy and scipy
     with pytest.raises(DatasetError, match="not found"):

@@ -246,6 +246,9 @@ def _end_error(out: Path) -> float:
     return float(np.linalg.norm(est[-1][:3, 3] - gt[-1][:3, 3]))
 
 
+LOOP_MAX_TRANS_M, LOOP_MAX_ROT_DEG = 0.07, 0.2  # measured: 11 closures, at most 0.047 m and 0.114 deg
+
+
 @pytest.mark.slow
 def test_loop_closure_lowers_the_end_error(tmp_path: Path) -> None:
     # A ~350 m circuit that drives past its start again (the smallest loop the generator builds),
@@ -262,6 +265,13 @@ def test_loop_closure_lowers_the_end_error(tmp_path: Path) -> None:
     assert m_lc["loop_closures"] >= 1 and m_no["loop_closures"] == 0
     assert _end_error(with_lc) < 0.7 * _end_error(without)
     assert m_lc["ate_rmse_m"] < m_no["ate_rmse_m"]
+    # every closure is listed and scored against the ground truth
+    rows = (with_lc / "loop_closures.csv").read_text().splitlines()[1:]
+    errors = m_lc["loop_closure_errors"]
+    assert len(rows) == m_lc["loop_closures"] == errors["count"]
+    assert max(float(r.split(",")[9]) for r in rows) == pytest.approx(errors["max_trans_m"], rel=1e-4)
+    assert errors["max_trans_m"] < LOOP_MAX_TRANS_M and errors["max_rot_deg"] < LOOP_MAX_ROT_DEG
+    assert (without / "loop_closures.csv").read_text().splitlines()[1:] == [] and m_no["loop_closure_errors"] is None
 
 
 @pytest.mark.slow
@@ -307,11 +317,11 @@ def test_loop_closure_recovers_from_a_wrong_learned_estimate(tmp_path: Path) -> 
         frontend = MisledFrontend(cfg)
         for i in range(len(seq)):
             frontend.process(seq[i])
-        closures[guess_consensus] = frontend.graph.loop_closure_measurements()
+        closures[guess_consensus] = frontend.graph.loop_closures()
     assert len(closures[False]) == 0
     assert len(closures[True]) >= 8  # 11 measured
-    for i, j, T in closures[True]:
-        err = relative(relative(gt[i], gt[j]), T)
+    for c in closures[True]:
+        err = relative(relative(gt[c.i], gt[c.j]), c.T_i_j)
         assert np.linalg.norm(err[:3, 3]) < 0.06  # 0.047 m at most, measured
         assert rotation_angle_deg(err[:3, :3]) < 0.15  # 0.114 deg at most
 

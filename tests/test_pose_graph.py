@@ -96,12 +96,13 @@ def test_hexagon_loop_closure_converges() -> None:
     assert rmse(est_err) < 0.5 * rmse(odo_err)
     assert est_err[5] < 0.2 < odo_err[5]  # the loop closure pins the last pose to the first
     assert graph.loop_closure_pairs() == [(5, 0)]
-    (i, j, T), = graph.loop_closure_measurements()  # the measurement as added: noisy, not optimised
+    closure, = graph.loop_closures()  # the measurement as added: noisy, not optimised
+    T = closure.T_i_j
     err = rel(rel(hexagon()[5], hexagon()[0]), T)
-    assert (i, j) == (5, 0) and 0 < np.linalg.norm(err[:3, 3]) < 5 * np.linalg.norm(LOOP_SIG[3:])
+    assert (closure.i, closure.j) == (5, 0) and 0 < np.linalg.norm(err[:3, 3]) < 5 * np.linalg.norm(LOOP_SIG[3:])
     stored = T[0, 3]
     T[0, 3] += 1.0  # a copy
-    assert graph.loop_closure_measurements()[0][2][0, 3] == stored
+    assert graph.loop_closures()[0].T_i_j[0, 3] == stored
     counts = graph.factor_counts()
     assert (counts.prior, counts.odometry, counts.keyframe, counts.loop_closure) == (1, 5, 0, 1)
 
@@ -346,3 +347,40 @@ def test_qr_factorisation_solves_the_chain_that_broke_cholesky() -> None:
     graph, chain = _recorded_chain(PoseGraphConfig())  # QR, the default
     assert graph.recoveries == 0 and len(graph) == 396
     np.testing.assert_allclose(graph.estimates(), chain, atol=1e-6)  # a tree: the estimate is the chain
+
+
+def test_measurement_error_in_degrees_metres_and_its_own_covariance() -> None:
+    from mapping.pose_graph import measurement_error
+    from scipy.spatial.transform import Rotation
+
+    true = np.eye(4)
+    true[:3, :3] = Rotation.from_euler("xyz", [3.0, -2.0, 40.0], degrees=True).as_matrix()
+    true[:3, 3] = [12.0, -3.0, 0.5]
+    cov = np.diag([0.01**2, 0.02**2, 0.005**2, 0.1**2, 0.2**2, 0.05**2])
+    turn = np.eye(4)
+    turn[:3, :3] = Rotation.from_rotvec([0.0, 0.0, 0.01]).as_matrix()  # 0.01 rad about the sensor's z
+    err = measurement_error(true @ turn, true, cov)
+    assert err.rot_deg == pytest.approx(np.degrees(0.01), rel=1e-9)
+    assert err.trans_m == pytest.approx(0.0, abs=1e-12)
+    assert err.mahalanobis2 == pytest.approx((0.01 / 0.005) ** 2, rel=1e-9)  # z is the tight rotation axis
+    shift = np.eye(4)
+    shift[:3, 3] = [0.3, 0.0, 0.0]  # along the sensor's x
+    err = measurement_error(true @ shift, true, cov)
+    assert err.rot_deg == pytest.approx(0.0, abs=1e-9)
+    assert err.trans_m == pytest.approx(0.3, rel=1e-9)
+    assert err.mahalanobis2 == pytest.approx((0.3 / 0.1) ** 2, rel=1e-9)
+    assert measurement_error(true, true, cov).mahalanobis2 == pytest.approx(0.0, abs=1e-18)
+
+
+def test_loop_closures_keep_the_covariance_the_factor_uses() -> None:
+    config = PoseGraphConfig()
+    graph = PoseGraph(config)
+    for i in range(3):
+        graph.add_pose(i, np.eye(4))
+    graph.add_prior(0, np.eye(4))
+    huge = np.diag([1.0] * 3 + [100.0] * 3)  # beyond the clamp's maximum sigmas
+    graph.add_between(2, 0, np.eye(4), huge, FactorKind.LOOP_CLOSURE, scale=2.0)
+    closure, = graph.loop_closures()
+    expected = np.diag([config.max_sigma_rot**2] * 3 + [config.max_sigma_trans**2] * 3) * 2.0
+    np.testing.assert_allclose(closure.covariance, expected, rtol=1e-9)
+    assert (closure.i, closure.j) == (2, 0)
