@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from mapping.config import LoopClosureConfig
 from mapping.pose_graph import LoopClosure, measurement_error
@@ -246,20 +247,21 @@ def get_loop_closure_detector(config: LoopClosureConfig | None = None) -> LoopCl
     return LoopClosureDetector(config or LoopClosureConfig())
 
 
-LOOP_CSV_HEADER = ("frame_a,frame_b,dx_m,dy_m,dz_m,rot_deg,sigma_rot_deg,sigma_trans_m,"
+LOOP_CSV_HEADER = ("frame_a,frame_b,dx_m,dy_m,dz_m,rx_rad,ry_rad,rz_rad,rot_deg,sigma_rot_deg,sigma_trans_m,"
                    "err_rot_deg,err_trans_m,mahalanobis2")
 
 
 def write_loop_closures(path: str | Path, closures: Sequence[LoopClosure],
                         gt_poses: np.ndarray | None = None) -> LoopClosureErrors | None:
-    """loop_closures.csv: one row per loop-closure factor, its measured T_a_b (translation and
-    rotation angle), the factor's sigmas (RMS over the three axes of each block) and, with the
+    """loop_closures.csv: one row per loop-closure factor, its measured T_a_b (translation, rotation
+    vector and rotation angle), the factor's sigmas (RMS over the three axes of each block) and, with the
     ground truth (F, 4, 4), the measurement's errors; the errors' summary, or None without
     ground truth or closures."""
     rows, rot, trans, m2 = [LOOP_CSV_HEADER], [], [], []
     for c in closures:
         C = c.covariance
         fields = [str(c.i), str(c.j), *(f"{v:.6f}" for v in c.T_i_j[:3, 3]),
+                  *(f"{v:.9f}" for v in Rotation.from_matrix(c.T_i_j[:3, :3]).as_rotvec()),
                   f"{float(rotation_angle_deg(c.T_i_j[:3, :3])):.6f}",
                   f"{np.degrees(np.sqrt(np.trace(C[:3, :3]) / 3)):.6g}", f"{np.sqrt(np.trace(C[3:, 3:]) / 3):.6g}"]
         if gt_poses is not None:

@@ -216,6 +216,8 @@ def test_guess_consensus_gate() -> None:
 
 
 def test_loop_closures_csv_scores_each_measurement_against_the_ground_truth(tmp_path: Path) -> None:
+    from scipy.spatial.transform import Rotation
+
     from mapping.loop_closure import LOOP_CSV_HEADER, write_loop_closures
     from mapping.pose_graph import LoopClosure
 
@@ -227,6 +229,9 @@ def test_loop_closures_csv_scores_each_measurement_against_the_ground_truth(tmp_
         T = np.linalg.inv(gt[i]) @ gt[j]
         T[1, 3] += dx  # sideways error of dx metres
         closures.append(LoopClosure(i, j, T, cov))
+    turned = closures[1].T_i_j.copy()
+    turned[:3, :3] = Rotation.from_rotvec([0.0, 0.0, 0.5]).as_matrix()  # the second closure also turned 0.5 rad
+    closures[1] = LoopClosure(3, 25, turned, cov)
     path = tmp_path / "loop_closures.csv"
     errors = write_loop_closures(path, closures, gt)
     lines = path.read_text().splitlines()
@@ -234,12 +239,17 @@ def test_loop_closures_csv_scores_each_measurement_against_the_ground_truth(tmp_
     row = dict(zip(LOOP_CSV_HEADER.split(","), lines[2].split(",")))
     assert (int(row["frame_a"]), int(row["frame_b"])) == (3, 25)
     assert float(row["dx_m"]) == pytest.approx(22.0) and float(row["dy_m"]) == pytest.approx(0.04)
+    assert [float(row[k]) for k in ("rx_rad", "ry_rad", "rz_rad")] == pytest.approx([0.0, 0.0, 0.5])
+    assert float(row["rot_deg"]) == pytest.approx(np.degrees(0.5)) and float(row["err_rot_deg"]) == pytest.approx(np.degrees(0.5), rel=1e-6)
     assert float(row["err_trans_m"]) == pytest.approx(0.04, rel=1e-5)
     assert float(row["sigma_trans_m"]) == pytest.approx(0.01) and float(row["sigma_rot_deg"]) == pytest.approx(np.degrees(0.001))
     assert errors.count == 3
     assert errors.median_trans_m == pytest.approx(0.04, rel=1e-5) and errors.max_trans_m == pytest.approx(0.10, rel=1e-5)
-    assert errors.max_rot_deg == pytest.approx(0.0, abs=1e-9)
-    assert errors.mean_mahalanobis2 == pytest.approx(np.mean([2**2, 4**2, 10**2]), rel=1e-4)
+    assert errors.max_rot_deg == pytest.approx(np.degrees(0.5), rel=1e-6) and errors.median_rot_deg == pytest.approx(0.0, abs=1e-9)
+    m2 = [float(dict(zip(LOOP_CSV_HEADER.split(","), line.split(",")))["mahalanobis2"]) for line in lines[1:]]
+    assert m2[0] == pytest.approx(2**2, rel=1e-4) and m2[2] == pytest.approx(10**2, rel=1e-4)  # (error / sigma)^2
+    assert m2[1] > (0.5 / 0.001) ** 2  # the turn, against a 0.001 rad sigma
+    assert errors.mean_mahalanobis2 == pytest.approx(np.mean(m2), rel=1e-5)  # the file holds 6 digits
     # without ground truth: the measurements only, and no summary
     assert write_loop_closures(path, closures, None) is None
     assert path.read_text().splitlines()[1].endswith(",,,")

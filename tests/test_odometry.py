@@ -266,10 +266,11 @@ def test_loop_closure_lowers_the_end_error(tmp_path: Path) -> None:
     assert _end_error(with_lc) < 0.7 * _end_error(without)
     assert m_lc["ate_rmse_m"] < m_no["ate_rmse_m"]
     # every closure is listed and scored against the ground truth
-    rows = (with_lc / "loop_closures.csv").read_text().splitlines()[1:]
+    header, *rows = (with_lc / "loop_closures.csv").read_text().splitlines()
+    column = header.split(",").index("err_trans_m")
     errors = m_lc["loop_closure_errors"]
     assert len(rows) == m_lc["loop_closures"] == errors["count"]
-    assert max(float(r.split(",")[9]) for r in rows) == pytest.approx(errors["max_trans_m"], rel=1e-4)
+    assert max(float(r.split(",")[column]) for r in rows) == pytest.approx(errors["max_trans_m"], rel=1e-4)
     assert errors["max_trans_m"] < LOOP_MAX_TRANS_M and errors["max_rot_deg"] < LOOP_MAX_ROT_DEG
     assert (without / "loop_closures.csv").read_text().splitlines()[1:] == [] and m_no["loop_closure_errors"] is None
 
