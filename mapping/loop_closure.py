@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from itertools import combinations
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,8 @@ from odom.metrics import LoopClosureErrors
 from odom.trajectory import relative, rotation_angle_deg
 
 PoseLookup = Mapping[int, np.ndarray] | Callable[[int], np.ndarray]
+# (a, b) -> (T_a_b (4, 4) from the odometry, path length of the odometry between a and b [m])
+OdometryLeg = Callable[[int, int], tuple[np.ndarray, float]]
 
 
 @dataclass(frozen=True)
@@ -243,20 +246,167 @@ class LoopClosureDetector:
         return np.asarray(poses[kf.kf_id])
 
 
+@dataclass(frozen=True)
+class PairCheck:
+    """Two closures of one revisit composed around their cycle: closure k (i -> j) against
+    inv(odometry j -> d) . closure l (c -> d) . odometry i -> c; zero for two exact closures."""
+
+    k: int  # the later closure
+    l: int
+    trans_m: float  # translation of the cycle's discrepancy
+    rot_deg: float
+    bound_m: float  # the bounds it was held to
+    bound_deg: float
+
+    @property
+    def consistent(self) -> bool:
+        return self.trans_m <= self.bound_m and self.rot_deg <= self.bound_deg
+
+
+def cycle_discrepancy(T_i_j: np.ndarray, T_c_d: np.ndarray, T_i_c: np.ndarray, T_d_j: np.ndarray) -> tuple[float, float]:
+    """(metres, degrees) of inv(T_i_j) @ T_i_c @ T_c_d @ T_d_j: closure i -> j against closure
+    c -> d carried to i and j by the odometry T_i_c and T_d_j (each (4, 4))."""
+    E = np.linalg.inv(T_i_j) @ T_i_c @ T_c_d @ T_d_j
+    return float(np.linalg.norm(E[:3, 3])), float(rotation_angle_deg(E[:3, :3]))
+
+
+# Exhaustive search of a conflict component up to this many closures (2^16 subsets), greedy above.
+_MAX_EXACT = 16
+
+
+class ClosureConsistency:
+    """Pairwise consistency of the accepted loop closures, in the spirit of PCM (Mangelson et al.,
+    ICRA 2018), online and local: each closure is checked against the earlier closures of the same
+    revisit (both ends within consistency_window_frames), and of those that disagree the largest
+    agreeing set is kept (ties broken by how many comparable closures agree with each; a tie that
+    remains withdraws them all). Single wrong closures from a repetitive scene survive the
+    registration gates but rarely agree with their neighbours."""
+
+    def __init__(self, config: LoopClosureConfig | None = None) -> None:
+        self.config = config or LoopClosureConfig()
+        self._closures: list[tuple[int, int, np.ndarray]] = []  # (i, j, T_i_j) by id
+        self._support: list[int] = []  # comparable closures that agree with each
+        self._conflicts: dict[int, set[int]] = {}
+        self._active: set[int] = set()
+        self.checks: list[PairCheck] = []  # every comparison made, for diagnostics
+
+    def __len__(self) -> int:
+        return len(self._closures)
+
+    def add(self, i: int, j: int, T_i_j: np.ndarray, odometry: OdometryLeg) -> set[int]:
+        """Check closure i -> j (its id is the number of closures added before it) against the
+        comparable earlier ones; the ids of the closures that belong in the graph now."""
+        T_i_j = np.asarray(T_i_j, dtype=np.float64)
+        if T_i_j.shape != (4, 4) or not np.all(np.isfinite(T_i_j)):
+            raise MappingError(f"loop closure {i} -> {j} must be a finite (4, 4) transform")
+        k = len(self._closures)
+        self._closures.append((i, j, T_i_j))
+        self._support.append(0)
+        c = self.config
+        if c.consistency_check:
+            for l, (a, b, T_a_b) in enumerate(self._closures[:k]):
+                if abs(a - i) > c.consistency_window_frames or abs(b - j) > c.consistency_window_frames:
+                    continue
+                check = self.pair_check(k, l, odometry)
+                self.checks.append(check)
+                if check.consistent:
+                    self._support[k] += 1
+                    self._support[l] += 1
+                else:
+                    self._conflicts.setdefault(k, set()).add(l)
+                    self._conflicts.setdefault(l, set()).add(k)
+        self._active = self._resolve()
+        return set(self._active)
+
+    def pair_check(self, k: int, l: int, odometry: OdometryLeg) -> PairCheck:
+        """Closure k against closure l through the odometry between their ends."""
+        i, j, T_i_j = self._closures[k]
+        a, b, T_a_b = self._closures[l]
+        T_i_a, path_ia = odometry(i, a)
+        T_b_j, path_bj = odometry(b, j)
+        trans_m, rot_deg = cycle_discrepancy(T_i_j, T_a_b, T_i_a, T_b_j)
+        c = self.config
+        return PairCheck(k, l, trans_m, rot_deg, c.consistency_max_m + c.consistency_drift_frac * (path_ia + path_bj),
+                         c.consistency_max_deg)
+
+    @property
+    def active(self) -> set[int]:
+        return set(self._active)
+
+    def withdrawn(self) -> list[int]:
+        """Ids of the closures outside the graph now, ascending."""
+        return [k for k in range(len(self._closures)) if k not in self._active]
+
+    def conflicts(self, k: int) -> set[int]:
+        return set(self._conflicts.get(k, set()))
+
+    # ---- internals ------------------------------------------------------------------
+
+    def _resolve(self) -> set[int]:
+        active = set(range(len(self._closures)))
+        seen: set[int] = set()
+        for start in sorted(self._conflicts):
+            if start in seen:
+                continue
+            component, stack = [], [start]  # connected through conflicts
+            seen.add(start)
+            while stack:
+                n = stack.pop()
+                component.append(n)
+                for m in self._conflicts[n] - seen:
+                    seen.add(m)
+                    stack.append(m)
+            active -= set(component) - self._keep(sorted(component))
+        return active
+
+    def _keep(self, component: list[int]) -> set[int]:
+        """The closures of a conflict component to keep: in every best conflict-free subset
+        (most closures, then most support), so a tie keeps none of the tied."""
+        if len(component) > _MAX_EXACT:
+            return self._keep_greedy(component)
+        best: tuple[int, int] = (-1, -1)
+        keep: set[int] | None = None
+        for size in range(len(component), 0, -1):
+            if size < best[0]:
+                break
+            for subset in combinations(component, size):
+                chosen = set(subset)
+                if any(self._conflicts[n] & chosen for n in subset):
+                    continue
+                score = (size, sum(self._support[n] for n in subset))
+                if score > best:
+                    best, keep = score, chosen
+                elif score == best:
+                    keep = keep & chosen
+        return keep or set()
+
+    def _keep_greedy(self, component: list[int]) -> set[int]:
+        """Drop the closure with the most conflicts (then the least support, then the latest)
+        until none conflict."""
+        keep = set(component)
+        while True:
+            degree = {n: len(self._conflicts[n] & keep) for n in keep}
+            worst = max(keep, key=lambda n: (degree[n], -self._support[n], n))
+            if degree[worst] == 0:
+                return keep
+            keep.discard(worst)
+
+
 def get_loop_closure_detector(config: LoopClosureConfig | None = None) -> LoopClosureDetector:
     return LoopClosureDetector(config or LoopClosureConfig())
 
 
 LOOP_CSV_HEADER = ("frame_a,frame_b,dx_m,dy_m,dz_m,rx_rad,ry_rad,rz_rad,rot_deg,sigma_rot_deg,sigma_trans_m,"
-                   "err_rot_deg,err_trans_m,mahalanobis2")
+                   "err_rot_deg,err_trans_m,mahalanobis2,active")
 
 
 def write_loop_closures(path: str | Path, closures: Sequence[LoopClosure],
                         gt_poses: np.ndarray | None = None) -> LoopClosureErrors | None:
-    """loop_closures.csv: one row per loop-closure factor, its measured T_a_b (translation, rotation
-    vector and rotation angle), the factor's sigmas (RMS over the three axes of each block) and, with the
-    ground truth (F, 4, 4), the measurement's errors; the errors' summary, or None without
-    ground truth or closures."""
+    """loop_closures.csv: one row per verified loop closure, its measured T_a_b (translation, rotation
+    vector and rotation angle), the factor's sigmas (RMS over the three axes of each block), with the
+    ground truth (F, 4, 4) the measurement's errors, and whether it is in the graph (active 1) or was
+    withdrawn as inconsistent (0). Returns the summary of the active closures' errors, or None
+    without ground truth or active closures."""
     rows, rot, trans, m2 = [LOOP_CSV_HEADER], [], [], []
     for c in closures:
         C = c.covariance
@@ -266,12 +416,13 @@ def write_loop_closures(path: str | Path, closures: Sequence[LoopClosure],
                   f"{np.degrees(np.sqrt(np.trace(C[:3, :3]) / 3)):.6g}", f"{np.sqrt(np.trace(C[3:, 3:]) / 3):.6g}"]
         if gt_poses is not None:
             err = measurement_error(c.T_i_j, relative(gt_poses[c.i], gt_poses[c.j]), C)
-            rot.append(err.rot_deg)
-            trans.append(err.trans_m)
-            m2.append(err.mahalanobis2)
+            if c.active:
+                rot.append(err.rot_deg)
+                trans.append(err.trans_m)
+                m2.append(err.mahalanobis2)
             fields += [f"{err.rot_deg:.6g}", f"{err.trans_m:.6g}", f"{err.mahalanobis2:.6g}"]
         else:
             fields += ["", "", ""]
-        rows.append(",".join(fields))
+        rows.append(",".join([*fields, str(int(c.active))]))
     Path(path).write_text("\n".join(rows) + "\n")
     return LoopClosureErrors.from_errors(rot, trans, m2) if rot else None

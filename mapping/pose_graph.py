@@ -59,6 +59,7 @@ class LoopClosure:
     j: int
     T_i_j: np.ndarray  # (4, 4) the measured inv(T_i) @ T_j
     covariance: np.ndarray  # (6, 6) [rot, trans] after clamping and scaling: what the factor uses
+    active: bool = True  # False: withdrawn from the graph (set_loop_active), e.g. as inconsistent
 
 
 @dataclass(frozen=True)
@@ -96,7 +97,8 @@ class PoseGraph:
         self.config = config or PoseGraphConfig()
         self._isam = self._new_isam()
         self._graph = gtsam.NonlinearFactorGraph()  # every factor, for batch optimisation
-        self._new_factors = gtsam.NonlinearFactorGraph()  # since the last update()
+        # Since the last update(): each new factor with its loop-closure id (None for the others).
+        self._new_factors: list[tuple[gtsam.NonlinearFactor, int | None]] = []
         self._new_values = gtsam.Values()
         self._new_has_loop = False
         self._estimate = gtsam.Values()  # latest optimised values of updated poses
@@ -104,8 +106,14 @@ class PoseGraph:
         self._counts = {kind: 0 for kind in FactorKind}
         self._n_priors = 0
         self._loops: list[LoopClosure] = []  # in the order they were added
+        # Loop-closure factors live outside _graph and _online_graph so that they can be withdrawn:
+        # id -> factor, and the ISAM2 factor index of each active one once it went through update().
+        self._loop_factors: list[gtsam.NonlinearFactor] = []
+        self._loop_isam_index: dict[int, int] = {}
+        self._remove_indices: list[int] = []  # ISAM2 factor indices to drop at the next update()
         self.recoveries = 0  # ISAM2 failures absorbed by a batch re-solve
-        # Every factor but the motion priors, as ISAM2 holds them (for re-seeding and recovery).
+        # Every factor but the motion priors and loop closures, as ISAM2 holds them (for re-seeding
+        # and recovery).
         self._online_graph = gtsam.NonlinearFactorGraph()
 
     # ---- building -------------------------------------------------------------------
@@ -132,10 +140,11 @@ class PoseGraph:
         covariance: np.ndarray,
         kind: FactorKind,
         scale: float = 1.0,
-    ) -> None:
+    ) -> int | None:
         """Relative measurement T_i_j = inv(T_i) @ T_j with a 6x6 [rot, trans] covariance.
 
         ``scale`` multiplies the covariance (> 1 down-weights, e.g. a fallback result).
+        Returns a loop closure's id (for ``set_loop_active``), None for other kinds.
         """
         if i == j:
             raise MappingError(f"between factor needs two different poses, got {i} twice")
@@ -143,12 +152,36 @@ class PoseGraph:
         self._require(j)
         robust = kind.value in self.config.robust_kinds
         noise = between_noise(covariance, self.config, scale=scale, robust=robust)
-        self._push(gtsam.BetweenFactorPose3(X(i), X(j), _as_pose3(T_i_j, f"T_{i}_{j}"), noise))
-        self._counts[kind] += 1
-        if kind is FactorKind.LOOP_CLOSURE:
-            self._loops.append(LoopClosure(i, j, np.array(T_i_j, dtype=np.float64),
-                                           clamp_covariance(covariance, self.config) * scale))
-            self._new_has_loop = True
+        factor = gtsam.BetweenFactorPose3(X(i), X(j), _as_pose3(T_i_j, f"T_{i}_{j}"), noise)
+        if kind is not FactorKind.LOOP_CLOSURE:
+            self._push(factor)
+            self._counts[kind] += 1
+            return None
+        loop_id = len(self._loops)
+        self._loops.append(LoopClosure(i, j, np.array(T_i_j, dtype=np.float64),
+                                       clamp_covariance(covariance, self.config) * scale))
+        self._loop_factors.append(factor)
+        self._new_factors.append((factor, loop_id))
+        self._new_has_loop = True
+        return loop_id
+
+    def set_loop_active(self, loop_id: int, active: bool) -> None:
+        """Withdraw a loop closure from the graph (active=False) or restore it; ISAM2 sees the
+        change at the next update(), the batch optimisation uses the active closures only."""
+        if not 0 <= loop_id < len(self._loops):
+            raise MappingError(f"unknown loop closure {loop_id}")
+        if self._loops[loop_id].active == active:
+            return
+        self._loops[loop_id] = replace(self._loops[loop_id], active=active)
+        pending = [k for k, (_, lid) in enumerate(self._new_factors) if lid == loop_id]
+        if not active:
+            if pending:  # never reached ISAM2
+                del self._new_factors[pending[0]]
+            else:
+                self._remove_indices.append(self._loop_isam_index.pop(loop_id))
+        elif not pending:
+            self._new_factors.append((self._loop_factors[loop_id], loop_id))
+        self._new_has_loop = True
 
     def add_motion_prior(self, indices: list[int], stamps: list[float]) -> bool:
         """Smooth-motion factor on the consecutive frames `indices` (the last 3 or 4 for the
@@ -191,21 +224,31 @@ class PoseGraph:
         Raises MappingError when the system is ill-posed (e.g. a pose not tied to the
         prior); the graph should not be used after that.
         """
-        if self._new_factors.size() == 0 and self._new_values.size() == 0:
+        if not self._new_factors and self._new_values.size() == 0 and not self._remove_indices:
             return
         if self._n_priors == 0:
             raise MappingError("add_prior() on the first pose before the first update()")
+        new = gtsam.NonlinearFactorGraph()
+        for factor, _ in self._new_factors:
+            new.push_back(factor)
         try:
-            self._isam.update(self._new_factors, self._new_values)
+            result = self._isam.update(new, self._new_values, self._remove_indices)
+            self._note_loop_indices(result.getNewFactorsIndices(), [lid for _, lid in self._new_factors])
             if self._new_has_loop:
                 for _ in range(self.config.isam_extra_updates_on_loop):
                     self._isam.update()
             self._estimate = self._isam.calculateEstimate()
         except RuntimeError as exc:  # gtsam raises e.g. IndeterminantLinearSystemException
             self._recover(exc)
-        self._new_factors = gtsam.NonlinearFactorGraph()
+        self._new_factors = []
         self._new_values = gtsam.Values()
+        self._remove_indices = []
         self._new_has_loop = False
+
+    def _note_loop_indices(self, indices: list[int], loop_ids: list[int | None]) -> None:
+        for index, lid in zip(indices, loop_ids, strict=True):
+            if lid is not None:
+                self._loop_isam_index[lid] = int(index)
 
     def optimize_batch(self) -> GraphErrors:
         """Levenberg-Marquardt on the full graph from the current estimate.
@@ -213,17 +256,18 @@ class PoseGraph:
         ISAM2 is re-seeded with the result so later updates continue from it.
         """
         self.update()
-        if self._graph.size() == 0:
+        graph = self._with_loops(self._graph)
+        if graph.size() == 0:
             return GraphErrors(0.0, 0.0)
-        before = self._graph.error(self._estimate)
+        before = graph.error(self._estimate)
         try:
-            result = gtsam.LevenbergMarquardtOptimizer(self._graph, self._estimate, self._lm_params()).optimize()
+            result = gtsam.LevenbergMarquardtOptimizer(graph, self._estimate, self._lm_params()).optimize()
         except RuntimeError as exc:
             raise MappingError(f"batch optimisation failed: {exc}") from exc
-        after = self._graph.error(result)
+        after = graph.error(result)
         logger.info(
             "batch optimisation of %d poses, %d factors: error %.6g -> %.6g",
-            len(self._poses), self._graph.size(), before, after,
+            len(self._poses), graph.size(), before, after,
         )
         if after > before:  # LM never accepts a worse step; keep the estimate if it did
             logger.warning("batch optimisation increased the error; keeping the ISAM2 estimate")
@@ -244,10 +288,23 @@ class PoseGraph:
         params.setLinearSolverType("MULTIFRONTAL_QR" if self.config.factorization == "qr" else "MULTIFRONTAL_CHOLESKY")
         return params
 
+    def _with_loops(self, base: gtsam.NonlinearFactorGraph) -> gtsam.NonlinearFactorGraph:
+        """``base`` and the active loop-closure factors after it, in id order."""
+        graph = gtsam.NonlinearFactorGraph(base)
+        for lid in self._active_loop_ids():
+            graph.push_back(self._loop_factors[lid])
+        return graph
+
+    def _active_loop_ids(self) -> list[int]:
+        return [lid for lid, c in enumerate(self._loops) if c.active]
+
     def _reseed(self, values: gtsam.Values) -> None:
-        """A fresh ISAM2 holding the full graph, linearised at `values`."""
+        """A fresh ISAM2 holding the full graph (active closures), linearised at `values`."""
         self._isam = self._new_isam()
-        self._isam.update(self._online_graph, values)
+        ids = [None] * self._online_graph.size() + self._active_loop_ids()
+        result = self._isam.update(self._with_loops(self._online_graph), values)
+        self._loop_isam_index = {}
+        self._note_loop_indices(result.getNewFactorsIndices(), ids)
         self._estimate = values
 
     def _recover(self, exc: RuntimeError) -> None:
@@ -258,7 +315,8 @@ class PoseGraph:
         initial = gtsam.Values(self._estimate)
         initial.insert(self._new_values)
         try:
-            result = gtsam.LevenbergMarquardtOptimizer(self._online_graph, initial, self._lm_params()).optimize()
+            result = gtsam.LevenbergMarquardtOptimizer(self._with_loops(self._online_graph), initial,
+                                                       self._lm_params()).optimize()
             self._reseed(result)
         except RuntimeError as exc2:
             raise MappingError(f"ISAM2 update failed: {exc}; batch re-solve failed too: {exc2}") from exc2
@@ -290,23 +348,26 @@ class PoseGraph:
     def error(self) -> float:
         """Total error of the full graph at the current estimate (pending poses excluded)."""
         self.update()
-        return float(self._graph.error(self._estimate))
+        return float(self._with_loops(self._graph).error(self._estimate))
 
     def factor_counts(self) -> FactorCounts:
         return FactorCounts(
             prior=self._n_priors,
             odometry=self._counts[FactorKind.ODOMETRY],
             keyframe=self._counts[FactorKind.KEYFRAME],
-            loop_closure=self._counts[FactorKind.LOOP_CLOSURE],
+            loop_closure=sum(c.active for c in self._loops),
             motion_prior=self._counts[FactorKind.MOTION_PRIOR],
         )
 
     def loop_closure_pairs(self) -> list[tuple[int, int]]:
-        return [(c.i, c.j) for c in self._loops]
+        """(i, j) of the active loop closures, in the order they were added."""
+        return [(c.i, c.j) for c in self._loops if c.active]
 
-    def loop_closures(self) -> list[LoopClosure]:
-        """Every loop-closure factor (measurement and covariance as added, not optimised), in order."""
-        return [replace(c, T_i_j=c.T_i_j.copy(), covariance=c.covariance.copy()) for c in self._loops]
+    def loop_closures(self, include_withdrawn: bool = False) -> list[LoopClosure]:
+        """The active loop-closure factors (measurement and covariance as added, not optimised), in
+        order; with ``include_withdrawn`` the withdrawn ones too (``active`` False)."""
+        return [replace(c, T_i_j=c.T_i_j.copy(), covariance=c.covariance.copy())
+                for c in self._loops if include_withdrawn or c.active]
 
     def __contains__(self, i: int) -> bool:
         return i in self._poses
@@ -326,7 +387,7 @@ class PoseGraph:
             raise MappingError(f"unknown pose {i}: add_pose() it first")
 
     def _push(self, factor: gtsam.NonlinearFactor) -> None:
-        self._new_factors.push_back(factor)
+        self._new_factors.append((factor, None))
         self._online_graph.push_back(factor)
         self._graph.push_back(factor)
 

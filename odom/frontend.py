@@ -54,11 +54,13 @@ class FrontendSummary:
     icp_beyond_motion_model: int | None = None
     keyframes: int | None = None
     keyframe_factors: int | None = None  # frame-to-keyframe estimates that entered the pose graph
-    loop_closures: int | None = None
+    loop_closures: int | None = None  # in the graph at the end
+    loop_closures_withdrawn: int | None = None  # verified, then withdrawn as inconsistent with other closures
     mean_inlier_weight: float | None = None
     keyframe_indices: list[int] = field(default_factory=list)
     loop_pairs: list[tuple[int, int]] = field(default_factory=list)
-    loop_closure_factors: list[LoopClosure] | None = None  # None: the method closes no loops
+    # every verified closure, withdrawn ones too (active False); None: the method closes no loops
+    loop_closure_factors: list[LoopClosure] | None = None
     graph_error_before: float | None = None
     graph_error_after: float | None = None
     stage_ms: StageTimes | None = None

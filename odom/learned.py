@@ -13,7 +13,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from mapping.global_map import GlobalMap
-from mapping.loop_closure import LoopCandidateCheck, LoopClosureDetector
+from mapping.loop_closure import ClosureConsistency, LoopCandidateCheck, LoopClosureDetector
 from mapping.noise import CovarianceAverage, clamp_covariance
 from mapping.pose_graph import FactorKind, PoseGraph
 from odom.config import PipelineConfig
@@ -80,6 +80,8 @@ class LearnedFrontend:
         self.graph = PoseGraph(config.mapping.pose_graph)
         self.loops = LoopClosureDetector(config.mapping.loop_closure)
         self.loop_enabled = config.mapping.loop_closure.enabled
+        self.consistency = ClosureConsistency(config.mapping.loop_closure)
+        self._loops_changed = False  # this frame withdrew or restored an earlier closure
         self.map = GlobalMap(config.mapping.map)
         self._odom: list[np.ndarray] = []  # odometry chain (kiss-icp map frame)
         self._stamps: list[float] = []  # frame timestamps [s], for the motion prior
@@ -191,6 +193,7 @@ class LearnedFrontend:
         self._weights.append(res.fitness.mean_weight)
 
         is_kf, loop = False, None
+        self._loops_changed = False
         if self.use_keyframes:
             is_kf, loop = self._keyframe_step(j, frame.timestamp, scan, source, current)
         with self._timed("graph_ms"):
@@ -211,7 +214,7 @@ class LearnedFrontend:
             mean_inlier_weight=res.fitness.mean_weight,
             inlier_ratio=res.fitness.inlier_ratio,
             loop_closure=loop,
-            map_changed=is_kf or loop is not None,
+            map_changed=is_kf or loop is not None or self._loops_changed,
         )
 
     def skip(self, index: int, timestamp: float) -> FrameEstimate:
@@ -421,10 +424,34 @@ class LearnedFrontend:
             # RIENet's inlier weights describe T only where ICP kept its estimate.
             cov = self.registrar.covariance_at(res, T, query.prepared, target.prepared, max_distance_m=0.5,
                                                trust_weights=self.loops.learned_consensus(check))
-            self.graph.add_between(cand.frame_index, j, T, cov, FactorKind.LOOP_CLOSURE)
+            loop_id = self.graph.add_between(cand.frame_index, j, T, cov, FactorKind.LOOP_CLOSURE)
+            active = self.consistency.add(cand.frame_index, j, T, self._odometry_leg)
+            self._sync_loops(active)
+            if loop_id not in active:
+                others = sorted(self._frames_of(self.consistency.conflicts(loop_id)))
+                log.info("loop candidate %d -> %d withheld: inconsistent with the closures %s", cand.frame_index, j, others)
+                continue
             log.info("loop closure: frame %d -> %d", cand.frame_index, j)
             return cand.frame_index, j
         return None
+
+    def _sync_loops(self, active: set[int]) -> None:
+        """Withdraw from the graph, or restore to it, the earlier closures the consistency check
+        has just changed its mind about."""
+        for loop_id, closure in enumerate(self.graph.loop_closures(include_withdrawn=True)):
+            if closure.active != (loop_id in active):
+                self.graph.set_loop_active(loop_id, loop_id in active)
+                self._loops_changed = True
+                log.info("loop closure %d -> %d %s", closure.i, closure.j,
+                         "restored" if loop_id in active else "withdrawn: inconsistent with later closures")
+
+    def _frames_of(self, loop_ids: set[int]) -> list[tuple[int, int]]:
+        closures = self.graph.loop_closures(include_withdrawn=True)
+        return [(closures[k].i, closures[k].j) for k in loop_ids]
+
+    def _odometry_leg(self, a: int, b: int) -> tuple[np.ndarray, float]:
+        """T_a_b of the odometry chain and its path length [m]."""
+        return relative(self._odom[a], self._odom[b]), self._travelled(min(a, b), max(a, b))
 
     def _verification_target(self, kf: Keyframe) -> VerificationTarget:
         """The loop-closure target of an old keyframe, from the cache of recent candidates."""
@@ -463,10 +490,11 @@ class LearnedFrontend:
             keyframes=len(self._keyframes),
             keyframe_factors=self.graph.factor_counts().keyframe,
             loop_closures=len(self.graph.loop_closure_pairs()),
+            loop_closures_withdrawn=len(self.consistency.withdrawn()),
             mean_inlier_weight=float(np.mean(self._weights)) if self._weights else None,
             keyframe_indices=[kf.frame_index for kf in self._keyframes],
             loop_pairs=self.graph.loop_closure_pairs(),
-            loop_closure_factors=self.graph.loop_closures(),
+            loop_closure_factors=self.graph.loop_closures(include_withdrawn=True),
             graph_error_before=before,
             graph_error_after=after,
             stage_ms=self.stage_times(),

@@ -68,6 +68,7 @@ class OdometryPipeline:
         self.frontend: Frontend = get_frontend(config)
         self.method = config.odometry.method
         self._online: list[np.ndarray] = []
+        self._drawn_loops: list[tuple[int, int]] = []  # the loop closures the viewer shows
         self._inlier_means: list[float] = []
         self._seconds = 0.0
 
@@ -203,6 +204,7 @@ class OdometryPipeline:
             icp_seeded_by_rienet=s.icp_seeded_by_rienet,
             icp_beyond_motion_model=s.icp_beyond_motion_model,
             loop_closure_errors=loop_errors,
+            loop_closures_withdrawn=s.loop_closures_withdrawn,
         )
         metrics.to_json(self.output_dir / "metrics.json")
         if traj is not None:
@@ -282,11 +284,13 @@ class OdometryPipeline:
         s = self.frontend.summary()
         if s.keyframe_indices:
             self.visualizer.log_keyframes(np.asarray([self._online[k] for k in s.keyframe_indices]))
-        if est.loop_closure is not None:
-            a, b = est.loop_closure
-            self.visualizer.log_loop_closure(self._online[a], self._online[b])
+        loops = list(s.loop_pairs)  # a consistency check may have withdrawn or restored earlier ones
+        if loops != self._drawn_loops:
+            self.visualizer.log_loop_closures(np.asarray([self._online[a] for a, _ in loops]).reshape(-1, 4, 4),
+                                              np.asarray([self._online[b] for _, b in loops]).reshape(-1, 4, 4))
+            self._drawn_loops = loops
         # Building the map walks every keyframe: only do it when the viewer will send it.
-        if est.map_changed and self.visualizer.map_due():  # log_loop_closure above marks it due
+        if est.map_changed and self.visualizer.map_due():  # log_loop_closures above marks it due
             points = self.frontend.map_points()
             if points is not None:
                 self.visualizer.log_map(points, force=est.loop_closure is not None)

@@ -239,8 +239,10 @@ class RerunVisualizer:
             rr.Points3D(poses[:, :3, 3].astype(np.float32), colors=[_KEYFRAME_COLOR], radii=[-5.0]),
         )
 
-    def log_loop_closure(self, pose_a: np.ndarray, pose_b: np.ndarray) -> None:
-        self._loops.append(np.stack([np.asarray(pose_a)[:3, 3], np.asarray(pose_b)[:3, 3]]).astype(np.float32))
+    def log_loop_closures(self, poses_a: np.ndarray, poses_b: np.ndarray) -> None:
+        a = np.asarray(poses_a).reshape(-1, 4, 4)[:, :3, 3]  # (K, 3)
+        b = np.asarray(poses_b).reshape(-1, 4, 4)[:, :3, 3]
+        self._loops = list(np.stack([a, b], axis=1).astype(np.float32))  # K strips of (2, 3)
         self.rec.log("world/loop_closures", rr.LineStrips3D(self._loops, colors=[_LOOP_COLOR], radii=[-3.0]))
         self._map_due = True  # the optimised map moved
 

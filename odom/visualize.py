@@ -84,7 +84,9 @@ class Visualizer(Protocol):
     def log_keyframes(self, poses: np.ndarray) -> None:  # (K, 4, 4), all keyframes, optimised
         ...
 
-    def log_loop_closure(self, pose_a: np.ndarray, pose_b: np.ndarray) -> None: ...
+    def log_loop_closures(self, poses_a: np.ndarray, poses_b: np.ndarray) -> None:
+        """Every active loop closure, (K, 4, 4) each end: replaces the ones drawn before."""
+        ...
 
     def map_due(self) -> bool:
         """Whether the next log_map would send: lets the caller skip building the map."""
@@ -105,7 +107,7 @@ class NoopVisualizer:
     def log_keyframes(self, poses: np.ndarray) -> None:
         pass
 
-    def log_loop_closure(self, pose_a: np.ndarray, pose_b: np.ndarray) -> None:
+    def log_loop_closures(self, poses_a: np.ndarray, poses_b: np.ndarray) -> None:
         pass
 
     def map_due(self) -> bool:

@@ -10,8 +10,10 @@ import pytest
 
 from mapping.config import LoopClosureConfig
 from mapping.loop_closure import (
+    ClosureConsistency,
     LoopCandidateCheck,
     LoopClosureDetector,
+    cycle_discrepancy,
     scan_context,
     scan_context_distance,
 )
@@ -252,5 +254,132 @@ def test_loop_closures_csv_scores_each_measurement_against_the_ground_truth(tmp_
     assert errors.mean_mahalanobis2 == pytest.approx(np.mean(m2), rel=1e-5)  # the file holds 6 digits
     # without ground truth: the measurements only, and no summary
     assert write_loop_closures(path, closures, None) is None
-    assert path.read_text().splitlines()[1].endswith(",,,")
+    assert path.read_text().splitlines()[1].endswith(",,,,1")  # no errors; active
     assert write_loop_closures(path, [], gt) is None and path.read_text().splitlines() == [LOOP_CSV_HEADER]
+
+
+# ---- pairwise consistency of the accepted closures ------------------------------------------
+
+LAP = 300  # frames per lap of the consistency tests' circle
+
+
+def circle_path(n: int = 2 * LAP + 60) -> np.ndarray:
+    """(n, 4, 4) poses 1 frame apart on a circle of one lap per LAP frames (radius ~47.7 m)."""
+    r = LAP / (2 * np.pi)
+    return np.stack([pose_xy_yaw(r * np.cos(2 * np.pi * k / LAP), r * np.sin(2 * np.pi * k / LAP),
+                                 2 * np.pi * k / LAP + np.pi / 2) for k in range(n)])
+
+
+def exact_odometry(path: np.ndarray):
+    def leg(a: int, b: int) -> tuple[np.ndarray, float]:
+        step = np.linalg.norm(path[1, :3, 3] - path[0, :3, 3])
+        return np.linalg.inv(path[a]) @ path[b], abs(b - a) * step
+    return leg
+
+
+def closure(path: np.ndarray, a: int, b: int, off_m: float = 0.0, off_deg: float = 0.0, seed: int = 0) -> np.ndarray:
+    """The true T_a_b with a small random error (3 mm, 0.01 deg) and a deliberate one (lateral, yaw)."""
+    rng = np.random.default_rng(seed + 1000 * a + b)
+    err = motion(0.0, off_m, np.radians(off_deg))
+    err[:3, 3] += rng.normal(0.0, 0.003, 3)
+    return np.linalg.inv(path[a]) @ path[b] @ err @ motion(0.0, 0.0, np.radians(rng.normal(0.0, 0.01)))
+
+
+def test_cycle_discrepancy_is_zero_for_exact_closures_and_measures_an_offset() -> None:
+    path = circle_path()
+    T_i_c, T_d_j = np.linalg.inv(path[10]) @ path[14], np.linalg.inv(path[318]) @ path[310]
+    exact = [np.linalg.inv(path[a]) @ path[b] for a, b in ((10, 310), (14, 318))]
+    m, deg = cycle_discrepancy(exact[0], exact[1], T_i_c, T_d_j)
+    assert m < 1e-9 and deg < 1e-6
+    m, deg = cycle_discrepancy(exact[0] @ motion(0.0, 0.4, np.radians(0.7)), exact[1], T_i_c, T_d_j)
+    assert m == pytest.approx(0.4, abs=1e-6) and deg == pytest.approx(0.7, abs=1e-6)
+
+
+def test_consistent_closures_all_stay_and_support_each_other() -> None:
+    path, cons = circle_path(), ClosureConsistency(LoopClosureConfig())
+    odo = exact_odometry(path)
+    for n in range(6):  # six closures of one revisit, 8 frames apart
+        a = 10 + 8 * n
+        active = cons.add(a, a + LAP, closure(path, a, a + LAP), odo)
+        assert active == set(range(n + 1))
+    assert cons.withdrawn() == []
+    window = LoopClosureConfig().consistency_window_frames
+    compared = {(c.k, c.l) for c in cons.checks}
+    assert compared == {(k, l) for k in range(6) for l in range(k) if 8 * (k - l) <= window}
+    assert max(c.trans_m for c in cons.checks) < 0.02 and max(c.rot_deg for c in cons.checks) < 0.05
+
+
+def test_a_wrong_closure_among_right_ones_is_withdrawn() -> None:
+    path, cons = circle_path(), ClosureConsistency(LoopClosureConfig())
+    odo = exact_odometry(path)
+    for a in (10, 18, 26):
+        cons.add(a, a + LAP, closure(path, a, a + LAP), odo)
+    active = cons.add(30, 30 + LAP, closure(path, 30, 30 + LAP, off_m=0.45), odo)  # 45 cm off, as on synthetic/08
+    assert active == {0, 1, 2} and cons.withdrawn() == [3]
+    assert cons.conflicts(3) == {0, 1, 2}
+    active = cons.add(40, 40 + LAP, closure(path, 40, 40 + LAP, off_deg=0.84), odo)  # 0.84 deg off
+    assert active == {0, 1, 2} and cons.withdrawn() == [3, 4]
+
+
+def test_a_wrong_first_closure_is_withdrawn_once_right_ones_outnumber_it() -> None:
+    path, cons = circle_path(), ClosureConsistency(LoopClosureConfig())
+    odo = exact_odometry(path)
+    assert cons.add(10, 10 + LAP, closure(path, 10, 10 + LAP, off_m=0.5), odo) == {0}  # nothing to check against
+    assert cons.add(17, 17 + LAP, closure(path, 17, 17 + LAP), odo) == set()  # one against one: neither
+    assert cons.add(25, 25 + LAP, closure(path, 25, 25 + LAP), odo) == {1, 2}  # two agree
+    assert cons.withdrawn() == [0]
+
+
+def test_support_breaks_a_tie_between_conflicting_closures() -> None:
+    """Closure 1 conflicts with 0 only; 2 is outside 0's window but agrees with 1: 1 stays."""
+    cfg = LoopClosureConfig(consistency_window_frames=30)
+    path, cons = circle_path(), ClosureConsistency(cfg)
+    odo = exact_odometry(path)
+    cons.add(10, 10 + LAP, closure(path, 10, 10 + LAP, off_m=0.6), odo)
+    cons.add(35, 35 + LAP, closure(path, 35, 35 + LAP), odo)
+    assert cons.add(62, 62 + LAP, closure(path, 62, 62 + LAP), odo) == {1, 2}  # 62 - 10 > 30: 0 and 2 not compared
+    assert {(c.k, c.l) for c in cons.checks} == {(1, 0), (2, 1)}
+
+
+def test_closures_of_different_revisits_are_not_compared_and_the_check_can_be_off() -> None:
+    path = circle_path(3 * LAP + 20)
+    odo = exact_odometry(path)
+    cons = ClosureConsistency(LoopClosureConfig())
+    cons.add(10, 10 + LAP, closure(path, 10, 10 + LAP), odo)
+    cons.add(10, 10 + 2 * LAP, closure(path, 10, 10 + 2 * LAP, off_m=1.0), odo)  # another revisit
+    assert cons.checks == [] and cons.withdrawn() == []
+    off = ClosureConsistency(LoopClosureConfig(consistency_check=False))
+    for a, o in ((10, 0.0), (14, 0.8), (18, 0.0)):
+        off.add(a, a + LAP, closure(path, a, a + LAP, off_m=o), odo)
+    assert off.checks == [] and off.active == {0, 1, 2}
+
+
+def test_the_bound_grows_with_the_odometry_between_the_closures() -> None:
+    cfg = LoopClosureConfig(consistency_max_m=0.2, consistency_drift_frac=0.003)
+    path, cons = circle_path(), ClosureConsistency(cfg)
+    odo = exact_odometry(path)
+    cons.add(10, 10 + LAP, closure(path, 10, 10 + LAP), odo)
+    cons.add(40, 40 + LAP, closure(path, 40, 40 + LAP, off_m=0.25), odo)  # legs of 2 x 30 frames
+    check, = cons.checks
+    step = np.linalg.norm(path[1, :3, 3] - path[0, :3, 3])
+    assert check.bound_m == pytest.approx(0.2 + 0.003 * 60 * step)
+    assert check.trans_m == pytest.approx(0.25, abs=0.02) and check.consistent
+
+
+def test_a_large_conflict_component_is_resolved_greedily() -> None:
+    """Twelve right and six wrong closures of one revisit: 18 in conflict, above the exact search."""
+    cfg = LoopClosureConfig(consistency_window_frames=200)
+    path, cons = circle_path(), ClosureConsistency(cfg)
+    odo = exact_odometry(path)
+    wrong = [2, 5, 8, 11, 14, 17]
+    for k in range(18):
+        a = 10 + 5 * k
+        off = 0.8 * (1 + wrong.index(k)) if k in wrong else 0.0  # wrong ones disagree with each other too
+        cons.add(a, a + LAP, closure(path, a, a + LAP, off_m=off), odo)
+    assert cons.withdrawn() == wrong
+
+
+def test_a_malformed_closure_is_refused() -> None:
+    cons = ClosureConsistency(LoopClosureConfig())
+    with pytest.raises(MappingError, match="10 -> 310"):
+        cons.add(10, 310, np.full((4, 4), np.nan), exact_odometry(circle_path()))

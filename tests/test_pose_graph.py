@@ -107,6 +107,65 @@ def test_hexagon_loop_closure_converges() -> None:
     assert (counts.prior, counts.odometry, counts.keyframe, counts.loop_closure) == (1, 5, 0, 1)
 
 
+def _hexagon_with_closures(wrong_first: bool) -> tuple[PoseGraph, int, int]:
+    """The noisy hexagon with a right closure 5 -> 0 and a wrong one 5 -> 0 (2 m off, as confident),
+    in either order; (graph, right id, wrong id)."""
+    gt = hexagon()
+    rng = np.random.default_rng(3)
+    odo = [perturb(rel(gt[k - 1], gt[k]), HEX_ODO_SIG, rng) for k in range(1, 6)]
+    graph = chain_graph(gt, PoseGraphConfig(robust_kinds=[]), odo=odo, sig=HEX_ODO_SIG)
+    right = perturb(rel(gt[5], gt[0]), LOOP_SIG, rng)
+    wrong = right @ step(0.0, 2.0)
+    ids = {}
+    for name, T in (("wrong", wrong), ("right", right)) if wrong_first else (("right", right), ("wrong", wrong)):
+        ids[name] = graph.add_between(5, 0, T, np.diag(LOOP_SIG**2), FactorKind.LOOP_CLOSURE)
+        graph.update()
+    return graph, ids["right"], ids["wrong"]
+
+
+@pytest.mark.parametrize("wrong_first", [False, True])
+def test_a_withdrawn_loop_closure_leaves_the_graph_online_and_in_batch(wrong_first: bool) -> None:
+    gt = hexagon()
+    graph, right, wrong = _hexagon_with_closures(wrong_first)
+    assert {right, wrong} == {0, 1} and graph.factor_counts().loop_closure == 2
+    both = position_errors(graph.estimates(), gt)
+    graph.set_loop_active(wrong, False)  # ISAM2 drops it at the next update
+    graph.set_loop_active(wrong, False)  # idempotent
+    graph.update()
+    alone = position_errors(graph.estimates(), gt)
+    assert both[5] > 0.5 > alone[5]  # the wrong closure had pulled pose 5 by about a metre
+    assert graph.loop_closure_pairs() == [(5, 0)] and graph.factor_counts().loop_closure == 1
+    assert [c.active for c in graph.loop_closures(include_withdrawn=True)] == [right < wrong, right > wrong]
+    assert [c.active for c in graph.loop_closures()] == [True]
+    # the batch optimisation and its error: as a graph that never had the wrong closure
+    graph.optimize_batch()
+    rng = np.random.default_rng(3)
+    odo = [perturb(rel(gt[k - 1], gt[k]), HEX_ODO_SIG, rng) for k in range(1, 6)]
+    clean = chain_graph(gt, PoseGraphConfig(robust_kinds=[]), odo=odo, sig=HEX_ODO_SIG)
+    clean.add_between(5, 0, graph.loop_closures()[0].T_i_j, np.diag(LOOP_SIG**2), FactorKind.LOOP_CLOSURE)
+    clean.optimize_batch()
+    np.testing.assert_allclose(graph.estimates(), clean.estimates(), atol=1e-4)  # LM stops within 1e-5
+    assert graph.error() == pytest.approx(clean.error(), rel=1e-3, abs=1e-6)
+    # restored: back to both
+    graph.set_loop_active(wrong, True)
+    graph.update()
+    assert graph.factor_counts().loop_closure == 2
+    assert position_errors(graph.estimates(), gt)[5] > 0.5
+    with pytest.raises(MappingError, match="unknown loop closure 7"):
+        graph.set_loop_active(7, False)
+
+
+def test_a_loop_closure_withdrawn_before_any_update_never_reaches_isam2() -> None:
+    gt = hexagon()
+    graph = chain_graph(gt, PoseGraphConfig())
+    before = graph.estimates()
+    lid = graph.add_between(5, 0, rel(gt[5], gt[0]) @ step(0.0, 2.0), np.diag(LOOP_SIG**2), FactorKind.LOOP_CLOSURE)
+    graph.set_loop_active(lid, False)
+    graph.update()
+    np.testing.assert_allclose(graph.estimates(), before, atol=1e-9)
+    assert graph.isam.getFactorsUnsafe().size() == 6  # prior + 5 odometry
+
+
 def test_hexagon_loop_closure_helps_for_every_draw() -> None:
     ratios = []
     for seed in range(8):

@@ -70,7 +70,8 @@ def rrd_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
             keyframes.append(view.pose)
             viz.log_keyframes(np.stack(keyframes))
             viz.log_map(np.random.default_rng(2).uniform(-50, 50, (3000, 3)))
-    viz.log_loop_closure(_pose(0), _pose(9))
+    viz.log_loop_closures(np.stack([_pose(0), _pose(2)]), np.stack([_pose(9), _pose(7)]))
+    viz.log_loop_closures(_pose(1)[None], _pose(8)[None])  # one withdrawn, another in its place
     viz.close()
     return path
 
@@ -119,6 +120,15 @@ def test_final_strips_hold_every_frame(rrd_file: Path) -> None:
     gt = _last_strip(rrd_file, "world/trajectory/ground_truth")
     assert gt.shape == (N_FRAMES, 3)
     assert gt[5, 0] == pytest.approx(_pose(5)[0, 3] + 0.1, abs=1e-5)
+
+
+def test_loop_closures_are_redrawn_as_a_whole(rrd_file: Path) -> None:
+    logged = []
+    for chunk in _chunks(rrd_file, "world/loop_closures"):
+        logged += chunk.to_record_batch().column("LineStrips3D:strips").to_pylist()
+    sets = [s for s in logged if s]  # the empty first log aside
+    assert [len(s) for s in sets] == [2, 1]
+    np.testing.assert_allclose(np.asarray(sets[-1][0]), np.stack([_pose(1)[:3, 3], _pose(8)[:3, 3]]), atol=1e-6)
 
 
 def test_fallback_reasons_are_logged_as_text(rrd_file: Path) -> None:

@@ -30,8 +30,8 @@ VARIANTS: dict[str, list[str]] = {
     "rienet-no-keyframes": ["--method", "rienet", "--no-keyframes"],
 }
 KEYS = ["method", "frames", "path_m", "kitti_t_rel_pct", "kitti_r_rel_deg_per_100m", "ate_rmse_m", "end_error_m", "rpe_rot_deg",
-        "rpe_trans_m", "seconds_per_frame", "peak_rss_mb", "keyframes", "keyframe_factors", "loop_closures", "fallbacks",
-        "icp_seeded_by_rienet", "icp_beyond_motion_model", "mean_inlier_weight"]
+        "rpe_trans_m", "seconds_per_frame", "peak_rss_mb", "keyframes", "keyframe_factors", "loop_closures",
+        "loop_closures_withdrawn", "fallbacks", "icp_seeded_by_rienet", "icp_beyond_motion_model", "mean_inlier_weight"]
 
 
 def parse_args() -> argparse.Namespace:
@@ -135,7 +135,7 @@ def add_paired_rpe(rows: list[dict], folders: dict[str, Path]) -> None:
                    rpe_trans_diff_vs_kiss_icp_m=d.trans_m, rpe_trans_diff_se_m=d.trans_se_m)
 
 
-COUNTS = ("keyframes", "keyframe_factors", "loop_closures", "fallbacks", "icp_seeded_by_rienet", "icp_beyond_motion_model")
+COUNTS = ("keyframes", "keyframe_factors", "loop_closures", "loop_closures_withdrawn", "fallbacks", "icp_seeded_by_rienet", "icp_beyond_motion_model")
 
 
 def set_rows(rows: list[dict], metrics_files: dict[tuple[str, str], Path]) -> list[dict]:
