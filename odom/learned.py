@@ -424,16 +424,21 @@ class LearnedFrontend:
             # RIENet's inlier weights describe T only where ICP kept its estimate.
             cov = self.registrar.covariance_at(res, T, query.prepared, target.prepared, max_distance_m=0.5,
                                                trust_weights=self.loops.learned_consensus(check))
-            loop_id = self.graph.add_between(cand.frame_index, j, T, cov, FactorKind.LOOP_CLOSURE)
-            active = self.consistency.add(cand.frame_index, j, T, self._odometry_leg)
-            self._sync_loops(active)
-            if loop_id not in active:
-                others = sorted(self._frames_of(self.consistency.conflicts(loop_id)))
-                log.info("loop candidate %d -> %d withheld: inconsistent with the closures %s", cand.frame_index, j, others)
+            if not self._add_loop_closure(cand.frame_index, j, T, cov):
                 continue
             log.info("loop closure: frame %d -> %d", cand.frame_index, j)
             return cand.frame_index, j
         return None
+
+    def _add_loop_closure(self, i: int, j: int, T_i_j: np.ndarray, covariance: np.ndarray) -> bool:
+        """A verified closure into the graph and the consistency check; whether it stays in the graph."""
+        loop_id = self.graph.add_between(i, j, T_i_j, covariance, FactorKind.LOOP_CLOSURE)
+        active = self.consistency.add(i, j, T_i_j, self._odometry_leg)
+        self._sync_loops(active)
+        if loop_id not in active:
+            others = sorted(self._frames_of(self.consistency.conflicts(loop_id)))
+            log.info("loop candidate %d -> %d withheld: inconsistent with the closures %s", i, j, others)
+        return loop_id in active
 
     def _sync_loops(self, active: set[int]) -> None:
         """Withdraw from the graph, or restore to it, the earlier closures the consistency check

@@ -326,6 +326,53 @@ def test_loop_closure_recovers_from_a_wrong_learned_estimate(tmp_path: Path) -> 
         assert np.linalg.norm(err[:3, 3]) < 0.06  # 0.047 m at most, measured
         assert rotation_angle_deg(err[:3, :3]) < 0.15  # 0.114 deg at most
 
+@pytest.mark.slow
+def test_a_wrong_closure_that_passes_the_gates_is_withdrawn_by_the_consistency_check(tmp_path: Path) -> None:
+    """The third verified closure of the 16-beam circuit is moved 0.5 m sideways after its gates
+    (as synthetic/08's two wrong closures were off): the closures around it disagree with it, so it
+    leaves the graph and the run ends as the clean run does."""
+    from odom.config import load_config
+    from odom.datasets import get_sequence
+    from odom.learned import LearnedFrontend
+
+    offset = np.eye(4)
+    offset[1, 3] = 0.5
+
+    class OneWrongClosure(LearnedFrontend):
+        added = 0
+
+        def _add_loop_closure(self, i, j, T_i_j, covariance):
+            self.added += 1
+            return super()._add_loop_closure(i, j, T_i_j @ offset if self.added == 3 else T_i_j, covariance)
+
+    cfg = load_config(None)
+    syn = cfg.data.synthetic  # the circuit of test_loop_closure_lowers_the_end_error
+    syn.length_m, syn.corner_length_m, syn.speed_min_mps, syn.speed_max_mps = 350, 25, 9, 15
+    syn.azimuth_steps, syn.beams = 1000, 16
+    seq = get_sequence("synthetic/loop", None, synthetic_config=syn, cache_dir=tmp_path / "cache")
+    runs = {}
+    for cls in (LearnedFrontend, OneWrongClosure):
+        frontend = cls(cfg)
+        for i in range(len(seq)):
+            frontend.process(seq[i])
+        runs[cls] = (frontend, frontend.finalize())
+    clean, clean_poses = runs[LearnedFrontend]
+    misled, misled_poses = runs[OneWrongClosure]
+    assert clean.consistency.withdrawn() == []  # no right closure is lost (11 measured)
+    assert misled.consistency.withdrawn() == [2]
+    assert misled.consistency.conflicts(2)  # it disagreed with its neighbours
+    closures = misled.graph.loop_closures(include_withdrawn=True)
+    assert [c.active for c in closures] == [k != 2 for k in range(len(closures))]
+    assert len(closures) == len(clean.graph.loop_closures()) >= 8
+    assert misled.summary().loop_closures_withdrawn == 1
+    # Without its pull the trajectory is as good as the clean run's (measured RMS position error
+    # 0.4618 against 0.4629 m; the later closures start from other guesses, so poses differ by cm).
+    def rms_error(poses: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(np.sum((poses[:, :3, 3] - seq.gt_poses[:, :3, 3]) ** 2, axis=1))))
+
+    assert rms_error(misled_poses) == pytest.approx(rms_error(clean_poses), abs=0.01)
+
+
 def test_stage_times_add_up_to_the_frame_time(kitti_runs: dict[str, Path]) -> None:
     m = metrics(kitti_runs["rienet"])
     stages = m["stage_ms"]
