@@ -257,6 +257,9 @@ class PairCheck:
     rot_deg: float
     bound_m: float  # the bounds it was held to
     bound_deg: float
+    frames_k: tuple[int, int] = (-1, -1)  # (i, j) of closure k
+    frames_l: tuple[int, int] = (-1, -1)
+    odometry_m: float = 0.0  # path length of the two odometry legs
 
     @property
     def consistent(self) -> bool:
@@ -327,7 +330,7 @@ class ClosureConsistency:
         trans_m, rot_deg = cycle_discrepancy(T_i_j, T_a_b, T_i_a, T_b_j)
         c = self.config
         return PairCheck(k, l, trans_m, rot_deg, c.consistency_max_m + c.consistency_drift_frac * (path_ia + path_bj),
-                         c.consistency_max_deg)
+                         c.consistency_max_deg, (i, j), (a, b), path_ia + path_bj)
 
     @property
     def active(self) -> set[int]:
@@ -398,6 +401,20 @@ def get_loop_closure_detector(config: LoopClosureConfig | None = None) -> LoopCl
 
 LOOP_CSV_HEADER = ("frame_a,frame_b,dx_m,dy_m,dz_m,rx_rad,ry_rad,rz_rad,rot_deg,sigma_rot_deg,sigma_trans_m,"
                    "err_rot_deg,err_trans_m,mahalanobis2,active")
+
+
+PAIR_CSV_HEADER = "frame_a,frame_b,other_a,other_b,trans_m,rot_deg,bound_m,bound_deg,odometry_m,consistent"
+
+
+def write_pair_checks(path: str | Path, checks: Sequence[PairCheck]) -> None:
+    """loop_consistency.csv: one row per comparison of two closures of one revisit (the later one's
+    frames first), the cycle's discrepancy, its bounds, the odometry path between them and the verdict."""
+    rows = [PAIR_CSV_HEADER]
+    for c in checks:
+        rows.append(",".join([*(str(v) for v in (*c.frames_k, *c.frames_l)),
+                              *(f"{v:.6g}" for v in (c.trans_m, c.rot_deg, c.bound_m, c.bound_deg, c.odometry_m)),
+                              str(int(c.consistent))]))
+    Path(path).write_text("\n".join(rows) + "\n")
 
 
 def write_loop_closures(path: str | Path, closures: Sequence[LoopClosure],

@@ -14,6 +14,7 @@ from odom.kiss import KissOdometry
 from odom.metrics import FallbackCounts, FallbackReason, StageTimes
 
 if TYPE_CHECKING:  # gtsam is imported by the learned front end only
+    from mapping.loop_closure import PairCheck
     from mapping.pose_graph import LoopClosure
 
 
@@ -61,6 +62,7 @@ class FrontendSummary:
     loop_pairs: list[tuple[int, int]] = field(default_factory=list)
     # every verified closure, withdrawn ones too (active False); None: the method closes no loops
     loop_closure_factors: list[LoopClosure] | None = None
+    loop_pair_checks: list[PairCheck] | None = None  # the consistency check's comparisons
     graph_error_before: float | None = None
     graph_error_after: float | None = None
     stage_ms: StageTimes | None = None

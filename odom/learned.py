@@ -500,6 +500,7 @@ class LearnedFrontend:
             keyframe_indices=[kf.frame_index for kf in self._keyframes],
             loop_pairs=self.graph.loop_closure_pairs(),
             loop_closure_factors=self.graph.loop_closures(include_withdrawn=True),
+            loop_pair_checks=list(self.consistency.checks),
             graph_error_before=before,
             graph_error_after=after,
             stage_ms=self.stage_times(),

@@ -182,9 +182,10 @@ class OdometryPipeline:
         s = self._summary
         loop_errors = None
         if s.loop_closure_factors is not None:
-            from mapping.loop_closure import write_loop_closures
+            from mapping.loop_closure import write_loop_closures, write_pair_checks
 
             loop_errors = write_loop_closures(self.output_dir / "loop_closures.csv", s.loop_closure_factors, gt)
+            write_pair_checks(self.output_dir / "loop_consistency.csv", s.loop_pair_checks or [])
         weights = np.asarray(self._inlier_means)
         mean_w = float(np.nanmean(weights)) if np.isfinite(weights).any() else None
         metrics = RunMetrics.from_trajectory_metrics(

@@ -14,6 +14,7 @@ from mapping.loop_closure import (
     LoopCandidateCheck,
     LoopClosureDetector,
     cycle_discrepancy,
+    write_pair_checks,
     scan_context,
     scan_context_distance,
 )
@@ -383,3 +384,19 @@ def test_a_malformed_closure_is_refused() -> None:
     cons = ClosureConsistency(LoopClosureConfig())
     with pytest.raises(MappingError, match="10 -> 310"):
         cons.add(10, 310, np.full((4, 4), np.nan), exact_odometry(circle_path()))
+
+
+def test_loop_consistency_csv_lists_every_comparison(tmp_path: Path) -> None:
+    path, cons = circle_path(), ClosureConsistency(LoopClosureConfig())
+    odo = exact_odometry(path)
+    for a, off in ((10, 0.0), (18, 0.0), (26, 0.45)):
+        cons.add(a, a + LAP, closure(path, a, a + LAP, off_m=off), odo)
+    out = tmp_path / "loop_consistency.csv"
+    write_pair_checks(out, cons.checks)
+    header, *rows = out.read_text().splitlines()
+    assert header.split(",")[:4] == ["frame_a", "frame_b", "other_a", "other_b"]
+    cells = [r.split(",") for r in rows]
+    assert [tuple(map(int, c[:4])) for c in cells] == [(18, 318, 10, 310), (26, 326, 10, 310), (26, 326, 18, 318)]
+    assert [c[-1] for c in cells] == ["1", "0", "0"]
+    assert float(cells[2][4]) == pytest.approx(0.45, abs=0.02)  # the discrepancy, metres
+    assert float(cells[2][8]) == pytest.approx(16.0, rel=0.01)  # 8 + 8 frames of 1 m odometry
