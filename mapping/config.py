@@ -126,15 +126,18 @@ class LoopClosureConfig(BaseModel):
     max_drift_frac: float = Field(0.03, ge=0.0)
     # Pairwise consistency: two closures whose old ends and new ends are each within
     # consistency_window_frames of each other measure one revisit twice and, composed with the
-    # odometry between their ends, must agree within these bounds (plus drift_frac of that
-    # odometry's path). Of closures that disagree, the largest agreeing set stays in the graph; a
-    # tie withdraws them all until a further closure decides it. Closures measured 9 cm / 0.22
-    # deg off at worst where right, 25-49 cm or 0.84 deg where wrong (docs/results.md, session 20).
+    # odometry between their ends, must agree within max_m / max_deg plus
+    # consistency_odometry_sigmas standard deviations of that odometry (from its factors'
+    # covariances) plus drift_frac of its path. Of closures that disagree, the largest agreeing
+    # set stays in the graph; a tie withdraws them all until a further closure decides it.
+    # Closures measured 9 cm / 0.22 deg off at worst where right, 25-49 cm or 0.84 deg where
+    # wrong (docs/results.md, session 20).
     consistency_check: bool = True
     consistency_window_frames: int = Field(40, ge=1)
-    consistency_max_m: float = Field(0.25, gt=0.0)
-    consistency_max_deg: float = Field(0.5, gt=0.0)
-    consistency_drift_frac: float = Field(0.003, ge=0.0)
+    consistency_max_m: float = Field(0.15, gt=0.0)
+    consistency_max_deg: float = Field(0.3, gt=0.0)
+    consistency_odometry_sigmas: float = Field(2.0, ge=0.0)
+    consistency_drift_frac: float = Field(0.0, ge=0.0)
     # Scan-context descriptor: finds revisits that drift has moved outside radius_m.
     use_descriptor: bool = True
     descriptor_rings: int = Field(20, ge=2)

@@ -22,8 +22,21 @@ from odom.metrics import LoopClosureErrors
 from odom.trajectory import relative, rotation_angle_deg
 
 PoseLookup = Mapping[int, np.ndarray] | Callable[[int], np.ndarray]
-# (a, b) -> (T_a_b (4, 4) from the odometry, path length of the odometry between a and b [m])
-OdometryLeg = Callable[[int, int], tuple[np.ndarray, float]]
+
+
+@dataclass(frozen=True)
+class OdometryLeg:
+    """The odometry chain between two frames, as the consistency check uses it."""
+
+    T: np.ndarray  # (4, 4) T_a_b
+    path_m: float  # path length between a and b
+    # sums over the leg's odometry factors of the traces of their rotation [rad^2] and
+    # translation [m^2] covariance blocks: the leg's variance for independent steps
+    var_rot_rad2: float = 0.0
+    var_trans_m2: float = 0.0
+
+
+OdometryLookup = Callable[[int, int], OdometryLeg]  # (a, b) -> the leg from a to b
 
 
 @dataclass(frozen=True)
@@ -296,7 +309,7 @@ class ClosureConsistency:
     def __len__(self) -> int:
         return len(self._closures)
 
-    def add(self, i: int, j: int, T_i_j: np.ndarray, odometry: OdometryLeg) -> set[int]:
+    def add(self, i: int, j: int, T_i_j: np.ndarray, odometry: OdometryLookup) -> set[int]:
         """Check closure i -> j (its id is the number of closures added before it) against the
         comparable earlier ones; the ids of the closures that belong in the graph now."""
         T_i_j = np.asarray(T_i_j, dtype=np.float64)
@@ -321,16 +334,23 @@ class ClosureConsistency:
         self._active = self._resolve()
         return set(self._active)
 
-    def pair_check(self, k: int, l: int, odometry: OdometryLeg) -> PairCheck:
+    def pair_check(self, k: int, l: int, odometry: OdometryLookup) -> PairCheck:
         """Closure k against closure l through the odometry between their ends."""
         i, j, T_i_j = self._closures[k]
         a, b, T_a_b = self._closures[l]
-        T_i_a, path_ia = odometry(i, a)
-        T_b_j, path_bj = odometry(b, j)
-        trans_m, rot_deg = cycle_discrepancy(T_i_j, T_a_b, T_i_a, T_b_j)
+        ia, bj = odometry(i, a), odometry(b, j)
+        trans_m, rot_deg = cycle_discrepancy(T_i_j, T_a_b, ia.T, bj.T)
         c = self.config
-        return PairCheck(k, l, trans_m, rot_deg, c.consistency_max_m + c.consistency_drift_frac * (path_ia + path_bj),
-                         c.consistency_max_deg, (i, j), (a, b), path_ia + path_bj)
+        path = ia.path_m + bj.path_m
+        var_rot = ia.var_rot_rad2 + bj.var_rot_rad2
+        # A rotation error along a leg swings the rest of the cycle about it: for errors spread
+        # evenly along the leg the lever arm's RMS is the leg's length / sqrt(3).
+        var_trans = (ia.var_trans_m2 + bj.var_trans_m2
+                     + (ia.path_m**2 * ia.var_rot_rad2 + bj.path_m**2 * bj.var_rot_rad2) / 3.0)
+        n = c.consistency_odometry_sigmas
+        return PairCheck(k, l, trans_m, rot_deg,
+                         c.consistency_max_m + c.consistency_drift_frac * path + n * float(np.sqrt(var_trans)),
+                         c.consistency_max_deg + n * float(np.degrees(np.sqrt(var_rot))), (i, j), (a, b), path)
 
     @property
     def active(self) -> set[int]:

@@ -13,7 +13,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from mapping.global_map import GlobalMap
-from mapping.loop_closure import ClosureConsistency, LoopCandidateCheck, LoopClosureDetector
+from mapping.loop_closure import ClosureConsistency, LoopCandidateCheck, LoopClosureDetector, OdometryLeg
 from mapping.noise import CovarianceAverage, clamp_covariance
 from mapping.pose_graph import FactorKind, PoseGraph
 from odom.config import PipelineConfig
@@ -84,6 +84,9 @@ class LearnedFrontend:
         self._loops_changed = False  # this frame withdrew or restored an earlier closure
         self.map = GlobalMap(config.mapping.map)
         self._odom: list[np.ndarray] = []  # odometry chain (kiss-icp map frame)
+        # per frame, the summed traces of the rotation [rad^2] and translation [m^2] covariances of
+        # the odometry factors up to it, so that a leg's variance is a difference
+        self._odom_var: list[tuple[float, float]] = []
         self._stamps: list[float] = []  # frame timestamps [s], for the motion prior
         self._cov_average = CovarianceAverage(config.mapping.pose_graph.motion_prior.odometry_covariance_average)
         self._prev: PreparedCloud | None = None
@@ -188,7 +191,7 @@ class LearnedFrontend:
             else:  # a failed RIENet match says nothing about the ICP fit: then every correspondence counts alike
                 cov = self._odometry_covariance(
                     self.registrar.covariance_at(res, rel, current, self._prev, trust_weights=weights_fit))
-        self.graph.add_between(j - 1, j, rel, cov, FactorKind.ODOMETRY, scale=scale)
+        self._add_odometry_factor(j, rel, cov, scale)
         self._add_motion_prior(j, frame.timestamp)
         self._weights.append(res.fitness.mean_weight)
 
@@ -234,11 +237,19 @@ class LearnedFrontend:
             self._odom.append(pose)
             cov = self._motion_model_covariance()
             self.graph.add_pose(index, self.graph.estimate(index - 1) @ rel)
-            self.graph.add_between(index - 1, index, rel, cov, FactorKind.ODOMETRY, scale=1.0)
+            self._add_odometry_factor(index, rel, cov, 1.0)
             self._add_motion_prior(index, timestamp)
         self.graph.update()
         return FrameEstimate(index, timestamp, self.graph.estimate(index), np.empty((0, 3)), 0.0,
                              fallback_reason=FallbackReason.BAD_SCAN, fallback_detail=BAD_SCAN_DETAIL)
+
+    def _add_odometry_factor(self, j: int, rel: np.ndarray, cov: np.ndarray, scale: float) -> None:
+        self.graph.add_between(j - 1, j, rel, cov, FactorKind.ODOMETRY, scale=scale)
+        C = clamp_covariance(cov, self.graph.config) * scale  # what the factor carries
+        rot, trans = self._odom_var[-1] if self._odom_var else (0.0, 0.0)
+        while len(self._odom_var) < j:  # the first frame (and any before it) carry none
+            self._odom_var.append((rot, trans))
+        self._odom_var.append((rot + float(np.trace(C[:3, :3])), trans + float(np.trace(C[3:, 3:]))))
 
     def _set_prediction_scale(self, stamp: float) -> None:
         if self._intervals is not None:
@@ -454,9 +465,11 @@ class LearnedFrontend:
         closures = self.graph.loop_closures(include_withdrawn=True)
         return [(closures[k].i, closures[k].j) for k in loop_ids]
 
-    def _odometry_leg(self, a: int, b: int) -> tuple[np.ndarray, float]:
-        """T_a_b of the odometry chain and its path length [m]."""
-        return relative(self._odom[a], self._odom[b]), self._travelled(min(a, b), max(a, b))
+    def _odometry_leg(self, a: int, b: int) -> OdometryLeg:
+        """The odometry chain from frame a to frame b, its path length and its factors' variance."""
+        lo, hi = min(a, b), max(a, b)
+        var = [self._odom_var[hi][k] - self._odom_var[lo][k] if hi < len(self._odom_var) else 0.0 for k in (0, 1)]
+        return OdometryLeg(relative(self._odom[a], self._odom[b]), self._travelled(lo, hi), *var)
 
     def _verification_target(self, kf: Keyframe) -> VerificationTarget:
         """The loop-closure target of an old keyframe, from the cache of recent candidates."""

@@ -13,6 +13,7 @@ from mapping.loop_closure import (
     ClosureConsistency,
     LoopCandidateCheck,
     LoopClosureDetector,
+    OdometryLeg,
     cycle_discrepancy,
     write_pair_checks,
     scan_context,
@@ -271,10 +272,12 @@ def circle_path(n: int = 2 * LAP + 60) -> np.ndarray:
                                  2 * np.pi * k / LAP + np.pi / 2) for k in range(n)])
 
 
-def exact_odometry(path: np.ndarray):
-    def leg(a: int, b: int) -> tuple[np.ndarray, float]:
+def exact_odometry(path: np.ndarray, sigma_rot_rad: float = 0.0, sigma_trans_m: float = 0.0):
+    """Odometry legs along the path, exact, with factors of these per-axis sigmas per frame."""
+    def leg(a: int, b: int) -> OdometryLeg:
         step = np.linalg.norm(path[1, :3, 3] - path[0, :3, 3])
-        return np.linalg.inv(path[a]) @ path[b], abs(b - a) * step
+        n = abs(b - a)
+        return OdometryLeg(np.linalg.inv(path[a]) @ path[b], n * step, n * 3 * sigma_rot_rad**2, n * 3 * sigma_trans_m**2)
     return leg
 
 
@@ -356,15 +359,27 @@ def test_closures_of_different_revisits_are_not_compared_and_the_check_can_be_of
 
 
 def test_the_bound_grows_with_the_odometry_between_the_closures() -> None:
-    cfg = LoopClosureConfig(consistency_max_m=0.2, consistency_drift_frac=0.003)
-    path, cons = circle_path(), ClosureConsistency(cfg)
-    odo = exact_odometry(path)
-    cons.add(10, 10 + LAP, closure(path, 10, 10 + LAP), odo)
-    cons.add(40, 40 + LAP, closure(path, 40, 40 + LAP, off_m=0.25), odo)  # legs of 2 x 30 frames
-    check, = cons.checks
+    cfg = LoopClosureConfig(consistency_max_m=0.2, consistency_max_deg=0.3, consistency_drift_frac=0.003,
+                            consistency_odometry_sigmas=2.0)
+    path = circle_path()
     step = np.linalg.norm(path[1, :3, 3] - path[0, :3, 3])
-    assert check.bound_m == pytest.approx(0.2 + 0.003 * 60 * step)
-    assert check.trans_m == pytest.approx(0.25, abs=0.02) and check.consistent
+    # exact odometry whose factors claim 0.001 rad and 0.01 m per axis and frame
+    odo = exact_odometry(path, sigma_rot_rad=0.001, sigma_trans_m=0.01)
+    cons = ClosureConsistency(cfg)
+    cons.add(10, 10 + LAP, closure(path, 10, 10 + LAP), odo)
+    cons.add(40, 40 + LAP, closure(path, 40, 40 + LAP, off_m=0.45, off_deg=0.6), odo)  # legs of 2 x 30 frames
+    check, = cons.checks
+    L = 30 * step
+    var_rot = 2 * 30 * 3 * 0.001**2
+    var_trans = 2 * 30 * 3 * 0.01**2 + 2 * L**2 * (30 * 3 * 0.001**2) / 3
+    assert check.bound_m == pytest.approx(0.2 + 0.003 * 2 * L + 2.0 * np.sqrt(var_trans))
+    assert check.bound_deg == pytest.approx(0.3 + 2.0 * np.degrees(np.sqrt(var_rot)))
+    assert check.trans_m == pytest.approx(0.45, abs=0.03) and check.rot_deg == pytest.approx(0.6, abs=0.03)
+    assert check.consistent  # 0.45 m and 0.6 deg are within 2 sigma of this odometry
+    tight = ClosureConsistency(cfg)  # the same closures with exact, certain odometry
+    tight.add(10, 10 + LAP, closure(path, 10, 10 + LAP), exact_odometry(path))
+    tight.add(40, 40 + LAP, closure(path, 40, 40 + LAP, off_m=0.45, off_deg=0.6), exact_odometry(path))
+    assert not tight.checks[0].consistent and tight.withdrawn() == [0, 1]  # one against one: neither
 
 
 def test_a_large_conflict_component_is_resolved_greedily() -> None:

@@ -722,3 +722,34 @@ def test_deskewing_after_a_gap_takes_one_sweeps_share_of_the_motion() -> None:
     kiss.delta_periods, kiss._kiss.last_delta = 1, se3_power(two, 0.5)
     np.testing.assert_allclose(halved, kiss.preprocess(points, times).full, atol=1e-9)
     assert np.abs(full - halved).max() > 1.0  # the whole two-period motion would skew by over a metre
+
+
+def test_odometry_legs_carry_the_summed_variance_of_their_factors(kitti_root: Path) -> None:
+    """The loop consistency check's odometry legs: the chain's relative pose, path length, and the
+    summed covariance traces of exactly the odometry factors between the two frames."""
+    from mapping.noise import clamp_covariance
+    from mapping.pose_graph import FactorKind
+    from odom.trajectory import relative
+
+    fe, seq = _odometry_only_frontend(kitti_root)
+    factors = {}
+    add = fe.graph.add_between
+
+    def spy(i, j, T, cov, kind, scale=1.0):
+        if kind is FactorKind.ODOMETRY:
+            factors[j] = clamp_covariance(cov, fe.graph.config) * scale
+        return add(i, j, T, cov, kind, scale=scale)
+
+    fe.graph.add_between = spy
+    for k in range(12):
+        fe.process(seq[k])
+    assert sorted(factors) == list(range(1, 12))
+    for a, b in ((0, 11), (9, 3), (4, 4)):
+        leg = fe._odometry_leg(a, b)
+        lo, hi = min(a, b), max(a, b)
+        np.testing.assert_allclose(leg.T, relative(fe._odom[a], fe._odom[b]), atol=1e-12)
+        steps = [np.linalg.norm(fe._odom[k + 1][:3, 3] - fe._odom[k][:3, 3]) for k in range(lo, hi)]
+        assert leg.path_m == pytest.approx(sum(steps))
+        assert leg.var_rot_rad2 == pytest.approx(sum(np.trace(factors[k][:3, :3]) for k in range(lo + 1, hi + 1)), abs=1e-15)
+        assert leg.var_trans_m2 == pytest.approx(sum(np.trace(factors[k][3:, 3:]) for k in range(lo + 1, hi + 1)), abs=1e-15)
+    assert fe._odometry_leg(0, 11).var_trans_m2 > 0.0
