@@ -136,7 +136,7 @@ class LoopClosureConfig(BaseModel):
     consistency_window_frames: int = Field(40, ge=1)
     consistency_max_m: float = Field(0.15, gt=0.0)
     consistency_max_deg: float = Field(0.3, gt=0.0)
-    consistency_odometry_sigmas: float = Field(2.0, ge=0.0)
+    consistency_odometry_sigmas: float = Field(1.0, ge=0.0)
     consistency_drift_frac: float = Field(0.0, ge=0.0)
     # Scan-context descriptor: finds revisits that drift has moved outside radius_m.
     use_descriptor: bool = True
