@@ -468,8 +468,8 @@ class LearnedFrontend:
     def _odometry_leg(self, a: int, b: int) -> OdometryLeg:
         """The odometry chain from frame a to frame b, its path length and its factors' variance."""
         lo, hi = min(a, b), max(a, b)
-        var = [self._odom_var[hi][k] - self._odom_var[lo][k] if hi < len(self._odom_var) else 0.0 for k in (0, 1)]
-        return OdometryLeg(relative(self._odom[a], self._odom[b]), self._travelled(lo, hi), *var)
+        (rot_lo, trans_lo), (rot_hi, trans_hi) = self._odom_var[lo], self._odom_var[hi]
+        return OdometryLeg(relative(self._odom[a], self._odom[b]), self._travelled(lo, hi), rot_hi - rot_lo, trans_hi - trans_lo)
 
     def _verification_target(self, kf: Keyframe) -> VerificationTarget:
         """The loop-closure target of an old keyframe, from the cache of recent candidates."""
