@@ -266,13 +266,13 @@ class PairCheck:
 
     k: int  # the later closure
     l: int
+    frames_k: tuple[int, int]  # (i, j) of closure k
+    frames_l: tuple[int, int]
     trans_m: float  # translation of the cycle's discrepancy
     rot_deg: float
     bound_m: float  # the bounds it was held to
     bound_deg: float
-    frames_k: tuple[int, int] = (-1, -1)  # (i, j) of closure k
-    frames_l: tuple[int, int] = (-1, -1)
-    odometry_m: float = 0.0  # path length of the two odometry legs
+    odometry_m: float  # path length of the two odometry legs
 
     @property
     def consistent(self) -> bool:
@@ -305,9 +305,6 @@ class ClosureConsistency:
         self._conflicts: dict[int, set[int]] = {}
         self._active: set[int] = set()
         self.checks: list[PairCheck] = []  # every comparison made, for diagnostics
-
-    def __len__(self) -> int:
-        return len(self._closures)
 
     def add(self, i: int, j: int, T_i_j: np.ndarray, odometry: OdometryLookup) -> set[int]:
         """Check closure i -> j (its id is the number of closures added before it) against the
@@ -348,9 +345,9 @@ class ClosureConsistency:
         var_trans = (ia.var_trans_m2 + bj.var_trans_m2
                      + (ia.path_m**2 * ia.var_rot_rad2 + bj.path_m**2 * bj.var_rot_rad2) / 3.0)
         n = c.consistency_odometry_sigmas
-        return PairCheck(k, l, trans_m, rot_deg,
+        return PairCheck(k, l, (i, j), (a, b), trans_m, rot_deg,
                          c.consistency_max_m + c.consistency_drift_frac * path + n * float(np.sqrt(var_trans)),
-                         c.consistency_max_deg + n * float(np.degrees(np.sqrt(var_rot))), (i, j), (a, b), path)
+                         c.consistency_max_deg + n * float(np.degrees(np.sqrt(var_rot))), path)
 
     @property
     def active(self) -> set[int]:
