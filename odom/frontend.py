@@ -57,6 +57,8 @@ class FrontendSummary:
     keyframe_factors: int | None = None  # frame-to-keyframe estimates that entered the pose graph
     loop_closures: int | None = None  # in the graph at the end
     loop_closures_withdrawn: int | None = None  # verified, then withdrawn as inconsistent with other closures
+    # frames whose odometry covariance was raised while a start settled (odom.startup)
+    startup_frames: int | None = None
     mean_inlier_weight: float | None = None
     keyframe_indices: list[int] = field(default_factory=list)
     loop_pairs: list[tuple[int, int]] = field(default_factory=list)

@@ -21,6 +21,7 @@ from odom.datasets.base import Frame
 from odom.frontend import BAD_SCAN_DETAIL, FrameEstimate, FrontendSummary
 from odom.kiss import FrameIntervals, KissOdometry, ScanMatcher
 from odom.metrics import FallbackCounts, FallbackReason, StageTimes
+from odom.startup import StartupUncertainty
 from odom.trajectory import orthonormalize, relative, rotation_angle_deg
 from registration.api import PreparedCloud, RegistrationResult, get_registrar
 from registration.preprocess import voxel_downsample
@@ -77,6 +78,7 @@ class LearnedFrontend:
         self.registrar = get_registrar(config.registration, weights=weights)
         self.kiss = KissOdometry(odo.kiss_icp)
         self._intervals = FrameIntervals() if odo.interval_aware_prediction else None
+        self._startup = StartupUncertainty(odo.startup)
         self.graph = PoseGraph(config.mapping.pose_graph)
         self.loops = LoopClosureDetector(config.mapping.loop_closure)
         self.loop_enabled = config.mapping.loop_closure.enabled
@@ -191,6 +193,9 @@ class LearnedFrontend:
             else:  # a failed RIENet match says nothing about the ICP fit: then every correspondence counts alike
                 cov = self._odometry_covariance(
                     self.registrar.covariance_at(res, rel, current, self._prev, trust_weights=weights_fit))
+                # While a start settles (a motion-only frame is no evidence that the prediction holds).
+                # Divided by the scale, which the graph applies after clamping: the floor stays as measured.
+                cov = cov + self._startup.extra_covariance(relative(predicted_rel, rel)) / scale
         self._add_odometry_factor(j, rel, cov, scale)
         self._add_motion_prior(j, frame.timestamp)
         self._weights.append(res.fitness.mean_weight)
@@ -509,6 +514,7 @@ class LearnedFrontend:
             keyframe_factors=self.graph.factor_counts().keyframe,
             loop_closures=len(self.graph.loop_closure_pairs()),
             loop_closures_withdrawn=len(self.consistency.withdrawn()),
+            startup_frames=self._startup.frames_raised,
             mean_inlier_weight=float(np.mean(self._weights)) if self._weights else None,
             keyframe_indices=[kf.frame_index for kf in self._keyframes],
             loop_pairs=self.graph.loop_closure_pairs(),

@@ -529,6 +529,8 @@ class RunMetrics:
     keyframe_factors: int | None = None  # frame-to-keyframe estimates that passed the checks and entered the graph
     loop_closures: int | None = None  # in the pose graph at the end
     loop_closures_withdrawn: int | None = None  # verified, then withdrawn as inconsistent with other closures
+    # frames whose odometry covariance was raised while a start settled (odom.startup; learned methods)
+    startup_frames: int | None = None
     fallbacks: int | None = None
     fallback_reasons: FallbackCounts | None = None  # fallbacks by reason (sums to fallbacks)
     icp_seeded_by_rienet: int | None = None  # frames whose kiss-icp refinement started from RIENet's estimate
@@ -562,9 +564,11 @@ class RunMetrics:
         icp_beyond_motion_model: int | None = None,
         loop_closure_errors: LoopClosureErrors | None = None,
         loop_closures_withdrawn: int | None = None,
+        startup_frames: int | None = None,
     ) -> RunMetrics:
         counts = dict(
             loop_closures_withdrawn=loop_closures_withdrawn,
+            startup_frames=startup_frames,
             loop_closure_errors=loop_closure_errors,
             graph_recoveries=graph_recoveries,
             icp_seeded_by_rienet=icp_seeded_by_rienet,
@@ -655,6 +659,7 @@ def format_metrics_table(run: RunMetrics) -> str:
         ("loop closures", run.loop_closures, "d"),
         ("loop closures withdrawn (inconsistent)", run.loop_closures_withdrawn, "d"),
         ("loop closure errors", run.loop_closure_errors.summary() if run.loop_closure_errors is not None else None, "s"),
+        ("start-up frames (covariance raised)", run.startup_frames, "d"),
         ("fallbacks", run.fallbacks, "d"),
         ("fallback reasons", run.fallback_reasons.summary() if run.fallback_reasons is not None else None, "s"),
         ("ICP seeded by RIENet", run.icp_seeded_by_rienet, "d"),

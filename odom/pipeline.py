@@ -206,6 +206,7 @@ class OdometryPipeline:
             icp_beyond_motion_model=s.icp_beyond_motion_model,
             loop_closure_errors=loop_errors,
             loop_closures_withdrawn=s.loop_closures_withdrawn,
+            startup_frames=s.startup_frames,
         )
         metrics.to_json(self.output_dir / "metrics.json")
         if traj is not None:

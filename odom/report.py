@@ -287,6 +287,8 @@ def _run_table(data: ReportData) -> list[str]:
         ("loop closures", str(len(data.loop_pairs))),
         ("loop closures withdrawn as inconsistent with other closures",
          _fmt(run.loop_closures_withdrawn if run is not None else None)),
+        ("start-up frames (odometry covariance raised until the motion model settled)",
+         _fmt(run.startup_frames if run is not None else None)),
         ("loop closures against the ground truth (loop_closures.csv)",
          run.loop_closure_errors.summary() if run is not None and run.loop_closure_errors is not None else "n/a"),
         ("fallbacks (RIENet's estimate not used)", _fmt(run.fallbacks if run is not None else None)),

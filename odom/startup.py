@@ -1,0 +1,57 @@
+"""Odometry covariances that stay honest while a start from a zero-velocity motion model settles.
+
+A sequence that starts while moving gives kiss-icp a zero-motion first prediction, and its adaptive
+threshold then starts inflated. Its first frames are off by far more than their registration
+covariances say: on synthetic/05, frames 0-15 are 0.1-0.6 m off against 0.05-0.12 m sigmas. Later,
+the factors' sigmas are conservative instead (docs/results.md, session 21). The correction
+ICP makes to the constant-velocity prediction is the evidence the front end has. So, until the
+prediction has held for `settle_frames` frames in a row, each odometry factor's translation
+variance is raised by that correction squared on every axis.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from odom.config import StartupConfig
+
+
+class StartupUncertainty:
+    """Tracks whether the constant-velocity model has settled, and what to add to a factor's
+    covariance until it has."""
+
+    def __init__(self, config: StartupConfig) -> None:
+        self.config = config
+        self._run = 0  # consecutive frames whose correction was within settle_m
+        self._frames = 0  # frames seen
+        self.settled_at: int | None = None  # frames seen when the model settled
+        if not config.enabled:
+            self.settled_at = 0
+
+    @property
+    def settled(self) -> bool:
+        return self.settled_at is not None
+
+    @property
+    def frames_raised(self) -> int:
+        """Frames whose factors got the start-up term (all frames seen while unsettled)."""
+        return self._frames if self.settled_at is None else self.settled_at
+
+    def extra_covariance(self, correction: np.ndarray) -> np.ndarray:
+        """(6, 6) [rot, trans] to add to the covariance of one frame's odometry factor, whose final
+        pose differs from the constant-velocity prediction by `correction` (4, 4): the correction's
+        length squared on each translation axis [m^2] while the model is unsettled, zero after.
+
+        Only translation: the rotation's corrections are no measure of its error (0.13-0.31 deg RMS
+        against 0.04-0.05 deg errors in steady state on synthetic/05, 06 and 08), and its factors'
+        sigmas were already within a factor of 1.3 of the start's errors there."""
+        extra = np.zeros((6, 6))
+        if self.settled:
+            return extra
+        self._frames += 1
+        trans_m = float(np.linalg.norm(correction[:3, 3]))
+        self._run = self._run + 1 if trans_m <= self.config.settle_m else 0
+        if self._run >= self.config.settle_frames:
+            self.settled_at = self._frames
+        extra[3:, 3:] = trans_m**2 * np.eye(3)
+        return extra
