@@ -70,6 +70,10 @@ def test_every_method_writes_its_outputs(kitti_runs: dict[str, Path]) -> None:
     assert reasons["no_better_fit"] >= 28 and ours["fallbacks"] - reasons["no_better_fit"] <= 3
     assert reasons["bad_scan"] == reasons["icp_rejected"] == 0
     assert metrics(kitti_runs["rienet-only"])["icp_beyond_motion_model"] is None
+    # ICP's corrections to the prediction stay below 0.1 m from frame 9 on (measured: 0.144 m at
+    # frame 8, then 0.051-0.072 m), so the start settles after 14 frames; kiss-icp keeps no factors.
+    assert metrics(kitti_runs["rienet"])["startup_frames"] == 14
+    assert metrics(kitti_runs["kiss-icp"])["startup_frames"] is None
 
 
 def test_rienet_no_worse_than_kiss_icp_on_kitti01(kitti_runs: dict[str, Path]) -> None:
