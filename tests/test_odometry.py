@@ -110,7 +110,8 @@ def test_rienet_only_tracks_kitti01_with_guided_matching(kitti_runs: dict[str, P
     assert m["fallbacks"] < 39  # RIENet's estimate was used on some frames
 
 
-def _odometry_only_frontend(kitti_root: Path, refine: bool = True, interval_aware: bool = True, **fallback):
+def _odometry_only_frontend(kitti_root: Path, refine: bool = True, interval_aware: bool = True, startup: bool = True,
+                            **fallback):
     """(learned front end without keyframes, loop closure or motion prior, so that its graph is the
     odometry chain; KITTI 01) with `fallback` config overrides."""
     from odom.config import load_config
@@ -120,6 +121,7 @@ def _odometry_only_frontend(kitti_root: Path, refine: bool = True, interval_awar
     cfg = load_config(None)
     cfg.odometry.refine = refine
     cfg.odometry.interval_aware_prediction = interval_aware
+    cfg.odometry.startup.enabled = startup
     for key, value in fallback.items():
         setattr(cfg.odometry.fallback, key, value)
     cfg.odometry.keyframes.enabled = False
@@ -529,7 +531,8 @@ def test_motion_prior_averages_the_odometry_covariances(kitti_root: Path) -> Non
     from odom.learned import LearnedFrontend
 
     def factor_covariances(enabled: bool) -> tuple[list[np.ndarray], list[np.ndarray], LearnedFrontend]:
-        fe, seq = _odometry_only_frontend(kitti_root)
+        # without the start-up term (tests/test_startup.py), which is added after the average
+        fe, seq = _odometry_only_frontend(kitti_root, startup=False)
         fe.config.mapping.pose_graph.motion_prior.enabled = enabled
         raw, used = [], []
         cov_at, add = fe.registrar.covariance_at, fe.graph.add_between
