@@ -15,6 +15,7 @@ from odom.metrics import FallbackCounts, FallbackReason, StageTimes
 
 if TYPE_CHECKING:  # gtsam is imported by the learned front end only
     from mapping.loop_closure import PairCheck
+    from mapping.odometry_factors import OdometryFactor
     from mapping.pose_graph import LoopClosure
 
 
@@ -65,6 +66,7 @@ class FrontendSummary:
     # every verified closure, withdrawn ones too (active False); None: the method closes no loops
     loop_closure_factors: list[LoopClosure] | None = None
     loop_pair_checks: list[PairCheck] | None = None  # the consistency check's comparisons
+    odometry_factors: list[OdometryFactor] | None = None  # one per frame after the first; None: no graph
     graph_error_before: float | None = None
     graph_error_after: float | None = None
     stage_ms: StageTimes | None = None

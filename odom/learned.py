@@ -15,6 +15,7 @@ import numpy as np
 from mapping.global_map import GlobalMap
 from mapping.loop_closure import ClosureConsistency, LoopCandidateCheck, LoopClosureDetector, OdometryLeg
 from mapping.noise import CovarianceAverage, clamp_covariance
+from mapping.odometry_factors import OdometryFactor
 from mapping.pose_graph import FactorKind, PoseGraph
 from odom.config import PipelineConfig
 from odom.datasets.base import Frame
@@ -89,6 +90,7 @@ class LearnedFrontend:
         # per frame, the summed traces of the rotation [rad^2] and translation [m^2] covariances of
         # the odometry factors up to it, so that a leg's variance is a difference
         self._odom_var: list[tuple[float, float]] = []
+        self._odom_factors: list[OdometryFactor] = []  # as the graph weighs them, for odometry_factors.csv
         self._stamps: list[float] = []  # frame timestamps [s], for the motion prior
         self._cov_average = CovarianceAverage(config.mapping.pose_graph.motion_prior.odometry_covariance_average)
         self._prev: PreparedCloud | None = None
@@ -188,6 +190,7 @@ class LearnedFrontend:
         rel = relative(prev_pose, pose)
         self.graph.add_pose(j, self.graph.estimate(j - 1) @ rel)
         with self._timed("covariance_ms"):
+            raised = False  # the factor carries the start-up term
             if motion_only:
                 cov, scale = self._motion_model_covariance(), 1.0
             else:  # a failed RIENet match says nothing about the ICP fit: then every correspondence counts alike
@@ -195,8 +198,9 @@ class LearnedFrontend:
                     self.registrar.covariance_at(res, rel, current, self._prev, trust_weights=weights_fit))
                 # While a start settles (a motion-only frame is no evidence that the prediction holds).
                 # Divided by the scale, which the graph applies after clamping: the floor stays as measured.
+                raised = not self._startup.settled
                 cov = cov + self._startup.extra_covariance(relative(predicted_rel, rel)) / scale
-        self._add_odometry_factor(j, rel, cov, scale)
+        self._add_odometry_factor(j, rel, cov, scale, raised)
         self._add_motion_prior(j, frame.timestamp)
         self._weights.append(res.fitness.mean_weight)
 
@@ -248,9 +252,11 @@ class LearnedFrontend:
         return FrameEstimate(index, timestamp, self.graph.estimate(index), np.empty((0, 3)), 0.0,
                              fallback_reason=FallbackReason.BAD_SCAN, fallback_detail=BAD_SCAN_DETAIL)
 
-    def _add_odometry_factor(self, j: int, rel: np.ndarray, cov: np.ndarray, scale: float) -> None:
+    def _add_odometry_factor(self, j: int, rel: np.ndarray, cov: np.ndarray, scale: float,
+                             startup: bool = False) -> None:
         self.graph.add_between(j - 1, j, rel, cov, FactorKind.ODOMETRY, scale=scale)
         C = clamp_covariance(cov, self.graph.config) * scale  # what the factor carries
+        self._odom_factors.append(OdometryFactor(j, rel, C, startup))
         rot, trans = self._odom_var[-1] if self._odom_var else (0.0, 0.0)
         while len(self._odom_var) < j:  # the first frame (and any before it) carry none
             self._odom_var.append((rot, trans))
@@ -515,6 +521,7 @@ class LearnedFrontend:
             loop_closures=len(self.graph.loop_closure_pairs()),
             loop_closures_withdrawn=len(self.consistency.withdrawn()),
             startup_frames=self._startup.frames_raised,
+            odometry_factors=list(self._odom_factors),
             mean_inlier_weight=float(np.mean(self._weights)) if self._weights else None,
             keyframe_indices=[kf.frame_index for kf in self._keyframes],
             loop_pairs=self.graph.loop_closure_pairs(),

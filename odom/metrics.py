@@ -465,6 +465,41 @@ class LoopClosureErrors:
                 f"mean Mahalanobis^2 {self.mean_mahalanobis2:.3g} (6 when calibrated)")
 
 
+@dataclass
+class OdometryFactorErrors:
+    """The odometry factors' measurements against the ground truth (metrics.json
+    odometry_factor_errors; each factor is a row of odometry_factors.csv). A NEES here is a squared
+    error over the trace of its block's covariance: 1 when calibrated, below 1 when conservative."""
+
+    count: int
+    mean_mahalanobis2: float  # mean e' C^-1 e: 6 when calibrated
+    rotation_nees: float
+    translation_nees: float
+    startup_count: int  # factors with the start-up term (odom.startup)
+    startup_translation_nees: float | None  # over those factors; None when there are none
+
+    @classmethod
+    def from_errors(cls, rot_rad: Sequence[float], trans_m: Sequence[float], mahalanobis2: Sequence[float],
+                    var_rot_rad2: Sequence[float], var_trans_m2: Sequence[float],
+                    startup: Sequence[bool]) -> OdometryFactorErrors:
+        n = len(rot_rad)
+        if not n or any(len(x) != n for x in (trans_m, mahalanobis2, var_rot_rad2, var_trans_m2, startup)):
+            raise ValueError("odometry-factor errors need every field once per factor")
+        r, t = np.asarray(rot_rad, dtype=np.float64), np.asarray(trans_m, dtype=np.float64)
+        vr, vt = np.asarray(var_rot_rad2, dtype=np.float64), np.asarray(var_trans_m2, dtype=np.float64)
+        s = np.asarray(startup, dtype=bool)
+        t_nees = t**2 / vt
+        return cls(n, float(np.mean(mahalanobis2)), float(np.mean(r**2 / vr)), float(np.mean(t_nees)),
+                   int(s.sum()), float(np.mean(t_nees[s])) if s.any() else None)
+
+    def summary(self) -> str:
+        start = (f", start-up translation NEES {self.startup_translation_nees:.3g} over {self.startup_count}"
+                 if self.startup_translation_nees is not None else "")
+        return (f"{self.count} vs ground truth: mean Mahalanobis^2 {self.mean_mahalanobis2:.3g} (6 when calibrated), "
+                f"NEES rotation {self.rotation_nees:.3g}, translation {self.translation_nees:.3g} (1 when calibrated)"
+                + start)
+
+
 class FallbackReason(StrEnum):
     """Why a frame's pose did not come from RIENet's estimate (refined by ICP when refining)."""
 
@@ -543,6 +578,7 @@ class RunMetrics:
     stage_ms: StageTimes | None = None  # learned front end only
     end_error_m: float | None = None  # last frame's position error, first poses coincident
     loop_closure_errors: LoopClosureErrors | None = None  # with ground truth and at least one closure
+    odometry_factor_errors: OdometryFactorErrors | None = None  # with ground truth (learned methods)
 
     @classmethod
     def from_trajectory_metrics(
@@ -563,6 +599,7 @@ class RunMetrics:
         icp_seeded_by_rienet: int | None = None,
         icp_beyond_motion_model: int | None = None,
         loop_closure_errors: LoopClosureErrors | None = None,
+        odometry_factor_errors: OdometryFactorErrors | None = None,
         loop_closures_withdrawn: int | None = None,
         startup_frames: int | None = None,
     ) -> RunMetrics:
@@ -570,6 +607,7 @@ class RunMetrics:
             loop_closures_withdrawn=loop_closures_withdrawn,
             startup_frames=startup_frames,
             loop_closure_errors=loop_closure_errors,
+            odometry_factor_errors=odometry_factor_errors,
             graph_recoveries=graph_recoveries,
             icp_seeded_by_rienet=icp_seeded_by_rienet,
             icp_beyond_motion_model=icp_beyond_motion_model,
@@ -627,6 +665,8 @@ class RunMetrics:
                 kwargs["stage_ms"] = StageTimes(**data["stage_ms"])
             if data.get("loop_closure_errors") is not None:  # older files have none
                 kwargs["loop_closure_errors"] = LoopClosureErrors(**data["loop_closure_errors"])
+            if data.get("odometry_factor_errors") is not None:  # older files have none
+                kwargs["odometry_factor_errors"] = OdometryFactorErrors(**data["odometry_factor_errors"])
             if data.get("fallback_reasons") is not None:
                 kwargs["fallback_reasons"] = FallbackCounts(**data["fallback_reasons"])
             return cls(**kwargs)
@@ -659,6 +699,8 @@ def format_metrics_table(run: RunMetrics) -> str:
         ("loop closures", run.loop_closures, "d"),
         ("loop closures withdrawn (inconsistent)", run.loop_closures_withdrawn, "d"),
         ("loop closure errors", run.loop_closure_errors.summary() if run.loop_closure_errors is not None else None, "s"),
+        ("odometry factor errors", run.odometry_factor_errors.summary() if run.odometry_factor_errors is not None
+         else None, "s"),
         ("start-up frames (covariance raised)", run.startup_frames, "d"),
         ("fallbacks", run.fallbacks, "d"),
         ("fallback reasons", run.fallback_reasons.summary() if run.fallback_reasons is not None else None, "s"),

@@ -186,6 +186,11 @@ class OdometryPipeline:
 
             loop_errors = write_loop_closures(self.output_dir / "loop_closures.csv", s.loop_closure_factors, gt)
             write_pair_checks(self.output_dir / "loop_consistency.csv", s.loop_pair_checks or [])
+        odometry_errors = None
+        if s.odometry_factors is not None:
+            from mapping.odometry_factors import write_odometry_factors
+
+            odometry_errors = write_odometry_factors(self.output_dir / "odometry_factors.csv", s.odometry_factors, gt)
         weights = np.asarray(self._inlier_means)
         mean_w = float(np.nanmean(weights)) if np.isfinite(weights).any() else None
         metrics = RunMetrics.from_trajectory_metrics(
@@ -207,6 +212,7 @@ class OdometryPipeline:
             loop_closure_errors=loop_errors,
             loop_closures_withdrawn=s.loop_closures_withdrawn,
             startup_frames=s.startup_frames,
+            odometry_factor_errors=odometry_errors,
         )
         metrics.to_json(self.output_dir / "metrics.json")
         if traj is not None:

@@ -289,6 +289,8 @@ def _run_table(data: ReportData) -> list[str]:
          _fmt(run.loop_closures_withdrawn if run is not None else None)),
         ("start-up frames (odometry covariance raised until the motion model settled)",
          _fmt(run.startup_frames if run is not None else None)),
+        ("odometry factors against the ground truth (odometry_factors.csv)",
+         run.odometry_factor_errors.summary() if run is not None and run.odometry_factor_errors is not None else "n/a"),
         ("loop closures against the ground truth (loop_closures.csv)",
          run.loop_closure_errors.summary() if run is not None and run.loop_closure_errors is not None else "n/a"),
         ("fallbacks (RIENet's estimate not used)", _fmt(run.fallbacks if run is not None else None)),
