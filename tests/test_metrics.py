@@ -19,6 +19,7 @@ from odom.metrics import (
     FallbackCounts,
     FallbackReason,
     LoopClosureErrors,
+    OdometryFactorErrors,
     RunMetrics,
     absolute_trajectory_error,
     combine_sequences,
@@ -375,6 +376,8 @@ def test_run_metrics_json_round_trip(tmp_path: Path) -> None:
         evaluate_trajectory(gt, est), method="test", seconds_per_frame=0.05, peak_rss_mb=peak_rss_mb(), keyframes=7,
         fallbacks=reasons.total, fallback_reasons=reasons, loop_closures=3,
         loop_closure_errors=LoopClosureErrors.from_errors([0.1, 0.3, 0.2], [0.02, 0.01, 0.05], [4.0, 8.0, 9.0]),
+        odometry_factor_errors=OdometryFactorErrors.from_errors([0.001, 0.002], [0.02, 0.04], [5.0, 7.0], [1e-6, 4e-6],
+                                                                [1e-3, 4e-3], [True, False]),
     )
     path = tmp_path / "metrics.json"
     run.to_json(path)
@@ -384,6 +387,8 @@ def test_run_metrics_json_round_trip(tmp_path: Path) -> None:
     assert data["loop_closure_errors"] == dict(count=3, median_rot_deg=0.2, max_rot_deg=0.3, median_trans_m=0.02,
                                                max_trans_m=0.05, mean_mahalanobis2=7.0)
     assert data["fallbacks"] == 33 and data["fallback_reasons"]["no_better_fit"] == 30
+    assert data["odometry_factor_errors"] == dict(count=2, mean_mahalanobis2=6.0, rotation_nees=1.0, translation_nees=0.4,
+                                                  startup_count=1, startup_translation_nees=0.4)
     assert data["fallback_reasons"]["bad_scan"] == 2 and data["fallback_reasons"]["high_residual"] == 0
     assert data["kitti_t_rel_pct"] == pytest.approx(run.kitti_t_rel_pct)
     assert [b["speed_mps"] for b in data["speed_bins"]] == [8.0, 10.0]  # 300 m at 10 m/s
