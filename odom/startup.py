@@ -5,8 +5,9 @@ threshold then starts inflated. Its first frames are off by far more than their 
 covariances say: on synthetic/05, frames 0-15 are 0.1-0.6 m off against 0.05-0.12 m sigmas. Later,
 the factors' sigmas are conservative instead (docs/results.md, session 21). The correction
 ICP makes to the constant-velocity prediction is the evidence the front end has. So, until the
-prediction has held for `settle_frames` frames in a row, each odometry factor's translation
-variance is raised by that correction squared on every axis.
+prediction has held for `settle_frames` frames in a row, each odometry factor's covariance is
+raised by that correction squared on every axis (its angle on the rotation axes, its length on the
+translation axes).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from odom.config import StartupConfig
+from odom.trajectory import rotation_angle_deg
 
 
 class StartupUncertainty:
@@ -40,11 +42,12 @@ class StartupUncertainty:
     def extra_covariance(self, correction: np.ndarray) -> np.ndarray:
         """(6, 6) [rot, trans] to add to the covariance of one frame's odometry factor, whose final
         pose differs from the constant-velocity prediction by `correction` (4, 4): the correction's
-        length squared on each translation axis [m^2] while the model is unsettled, zero after.
+        angle squared on each rotation axis [rad^2] and its length squared on each translation axis
+        [m^2] while the model is unsettled, zero after.
 
-        Only translation: the rotation's corrections are no measure of its error (0.13-0.31 deg RMS
-        against 0.04-0.05 deg errors in steady state on synthetic/05, 06 and 08), and its factors'
-        sigmas were already within a factor of 1.3 of the start's errors there."""
+        Whether the model has settled is judged on the translation alone: the rotation's corrections
+        stay at 0.13-0.31 deg RMS in steady state on synthetic/05, 06 and 08 (against 0.04-0.05 deg
+        errors), so they measure the motion model's lag in turns, not the registration."""
         extra = np.zeros((6, 6))
         if self.settled:
             return extra
@@ -53,5 +56,6 @@ class StartupUncertainty:
         self._run = self._run + 1 if trans_m <= self.config.settle_m else 0
         if self._run >= self.config.settle_frames:
             self.settled_at = self._frames
+        extra[:3, :3] = np.radians(rotation_angle_deg(correction[:3, :3])) ** 2 * np.eye(3)
         extra[3:, 3:] = trans_m**2 * np.eye(3)
         return extra

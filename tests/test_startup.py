@@ -22,7 +22,7 @@ def _step(trans_m: float, rot_deg: float = 0.0) -> np.ndarray:
 def test_the_correction_squared_is_added_until_the_prediction_holds() -> None:
     s = StartupUncertainty(StartupConfig(settle_m=0.1, settle_frames=3))
     extra = s.extra_covariance(_step(1.0, rot_deg=2.0))
-    np.testing.assert_allclose(extra, np.diag([0.0] * 3 + [1.0] * 3), atol=1e-12)  # translation only
+    np.testing.assert_allclose(extra, np.diag([np.radians(2.0) ** 2] * 3 + [1.0] * 3), rtol=1e-9, atol=1e-15)
     np.testing.assert_allclose(np.diag(s.extra_covariance(_step(0.05)))[3:], [0.0025] * 3, rtol=1e-12)
     np.testing.assert_allclose(np.diag(s.extra_covariance(_step(0.2)))[3:], [0.04] * 3, rtol=1e-12)  # resets the run
     assert not s.settled and s.frames_raised == 3
