@@ -74,14 +74,15 @@ def test_every_method_writes_its_outputs(kitti_runs: dict[str, Path]) -> None:
     # frame 8, then 0.051-0.072 m), so the start settles after 14 frames; kiss-icp keeps no factors.
     assert metrics(kitti_runs["rienet"])["startup_frames"] == 14
     assert metrics(kitti_runs["kiss-icp"])["startup_frames"] is None
-    # Every odometry factor against the ground truth. Measured: mean Mahalanobis^2 6.14 (6 when
-    # calibrated), NEES 0.46 (rotation) and 0.20 (translation), 0.084 over the 14 start-up factors.
+    # Every odometry factor against the ground truth. Measured: mean Mahalanobis^2 4.73 (6 when
+    # calibrated; 13.6 without the start-up term), NEES 0.25 (rotation) and 0.20 (translation),
+    # 0.084 over the 14 start-up factors.
     rows = (kitti_runs["rienet"] / "odometry_factors.csv").read_text().splitlines()[1:]
     assert [int(r.split(",")[0]) for r in rows] == list(range(1, 40))
     assert sum(int(r.split(",")[3]) for r in rows) == 14
     errors = metrics(kitti_runs["rienet"])["odometry_factor_errors"]
     assert errors["count"] == 39 and errors["startup_count"] == 14
-    assert 3.0 < errors["mean_mahalanobis2"] < 12.0
+    assert 2.5 < errors["mean_mahalanobis2"] < 9.0
     assert errors["translation_nees"] < 0.5 and errors["startup_translation_nees"] < 0.2
     assert metrics(kitti_runs["kiss-icp"])["odometry_factor_errors"] is None
     assert not (kitti_runs["kiss-icp"] / "odometry_factors.csv").exists()
