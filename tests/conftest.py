@@ -56,3 +56,22 @@ def kitti_gt_poses_dir() -> Path:
 def kitti_raw_dir() -> Path:
     """78 unlabelled KITTI raw scans."""
     return _require(SHARED_DATA / "kitti-raw-2011_09_26" / "velodyne")
+
+
+def start_at_speed(cache: Path, name: str, speed_mps: tuple[float, float], configure=None):
+    """(odometry-only learned front end, its sequence): a 60 m synthetic drive that starts at
+    `speed_mps` (min, max), so that the first prediction (zero motion) is a full step off. Keyframes
+    and loop closure are off; `configure(cfg)` may change the config before the front end is built."""
+    from odom.config import load_config
+    from odom.datasets import get_sequence
+    from odom.datasets.synthetic import SyntheticConfig
+    from odom.learned import LearnedFrontend
+
+    syn = SyntheticConfig(length_m=60, speed_min_mps=speed_mps[0], speed_max_mps=speed_mps[1], azimuth_steps=1000)
+    seq = get_sequence(f"synthetic/{name}", synthetic_config=syn, cache_dir=cache)
+    cfg = load_config(None)
+    cfg.odometry.keyframes.enabled = False
+    cfg.mapping.loop_closure.enabled = False
+    if configure is not None:
+        configure(cfg)
+    return LearnedFrontend(cfg), seq

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import start_at_speed
 from odom.frontend import FrontendSummary
 from odom.trajectory import read_kitti_poses
 
@@ -575,19 +576,12 @@ def test_motion_prior_averages_the_odometry_covariances(kitti_root: Path) -> Non
 def _fast_start_runs(tmp_path: Path, ratio: float | None) -> tuple[float, float, float, int]:
     """(RPE rot deg, RPE trans m, ATE m, frames whose ICP stood beyond the motion bounds) of the odometry-only learned front end on a synthetic drive
     that starts at 2 m per frame, where the first prediction (zero motion) is 2 m off."""
-    from odom.config import load_config
-    from odom.datasets import get_sequence
-    from odom.datasets.synthetic import SyntheticConfig
-    from odom.learned import LearnedFrontend
     from odom.metrics import evaluate_trajectory
 
-    syn = SyntheticConfig(length_m=60, speed_min_mps=20, speed_max_mps=22, azimuth_steps=1000)
-    seq = get_sequence("synthetic/fast-start", synthetic_config=syn, cache_dir=tmp_path / "cache")
-    cfg = load_config(None)
-    cfg.odometry.fallback.icp_beyond_bounds_fit_ratio = ratio
-    cfg.odometry.keyframes.enabled = False
-    cfg.mapping.loop_closure.enabled = False
-    fe = LearnedFrontend(cfg)
+    def configure(cfg) -> None:
+        cfg.odometry.fallback.icp_beyond_bounds_fit_ratio = ratio
+
+    fe, seq = start_at_speed(tmp_path / "cache", "fast-start", (20, 22), configure)
     for k in range(25):
         fe.process(seq[k])
     m = evaluate_trajectory(seq.gt_poses[:25], fe.finalize())

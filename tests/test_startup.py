@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import start_at_speed
 from odom.config import StartupConfig
 from odom.startup import StartupUncertainty
 
@@ -45,18 +46,10 @@ def _fast_start(tmp_path: Path, enabled: bool) -> tuple[np.ndarray, np.ndarray, 
     """(poses, ground truth, per-frame translation variance [m^2, trace] of the odometry factors,
     frames raised) of the odometry-only learned front end on a synthetic drive that starts at
     10-12 m/s, so that the first prediction (zero motion) is ~1.1 m off."""
-    from odom.config import load_config
-    from odom.datasets import get_sequence
-    from odom.datasets.synthetic import SyntheticConfig
-    from odom.learned import LearnedFrontend
+    def configure(cfg) -> None:
+        cfg.odometry.startup.enabled = enabled
 
-    syn = SyntheticConfig(length_m=60, speed_min_mps=10, speed_max_mps=12, azimuth_steps=1000)
-    seq = get_sequence("synthetic/start", synthetic_config=syn, cache_dir=tmp_path / "cache")
-    cfg = load_config(None)
-    cfg.odometry.keyframes.enabled = False
-    cfg.mapping.loop_closure.enabled = False
-    cfg.odometry.startup.enabled = enabled
-    fe = LearnedFrontend(cfg)
+    fe, seq = start_at_speed(tmp_path / "cache", "start", (10, 12), configure)
     poses = np.array([fe.process(seq[k]).pose for k in range(25)])
     variance = np.diff(np.array(fe._odom_var), axis=0)[:, 1]  # (24,)
     return poses, seq.gt_poses[:25], variance, fe.summary().startup_frames
