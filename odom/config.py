@@ -112,8 +112,9 @@ class StartupConfig(StrictModel):
     enabled: bool = True
     # The constant-velocity model has settled once ICP moved its prediction by at most settle_m on
     # settle_frames frames in a row; until then each odometry factor's covariance is raised by that
-    # correction squared per axis (angle and length). 0.1 m is above the 95th percentile of steady-state corrections
-    # on synthetic/05 and 06 (0.058, 0.063 m) and KITTI 01 (0.084 m) (docs/results.md, session 21).
+    # correction squared per axis (angle and length). 0.1 m is above the 95th percentile of the
+    # steady-state corrections on synthetic/05 and 06 (0.058, 0.063 m) and KITTI 01 (0.084 m)
+    # (docs/results.md, session 21).
     settle_m: float = Field(0.1, gt=0.0)
     settle_frames: int = Field(5, ge=1)
 
