@@ -16,6 +16,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from mapping.config import LoopClosureConfig
+from mapping.noise import axis_sigmas
 from mapping.pose_graph import LoopClosure, measurement_error
 from odom.errors import MappingError
 from odom.metrics import LoopClosureErrors
@@ -447,7 +448,7 @@ def write_loop_closures(path: str | Path, closures: Sequence[LoopClosure],
         fields = [str(c.i), str(c.j), *(f"{v:.6f}" for v in c.T_i_j[:3, 3]),
                   *(f"{v:.9f}" for v in Rotation.from_matrix(c.T_i_j[:3, :3]).as_rotvec()),
                   f"{float(rotation_angle_deg(c.T_i_j[:3, :3])):.6f}",
-                  f"{np.degrees(np.sqrt(np.trace(C[:3, :3]) / 3)):.6g}", f"{np.sqrt(np.trace(C[3:, 3:]) / 3):.6g}"]
+                  *(f"{v:.6g}" for v in axis_sigmas(C))]
         if gt_poses is not None:
             err = measurement_error(c.T_i_j, relative(gt_poses[c.i], gt_poses[c.j]), C)
             if c.active:

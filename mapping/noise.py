@@ -70,6 +70,12 @@ def clamp_covariance(covariance: np.ndarray, config: PoseGraphConfig) -> np.ndar
     return 0.5 * (out + out.T)
 
 
+def axis_sigmas(covariance: np.ndarray) -> tuple[float, float]:
+    """(rotation [deg], translation [m]) RMS per-axis sigma of a 6x6 [rot, trans] covariance."""
+    C = np.asarray(covariance, dtype=np.float64)
+    return float(np.degrees(np.sqrt(np.trace(C[_ROT, _ROT]) / 3))), float(np.sqrt(np.trace(C[_TRANS, _TRANS]) / 3))
+
+
 def get_robust_kernel(config: PoseGraphConfig) -> gtsam.noiseModel.mEstimator.Base | None:
     """The configured M-estimator, or None for plain least squares."""
     if config.robust_kernel == "huber":

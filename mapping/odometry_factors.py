@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mapping.noise import axis_sigmas
 from mapping.pose_graph import measurement_error
 from odom.metrics import OdometryFactorErrors
 from odom.trajectory import relative
@@ -22,7 +23,7 @@ class OdometryFactor:
     j: int
     T_rel: np.ndarray  # (4, 4) measured T_{j-1, j}
     covariance: np.ndarray  # (6, 6) [rot, trans] after clamping and scaling: what the factor uses
-    startup: bool = False  # its translation variance carries the start-up term (odom.startup)
+    startup: bool = False  # its covariance carries the start-up term (odom.startup)
 
 
 def write_odometry_factors(path: str | Path, factors: Sequence[OdometryFactor],
@@ -30,22 +31,22 @@ def write_odometry_factors(path: str | Path, factors: Sequence[OdometryFactor],
     """odometry_factors.csv: one row per frame's odometry factor, its sigmas (RMS over the three axes
     of each block), whether it carries the start-up term, and with the ground truth (F, 4, 4) its
     errors. Returns their summary, or None without ground truth or factors."""
-    rows, errors = [ODOMETRY_CSV_HEADER], []
+    rows = [ODOMETRY_CSV_HEADER]
+    rot, trans, m2, var_rot, var_trans, startup = [], [], [], [], [], []
     for f in factors:
         C = f.covariance
-        fields = [str(f.j), f"{np.degrees(np.sqrt(np.trace(C[:3, :3]) / 3)):.6g}",
-                  f"{np.sqrt(np.trace(C[3:, 3:]) / 3):.6g}", str(int(f.startup))]
+        fields = [str(f.j), *(f"{v:.6g}" for v in axis_sigmas(C)), str(int(f.startup))]
         if gt_poses is not None:
             err = measurement_error(f.T_rel, relative(gt_poses[f.j - 1], gt_poses[f.j]), C)
-            errors.append((err, float(np.trace(C[:3, :3])), float(np.trace(C[3:, 3:])), f.startup))
+            rot.append(np.radians(err.rot_deg))
+            trans.append(err.trans_m)
+            m2.append(err.mahalanobis2)
+            var_rot.append(float(np.trace(C[:3, :3])))
+            var_trans.append(float(np.trace(C[3:, 3:])))
+            startup.append(f.startup)
             fields += [f"{err.rot_deg:.6g}", f"{err.trans_m:.6g}", f"{err.mahalanobis2:.6g}"]
         else:
             fields += ["", "", ""]
         rows.append(",".join(fields))
     Path(path).write_text("\n".join(rows) + "\n")
-    if not errors:
-        return None
-    return OdometryFactorErrors.from_errors(
-        rot_rad=[np.radians(e.rot_deg) for e, *_ in errors], trans_m=[e.trans_m for e, *_ in errors],
-        mahalanobis2=[e.mahalanobis2 for e, *_ in errors], var_rot_rad2=[r for _, r, _, _ in errors],
-        var_trans_m2=[t for _, _, t, _ in errors], startup=[s for *_, s in errors])
+    return OdometryFactorErrors.from_errors(rot, trans, m2, var_rot, var_trans, startup) if rot else None

@@ -198,8 +198,9 @@ class LearnedFrontend:
                     self.registrar.covariance_at(res, rel, current, self._prev, trust_weights=weights_fit))
                 # While a start settles (a motion-only frame is no evidence that the prediction holds).
                 # Divided by the scale, which the graph applies after clamping: the floor stays as measured.
-                raised = not self._startup.settled
-                cov = cov + self._startup.extra_covariance(relative(predicted_rel, rel)) / scale
+                if not self._startup.settled:
+                    raised = True
+                    cov = cov + self._startup.extra_covariance(relative(predicted_rel, rel)) / scale
         self._add_odometry_factor(j, rel, cov, scale, raised)
         self._add_motion_prior(j, frame.timestamp)
         self._weights.append(res.fitness.mean_weight)
