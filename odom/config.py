@@ -81,10 +81,11 @@ class FallbackConfig(StrictModel):
     # constant-velocity prediction by more than this many kiss-icp adaptive thresholds (kiss-icp's
     # model error: translation plus the rotation's chord at max range; the threshold is kiss-icp's
     # running estimate of its motion model's error). The factor keeps RIENet's inlier weights either
-    # way. None (default): every accepted estimate seeds ICP. At 1.0 KITTI 01 ran ~3 % faster (ICP
-    # from a good prediction converges in fewer iterations) but synthetic/08's t_rel rose from
-    # 0.229 to 0.256 %, so it is off (docs/results.md, session 11).
-    seed_icp_beyond_thresholds: float | None = Field(None, ge=0.0)
+    # way. 3: ICP's correspondences reach 3 thresholds, so within that ICP from the prediction finds
+    # the same match. On 836 seeded frames of seven held-out synthetic runs, ICP from RIENet's start
+    # ended +0.027 +- 0.008 cm further from the truth (translation) than ICP from the prediction, and
+    # no different in rotation (docs/results.md, session 22). None: every accepted estimate seeds ICP.
+    seed_icp_beyond_thresholds: float | None = Field(3.0, ge=0.0)
     max_prediction_dev_m: float = 1.5  # RIENet vs constant-velocity prediction
     max_prediction_dev_deg: float = 5.0
     # ICP beyond the bounds above (from the prediction) still stands when its point-to-plane fit to

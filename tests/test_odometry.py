@@ -75,9 +75,9 @@ def test_every_method_writes_its_outputs(kitti_runs: dict[str, Path]) -> None:
     # frame 8, then 0.051-0.072 m), so the start settles after 14 frames; kiss-icp keeps no factors.
     assert metrics(kitti_runs["rienet"])["startup_frames"] == 14
     assert metrics(kitti_runs["kiss-icp"])["startup_frames"] is None
-    # Every odometry factor against the ground truth. Measured: mean Mahalanobis^2 4.73 (6 when
+    # Every odometry factor against the ground truth. Measured: mean Mahalanobis^2 4.69 (6 when
     # calibrated; 13.6 without the start-up term), NEES 0.25 (rotation) and 0.20 (translation),
-    # 0.084 over the 14 start-up factors.
+    # 0.083 over the 14 start-up factors.
     rows = (kitti_runs["rienet"] / "odometry_factors.csv").read_text().splitlines()[1:]
     assert [int(r.split(",")[0]) for r in rows] == list(range(1, 40))
     assert sum(int(r.split(",")[3]) for r in rows) == 14
@@ -91,10 +91,17 @@ def test_every_method_writes_its_outputs(kitti_runs: dict[str, Path]) -> None:
 
 def test_rienet_no_worse_than_kiss_icp_on_kitti01(kitti_runs: dict[str, Path]) -> None:
     kiss, ours = metrics(kitti_runs["kiss-icp"]), metrics(kitti_runs["rienet"])
-    # Target of the odometry issue: per-frame RPE no worse than kiss-icp's in the same run.
-    assert ours["rpe_rot_deg"] <= kiss["rpe_rot_deg"] * 1.02
-    assert ours["rpe_trans_m"] <= kiss["rpe_trans_m"] * 1.02
-    assert ours["ate_rmse_m"] < 0.1
+    # Target of the odometry issue: per-frame RPE no worse than kiss-icp's in the same run. Every
+    # accepted RIENet estimate lies within 3 kiss-icp thresholds of the prediction here (at most
+    # 1.53, frame 1), so ICP starts from the prediction and the chain is kiss-icp's; the graph's
+    # round-off is ~1e-15 (measured 0.047733 deg / 3.8209 cm both). Seeding at every frame gave
+    # 0.04778 deg / 3.834 cm (+0.1 % / +0.3 %).
+    assert ours["icp_seeded_by_rienet"] == 0
+    assert ours["rpe_rot_deg"] <= kiss["rpe_rot_deg"] * (1 + 1e-9)
+    assert ours["rpe_trans_m"] <= kiss["rpe_trans_m"] * (1 + 1e-9)
+    np.testing.assert_allclose(read_kitti_poses(kitti_runs["rienet"] / "poses_kitti.txt"),
+                               read_kitti_poses(kitti_runs["kiss-icp"] / "poses_kitti.txt"), atol=1e-8)
+    assert ours["ate_rmse_m"] < 0.05
 
 
 def test_rienet_tracks_kitti01_at_every_second_frame(kitti_root: Path, tmp_path: Path) -> None:
@@ -165,29 +172,56 @@ def _kiss_icp_first_ten_frames(kitti_root: Path) -> np.ndarray:
 
 def test_the_fit_check_decides_when_rienet_replaces_the_prediction(kitti_root: Path) -> None:
     # RIENet would need a 1e9 times better fit: ICP always starts from the prediction
-    never, never_summary = _first_ten_frames(kitti_root, better_fit_ratio=1e-9)
+    # (every accepted estimate seeding ICP, so that the check alone decides)
+    never, never_summary = _first_ten_frames(kitti_root, better_fit_ratio=1e-9, seed_icp_beyond_thresholds=None)
     assert never_summary.fallbacks == 9 == never_summary.fallback_reasons.no_better_fit
     np.testing.assert_allclose(never, _kiss_icp_first_ten_frames(kitti_root), atol=1e-6)  # then the chain is kiss-icp's
-    default, default_summary = _first_ten_frames(kitti_root, better_fit_ratio=0.8)
+    default, default_summary = _first_ten_frames(kitti_root, better_fit_ratio=0.8, seed_icp_beyond_thresholds=None)
     # the prediction of frame 1 is zero motion: RIENet fits ~1.3 m of driving far better
     assert default_summary.fallbacks < 9
     assert np.abs(default - never).max() > 1e-7  # and ICP started from it
 
 
 def test_the_seeding_gate_starts_icp_from_rienet_only_beyond_kiss_icps_threshold(kitti_root: Path) -> None:
-    always, always_summary = _first_ten_frames(kitti_root, seed_icp_beyond_thresholds=None)  # the default
+    always, always_summary = _first_ten_frames(kitti_root, seed_icp_beyond_thresholds=None)
     gated, gated_summary = _first_ten_frames(kitti_root, seed_icp_beyond_thresholds=1.0)
+    default, default_summary = _first_ten_frames(kitti_root)  # 3 thresholds
     never, never_summary = _first_ten_frames(kitti_root, seed_icp_beyond_thresholds=1e9)
     fallbacks = always_summary.fallbacks
     # the same RIENet estimates pass the checks in every run (measured: 7 fallbacks of 9)
-    assert fallbacks == gated_summary.fallbacks == never_summary.fallbacks < 9
+    assert fallbacks == gated_summary.fallbacks == default_summary.fallbacks == never_summary.fallbacks < 9
     # Without the gate every estimate that passes the checks seeds ICP: the 2 kept ones and one that
     # ICP then moved too far (a fallback). At 1.0 only frame 1's, whose prediction is zero motion
-    # while the car drove 1.3 m and turned 1.5 deg (3 m at 100 m range, beyond kiss-icp's initial 2 m).
+    # while the car drove 1.3 m and turned 1.5 deg (1.53 of kiss-icp's initial 2 m thresholds).
     assert always_summary.icp_seeded_by_rienet == 9 - fallbacks + 1
-    assert gated_summary.icp_seeded_by_rienet == 1 and never_summary.icp_seeded_by_rienet == 0
-    np.testing.assert_allclose(never, _kiss_icp_first_ten_frames(kitti_root), atol=1e-6)  # no seed: kiss-icp's chain
+    assert gated_summary.icp_seeded_by_rienet == 1
+    assert default_summary.icp_seeded_by_rienet == never_summary.icp_seeded_by_rienet == 0
+    kiss = _kiss_icp_first_ten_frames(kitti_root)
+    np.testing.assert_allclose(never, kiss, atol=1e-6)  # no seed: kiss-icp's chain
+    np.testing.assert_allclose(default, kiss, atol=1e-6)
     assert np.abs(gated - never).max() > 1e-7 and np.abs(always - gated).max() > 1e-7
+
+
+def test_the_seeding_gate_is_kiss_icps_model_error_in_thresholds(kitti_root: Path) -> None:
+    fe, seq = _odometry_only_frontend(kitti_root)
+    for k in range(3):
+        fe.process(seq[k])
+    sigma = fe.kiss.threshold
+    assert sigma > 0.1  # measured 3.40 m after the start
+    predicted = np.eye(4)
+    predicted[:3, 3] = [1.0, 0.02, 0.0]
+    for along, departs in ((2.9, False), (3.1, True)):
+        estimate = predicted.copy()
+        estimate[:3, 3] += along * sigma * np.array([0.6, 0.8, 0.0])  # a unit direction
+        assert fe._departs_from_prediction(estimate, predicted) is departs
+    # a rotation counts by the chord it sweeps at max range
+    max_range = fe.kiss.config.data.max_range
+    for chords, departs in ((2.9, False), (3.1, True)):
+        a = 2 * np.arcsin(chords * sigma / (2 * max_range))
+        turned = predicted.copy()
+        turned[:3, :3] = [[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]]
+        assert fe.kiss.model_error(np.linalg.inv(predicted) @ turned) == pytest.approx(chords * sigma, rel=1e-9)
+        assert fe._departs_from_prediction(turned, predicted) is departs
 
 
 def test_icp_beyond_the_bounds_stands_only_where_the_scan_fits_it(kitti_root: Path) -> None:
