@@ -82,9 +82,10 @@ class FallbackConfig(StrictModel):
     # model error: translation plus the rotation's chord at max range; the threshold is kiss-icp's
     # running estimate of its motion model's error). The factor keeps RIENet's inlier weights either
     # way. 3: ICP's correspondences reach 3 thresholds, so within that ICP from the prediction finds
-    # the same match. On 836 seeded frames of seven held-out synthetic runs, ICP from RIENet's start
-    # ended +0.027 +- 0.008 cm further from the truth (translation) than ICP from the prediction, and
-    # no different in rotation (docs/results.md, session 22). None: every accepted estimate seeds ICP.
+    # the same match. On 912 such seeded frames of nine held-out synthetic runs, ICP from RIENet's
+    # start ended +0.027 +- 0.010 cm further from the truth (translation) than ICP from the
+    # prediction, and no different in rotation; the 27 beyond 3 kept their rescues (docs/results.md,
+    # session 22). None: every accepted estimate seeds ICP.
     seed_icp_beyond_thresholds: float | None = Field(3.0, ge=0.0)
     max_prediction_dev_m: float = 1.5  # RIENet vs constant-velocity prediction
     max_prediction_dev_deg: float = 5.0
