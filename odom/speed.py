@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -18,12 +18,15 @@ from odom.config import PipelineConfig
 from odom.datasets.base import Frame
 from odom.errors import ConfigError
 from odom.frontend import get_frontend
+from odom.metrics import StageTimes
 
 
 @dataclass
 class SpeedRound:
     baseline_ms: float  # mean front-end time per frame, milliseconds
     candidate_ms: float
+    # the candidate's own per-stage split of its time (learned front ends; None for kiss-icp)
+    candidate_stages: StageTimes | None = None
 
     @property
     def ratio(self) -> float:
@@ -49,6 +52,14 @@ class SpeedComparison:
     @property
     def candidate_ms(self) -> float:
         return float(np.median([r.candidate_ms for r in self.rounds]))
+
+    @property
+    def candidate_stages(self) -> StageTimes | None:
+        """Median over rounds of each stage's time per frame [ms]; None when the candidate reports none."""
+        rounds = [r.candidate_stages for r in self.rounds]
+        if not rounds or any(st is None for st in rounds):
+            return None
+        return StageTimes(**{f.name: float(np.median([getattr(st, f.name) for st in rounds])) for f in fields(StageTimes)})
 
 
 def interleaved_speed(
@@ -77,5 +88,6 @@ def interleaved_speed(
             done += 1
             if progress is not None:
                 progress(done, total)
-        out.rounds.append(SpeedRound(seconds[0] * 1e3 / len(frames), seconds[1] * 1e3 / len(frames)))
+        stages = fronts[1].summary().stage_ms
+        out.rounds.append(SpeedRound(seconds[0] * 1e3 / len(frames), seconds[1] * 1e3 / len(frames), stages))
     return out

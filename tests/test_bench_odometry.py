@@ -82,6 +82,8 @@ def test_bench_repeat_runs_every_round(kitti_root: Path, tmp_path: Path) -> None
 
 
 def test_interleaved_speed_rounds_and_ratio(kitti_root: Path) -> None:
+    from dataclasses import asdict
+
     import numpy as np
     import pytest
 
@@ -101,6 +103,14 @@ def test_interleaved_speed_rounds_and_ratio(kitti_root: Path) -> None:
     assert (result.baseline, result.candidate, result.frames, len(result.rounds)) == ("kiss-icp", "rienet", 3, 2)
     assert all(r.baseline_ms > 0 and r.candidate_ms > 0 for r in result.rounds)
     assert result.ratio == float(np.median([r.candidate_ms / r.baseline_ms for r in result.rounds]))
+    # the learned front end's stages split its own time, which the interleaved timer encloses
+    for r in result.rounds:
+        split = sum(asdict(r.candidate_stages).values())
+        assert 0.98 * r.candidate_ms <= split <= r.candidate_ms, (split, r.candidate_ms)
+        assert r.candidate_stages.prepare_ms > 0 and r.candidate_stages.rienet_ms > 0
+    medians = result.candidate_stages
+    assert medians.refine_ms == float(np.median([r.candidate_stages.refine_ms for r in result.rounds]))
+    assert interleaved_speed(frames, kiss, kiss, rounds=1).candidate_stages is None  # kiss-icp reports no stages
     with pytest.raises(ConfigError, match="rounds"):
         interleaved_speed(frames, kiss, learned, rounds=0)
     with pytest.raises(ConfigError, match="at least 2 frames"):
@@ -117,6 +127,9 @@ def test_bench_speed_tool_writes_json(kitti_root: Path, tmp_path: Path) -> None:
     assert data["frames"] == 3 and data["candidate"] == "rienet-only" and len(data["rounds"]) == 1
     assert data["ratio"] == data["rounds"][0]["candidate_ms"] / data["rounds"][0]["baseline_ms"]
     assert "rienet-only / kiss-icp on kitti/01 (3 frames)" in proc.stdout
+    stages = data["candidate_stages"]  # rienet-only never refines: no time in that stage
+    assert stages["refine_ms"] == 0.0 and stages["prepare_ms"] > 0 and stages == data["rounds"][0]["candidate_stages"]
+    assert "rienet-only by stage, ms/frame (median of rounds): prepare " in proc.stdout
 
 
 def test_bench_pairs_each_method_rpe_with_kiss_icp(kitti_root: Path, tmp_path: Path) -> None:

@@ -54,9 +54,14 @@ def main() -> int:
         result = interleaved_speed(frames, baseline, candidate, args.rounds, progress=lambda done, _: bar.update(done - bar.n))
     for i, r in enumerate(result.rounds, 1):
         print(f"round {i}: kiss-icp {r.baseline_ms:.1f} ms/frame, {args.method} {r.candidate_ms:.1f} ms/frame, ratio {r.ratio:.3f}")
+    stages = result.candidate_stages
+    if stages is not None:
+        split = ", ".join(f"{name.removesuffix('_ms')} {ms:.1f}" for name, ms in asdict(stages).items())
+        print(f"{args.method} by stage, ms/frame (median of rounds): {split}")
     print(f"{args.method} / kiss-icp on {args.spec} ({result.frames} frames): {result.ratio:.3f} (median of {len(result.rounds)} rounds)")
     if args.json is not None:
-        data = asdict(result) | {"ratio": result.ratio, "baseline_ms": result.baseline_ms, "candidate_ms": result.candidate_ms}
+        data = asdict(result) | {"ratio": result.ratio, "baseline_ms": result.baseline_ms, "candidate_ms": result.candidate_ms,
+                                 "candidate_stages": None if stages is None else asdict(stages)}
         args.json.write_text(json.dumps(data, indent=2) + "\n")
     return 0
 
