@@ -292,14 +292,6 @@ class LearnedFrontend:
             return True
         return self.kiss.model_error(relative(predicted_rel, estimate)) > factor * self.kiss.threshold
 
-    def _icp_beyond_window(self, rel: np.ndarray, predicted_rel: np.ndarray) -> bool:
-        """Whether ICP's T_{j-1, j} departs from the prediction by more than
-        fallback.icp_check_beyond_thresholds kiss-icp thresholds (kiss-icp's model error)."""
-        factor = self.config.odometry.fallback.icp_check_beyond_thresholds
-        if factor is None:
-            return False
-        return self.kiss.model_error(relative(predicted_rel, rel)) > factor * self.kiss.threshold
-
     def _motion_model_covariance(self) -> np.ndarray:
         fb = self.config.odometry.fallback
         return np.diag([fb.motion_sigma_rot_rad**2] * 3 + [fb.motion_sigma_trans_m**2] * 3)
@@ -307,30 +299,29 @@ class LearnedFrontend:
     def _refine(self, scan: np.ndarray, source: np.ndarray, guess: np.ndarray,
                 predicted_rel: np.ndarray, current: PreparedCloud) -> np.ndarray | None:
         """kiss-icp from the guess; None (and no map update) when ICP leaves the motion model's bounds
-        without fitting the previous scan clearly better than the prediction does, or, within them,
-        departs beyond fallback.icp_check_beyond_thresholds while the prediction fits clearly better."""
+        without fitting the previous scan clearly better than the prediction does."""
         fb = self.config.odometry.fallback
         icp = self.kiss.align(source, guess)
         rel = relative(self._odom[-1], icp)
         dev_m, dev_deg = motion_deviation(predicted_rel, rel)
-        if dev_m > fb.max_prediction_dev_m or dev_deg > fb.max_prediction_dev_deg:
-            if not self._fits_better(rel, predicted_rel, current):  # ICP must be confirmed
+        beyond_window = (fb.icp_check_beyond_thresholds is not None
+                         and self.kiss.model_error(relative(predicted_rel, rel)) > fb.icp_check_beyond_thresholds * self.kiss.threshold)
+        if dev_m > fb.max_prediction_dev_m or dev_deg > fb.max_prediction_dev_deg or beyond_window:
+            if not self._fits_better(rel, predicted_rel, current):
                 return None
             self._beyond += 1
-        elif self._icp_beyond_window(rel, predicted_rel) and self._fits_better(predicted_rel, rel, current):
-            return None  # ICP walked beyond its correspondence window, and the scan refutes it
         self.kiss.commit(scan, icp)
         return icp
 
-    def _fits_better(self, rel: np.ndarray, other_rel: np.ndarray, current: PreparedCloud) -> bool:
+    def _fits_better(self, rel: np.ndarray, predicted_rel: np.ndarray, current: PreparedCloud) -> bool:
         """Whether T_{j-1, j} = rel fits the previous scan by fallback.icp_beyond_bounds_fit_ratio
-        better than other_rel: the scan's evidence between ICP's result and the prediction."""
+        better than the prediction: the scan's evidence that the motion really changed."""
         ratio = self.config.odometry.fallback.icp_beyond_bounds_fit_ratio
         if ratio is None:
             return False
-        fit, fit_other = self.registrar.fit_error([rel, other_rel], current, self._prev)
-        log.info("ICP against the prediction: fit %.3f m against %.3f m", fit, fit_other)
-        return fit < ratio * fit_other
+        fit, fit_prediction = self.registrar.fit_error([rel, predicted_rel], current, self._prev)
+        log.info("ICP beyond the motion model's bounds: fit %.3f m against the prediction's %.3f m", fit, fit_prediction)
+        return fit < ratio * fit_prediction
 
     # -- checks ----------------------------------------------------------------------------------
     def _check(self, res: RegistrationResult, guess: np.ndarray, source: PreparedCloud, target: PreparedCloud) -> Check:

@@ -224,43 +224,6 @@ def test_the_seeding_gate_is_kiss_icps_model_error_in_thresholds(kitti_root: Pat
         assert fe._departs_from_prediction(turned, predicted) is departs
 
 
-def test_icp_beyond_kiss_icps_window_stands_only_where_the_scan_fits_it(kitti_root: Path) -> None:
-    """fallback.icp_check_beyond_thresholds: an ICP result more than N kiss-icp thresholds from a
-    prediction that is right is rejected (the prediction fits the previous scan better). Within N,
-    with the option off, or where the scan does not refute it, it stands. The fixed bounds are
-    lifted to isolate the window."""
-    from odom.trajectory import relative
-
-    def frontend(factor: float | None):
-        fe, seq = _odometry_only_frontend(kitti_root)
-        fb = fe.config.odometry.fallback
-        fb.icp_check_beyond_thresholds = factor
-        fb.max_prediction_dev_m = fb.max_prediction_dev_deg = 1e9
-        for k in range(3):
-            fe.process(seq[k])  # the previous scan is now frame 2
-        return fe, seq
-
-    results = {}
-    for factor, along, icp_true in ((3.0, 3.1, False), (3.0, 2.9, False), (None, 3.1, False), (3.0, 3.1, True)):
-        fe, seq = frontend(factor)
-        true_rel = relative(seq.gt_poses[2], seq.gt_poses[3])
-        walked = true_rel.copy()
-        walked[:3, 3] += along * fe.kiss.threshold * np.array([0.0, 0.6, 0.8])  # sideways and up
-        assert fe._icp_beyond_window(walked, true_rel) is (factor is not None and along > factor)
-        # either ICP walks away from a true prediction, or it corrects a prediction that is off
-        predicted, icp = (walked, true_rel) if icp_true else (true_rel, walked)
-        current = fe.registrar.prepare(seq[3].points)
-        fe.kiss.align = lambda source, guess, T=fe._odom[-1] @ icp: T
-        pre = fe.kiss.preprocess(seq[3].points)
-        results[(factor, along, icp_true)] = (fe._refine(pre.map_points, pre.source, fe._odom[-1] @ predicted, predicted, current),
-                                              fe._odom[-1] @ icp)
-    assert results[(3.0, 3.1, False)][0] is None  # rejected: the scan fits the prediction better
-    # ICP's pose stands: within the window, with the test off, or where the scan fits ICP better
-    for key in ((3.0, 2.9, False), (None, 3.1, False), (3.0, 3.1, True)):
-        pose, icp_pose = results[key]
-        np.testing.assert_array_equal(pose, icp_pose)
-
-
 def test_icp_beyond_the_bounds_stands_only_where_the_scan_fits_it(kitti_root: Path) -> None:
     from odom.trajectory import relative
 
