@@ -96,13 +96,6 @@ class FallbackConfig(StrictModel):
     # prediction for good: 4.7 deg / 2.0 m per frame against kiss-icp's 0.063 deg / 3.2 cm
     # (docs/results.md, session 16). None: ICP beyond the bounds is always rejected.
     icp_beyond_bounds_fit_ratio: float | None = Field(0.8, gt=0.0)
-    # The same fit test for ICP results that depart from the prediction by more than this many kiss-icp
-    # adaptive thresholds (kiss-icp's model error, as for seed_icp_beyond_thresholds), even within the
-    # bounds above. ICP matches points only up to 3 thresholds, so a correction beyond that is a walk
-    # away from the prediction's correspondences: on sparse scans ICP can walk from a good prediction
-    # into a wrong alignment (synthetic/02 frame 921: prediction 0.11 deg off, ICP 3.08 deg off). None:
-    # only the bounds trigger the test.
-    icp_check_beyond_thresholds: float | None = Field(None, ge=0.0)
     max_icp_dev_m: float = 0.5  # ICP refinement moving the RIENet estimate by more than this
     max_icp_dev_deg: float = 2.0
     # A motion-model fallback factor gets the constant-velocity model's own per-frame

@@ -302,12 +302,9 @@ class LearnedFrontend:
         without fitting the previous scan clearly better than the prediction does."""
         fb = self.config.odometry.fallback
         icp = self.kiss.align(source, guess)
-        rel = relative(self._odom[-1], icp)
-        dev_m, dev_deg = motion_deviation(predicted_rel, rel)
-        beyond_window = (fb.icp_check_beyond_thresholds is not None
-                         and self.kiss.model_error(relative(predicted_rel, rel)) > fb.icp_check_beyond_thresholds * self.kiss.threshold)
-        if dev_m > fb.max_prediction_dev_m or dev_deg > fb.max_prediction_dev_deg or beyond_window:
-            if not self._fits_better(rel, predicted_rel, current):
+        dev_m, dev_deg = motion_deviation(self._odom[-1] @ predicted_rel, icp)
+        if dev_m > fb.max_prediction_dev_m or dev_deg > fb.max_prediction_dev_deg:
+            if not self._fits_better(relative(self._odom[-1], icp), predicted_rel, current):
                 return None
             self._beyond += 1
         self.kiss.commit(scan, icp)
