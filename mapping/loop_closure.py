@@ -318,7 +318,7 @@ class ClosureConsistency:
         self._support.append(0)
         c = self.config
         if c.consistency_check:
-            for l, (a, b, T_a_b) in enumerate(self._closures[:k]):
+            for l, (a, b, _) in enumerate(self._closures[:k]):
                 if abs(a - i) > c.consistency_window_frames or abs(b - j) > c.consistency_window_frames:
                     continue
                 check = self.pair_check(k, l, odometry)
