@@ -3,18 +3,21 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 from torch import nn
 
 from odom.errors import CheckpointError
-from registration.config import MODEL_FIELD_DEFAULTS, MODEL_FIELDS, RIENetConfig
+from registration.fields import MODEL_FIELD_DEFAULTS, MODEL_FIELDS
+
+if TYPE_CHECKING:
+    from registration.config import RIENetConfig
 
 FORMAT = "rienet-checkpoint/1"
 
 
-def save_checkpoint(path: str | Path, model: nn.Module, config: RIENetConfig, extra: dict[str, Any] | None = None) -> None:
+def save_checkpoint(path: str | Path, model: nn.Module, config: "RIENetConfig", extra: dict[str, Any] | None = None) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     torch.save(
@@ -29,7 +32,7 @@ def save_checkpoint(path: str | Path, model: nn.Module, config: RIENetConfig, ex
     )
 
 
-def load_checkpoint(path: str | Path, config: RIENetConfig, ignore: tuple[str, ...] = ()) -> dict[str, Any]:
+def load_checkpoint(path: str | Path, config: "RIENetConfig", ignore: tuple[str, ...] = ()) -> dict[str, Any]:
     """Read and check a checkpoint; returns its dict (state_dict, model_config, config, extra).
 
     Raises CheckpointError naming the file when it is missing, not a checkpoint, or was saved
@@ -61,7 +64,7 @@ def load_checkpoint(path: str | Path, config: RIENetConfig, ignore: tuple[str, .
 
 
 def load_model_weights(
-    path: str | Path, model: nn.Module, config: RIENetConfig, ignore: tuple[str, ...] = ()
+    path: str | Path, model: nn.Module, config: "RIENetConfig", ignore: tuple[str, ...] = ()
 ) -> dict[str, Any]:
     """load_checkpoint + load_state_dict (strict); key mismatches raise CheckpointError."""
     data = load_checkpoint(path, config, ignore)

@@ -9,30 +9,10 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from odom.errors import ConfigError
 from odom.yamlio import read_yaml_mapping
+from registration.fields import MODEL_FIELD_DEFAULTS, MODEL_FIELDS  # noqa: F401  (re-exported)
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
 
-# Fields that change the network's parameters or what it was trained to see; a checkpoint
-# stores them and refuses to load into a config that differs in any of them.
-MODEL_FIELDS: tuple[str, ...] = (
-    "emb_dims",
-    "conv_channels",
-    "k",
-    "k2",
-    "alpha",
-    "refine_matching",
-    "inlier_module",
-    "kernel_size",
-    "edge_channels",
-    "attention_channels",
-    "weight_hidden",
-    "voxel_size",
-    "voxel_method",
-    "coord_scale",
-)
-
-# Model fields added after checkpoints were first shipped: the value a checkpoint without them implies.
-MODEL_FIELD_DEFAULTS: dict[str, object] = {"voxel_method": "centroid"}
 
 
 class RIENetConfig(BaseModel):

@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from registration.config import RIENetConfig
 from registration.features import gather_neighbours
 from registration.model import RIENetOutput
+
+if TYPE_CHECKING:
+    from registration.config import RIENetConfig
 
 
 def select_inliers(weights: torch.Tensor, top_k: int) -> torch.Tensor:
@@ -123,7 +126,7 @@ class RIENetLoss(nn.Module):
         return LossTerms(lg + self.gamma * ln + self.theta * ls, lg, ln, ls)
 
 
-def get_loss(config: RIENetConfig) -> RIENetLoss:
+def get_loss(config: "RIENetConfig") -> RIENetLoss:
     """The loss sees network coordinates, so beta (metres^2) is rescaled by coord_scale^2."""
     return RIENetLoss(
         GlobalAlignmentLoss(config.huber_beta / config.coord_scale**2),
@@ -133,3 +136,77 @@ def get_loss(config: RIENetConfig) -> RIENetLoss:
         theta=config.theta,
         top_k_inliers=config.top_k_inliers,
     )
+
+
+@dataclass
+class TeacherTerms:
+    """Losses against a teacher's motion (kiss-icp's trajectory over unlabelled scans; no ground truth)."""
+
+    total: torch.Tensor
+    pose: torch.Tensor
+    correspondence: torch.Tensor
+    inlier: torch.Tensor
+
+    def as_floats(self) -> dict[str, float]:
+        return {f"teacher_{k}": float(v.detach()) for k, v in self.__dict__.items()}
+
+
+def _match_probability(it, target_index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The refined map's mass on each source point's labelled target point, and whether the
+    point can be scored (guided: the label is among its candidates). (B, N) each."""
+    if it.candidates is None:  # dense (B, N, M)
+        return it.matching.gather(2, target_index.unsqueeze(-1)).squeeze(-1), torch.ones_like(target_index, dtype=torch.bool)
+    hit = it.candidates == target_index.unsqueeze(-1)  # (B, N, K)
+    return (it.matching * hit).sum(-1), hit.any(-1)
+
+
+class TeacherLoss(nn.Module):
+    """Self-supervision from a teacher's motion T (network frame) of each pair, per iteration:
+
+    - pose: smooth-L1 of ||R_total - R_T||_F and ||t_total - t_T|| (metres);
+    - correspondence: cross-entropy of the refined map against, for each source point, the target
+      point nearest to where T puts it (labelled only within label_radius);
+    - inlier: class-balanced binary cross-entropy of the weight w_i against whether the pseudo
+      target q'_i lies within inlier_radius of where T puts p_i: the weights learn to tell right
+      correspondences from wrong ones.
+    """
+
+    def __init__(self, pose: float = 1.0, correspondence: float = 1.0, inlier: float = 1.0,
+                 label_radius: float = 1.0, inlier_radius: float = 0.6, coord_scale: float = 1.0) -> None:
+        super().__init__()
+        self.w_pose, self.w_corr, self.w_inlier = pose, correspondence, inlier
+        self.label_radius = label_radius / coord_scale
+        self.inlier_radius = inlier_radius / coord_scale
+
+    def forward(self, output: RIENetOutput, source: torch.Tensor, T: torch.Tensor) -> TeacherTerms:
+        """source (B, N, 3): the network's input source; T (B, 4, 4) its teacher motion."""
+        R_T, t_T = T[:, :3, :3], T[:, :3, 3]
+        truth = source @ R_T.transpose(1, 2) + t_T.unsqueeze(1)  # (B, N, 3) where each point goes
+        with torch.no_grad():
+            dist, nearest = torch.cdist(truth, output.target).min(dim=2)  # (B, N)
+            labelled = dist < self.label_radius
+        pose = corr = inl = truth.new_zeros(())
+        for it in output.iterations:
+            r_err = (it.rotation_total - R_T).flatten(1).norm(dim=1)
+            t_err = (it.translation_total - t_T).norm(dim=1)
+            pose = pose + F.smooth_l1_loss(r_err, torch.zeros_like(r_err), beta=0.05) + F.smooth_l1_loss(t_err, torch.zeros_like(t_err), beta=0.1)
+            prob, scorable = _match_probability(it, nearest)
+            mask = labelled & scorable
+            if mask.any():
+                corr = corr + -(prob.clamp_min(1e-9).log()[mask]).mean()
+            with torch.no_grad():
+                right = (it.pseudo_target - truth).norm(dim=-1) < self.inlier_radius  # (B, N)
+            inl = inl + _balanced_bce(it.weights, right)
+        total = self.w_pose * pose + self.w_corr * corr + self.w_inlier * inl
+        return TeacherTerms(total, pose, corr, inl)
+
+
+def _balanced_bce(w: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+    """Mean BCE over the right and over the wrong correspondences, averaged (either may be empty)."""
+    w = w.clamp(1e-4, 1.0 - 1e-4)
+    terms = []
+    if right.any():
+        terms.append(-w[right].log().mean())
+    if (~right).any():
+        terms.append(-(1.0 - w[~right]).log().mean())
+    return torch.stack(terms).mean()

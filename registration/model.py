@@ -3,16 +3,19 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
 
 from odom.errors import RegistrationError
-from registration.config import RIENetConfig
 from registration.features import DGCNN
 from registration.inlier import GraphInlierEvaluator, MLPInlierEvaluator
 from registration.matching import GuidedMatching, MatchingMap, MatchingRefinement, NeighbourhoodScore, PointPredictor
 from registration.svd import WeightedSVD
+
+if TYPE_CHECKING:  # the model itself needs only torch: the GPU kit builds it without pydantic
+    from registration.config import RIENetConfig
 
 
 @dataclass
@@ -121,7 +124,7 @@ class RIENet(nn.Module):
         return RIENetOutput(iterations, target, source_knn, target_knn)
 
 
-def get_model(config: RIENetConfig) -> RIENet:
+def get_model(config: "RIENetConfig") -> RIENet:
     if config.inlier_module == "graph":
         inlier: nn.Module = GraphInlierEvaluator(
             config.k2, config.kernel_size, config.edge_channels, config.attention_channels, config.weight_hidden
@@ -142,6 +145,6 @@ def get_model(config: RIENetConfig) -> RIENet:
     )
 
 
-def knn_size(config: RIENetConfig) -> int:
+def knn_size(config: "RIENetConfig") -> int:
     """Neighbours to precompute per cloud: enough for the DGCNN graph and the k2 neighbourhoods."""
     return max(config.k, config.k2)
