@@ -14,9 +14,9 @@ import numpy as np
 
 from odom.config import OdometryConfig
 from odom.errors import ConfigError, DatasetError
-from registration.api import Registrar
+from registration.api import Registrar, RegistrationResult
 from registration.config import RIENetConfig, load_rienet_config
-from registration.metrics import registration_metrics
+from registration.metrics import InlierMetrics, correspondence_right, inlier_metrics, registration_metrics
 from registration.preprocess import clean_points
 from registration.synthetic import synthetic_pair
 
@@ -176,7 +176,11 @@ class RIENetMethod:
         self.candidates = candidates  # guided matching (Registrar.register)
 
     def register(self, source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None) -> np.ndarray:
-        return self.registrar.register(source, target, init=init, candidates=self.candidates).transform
+        return self.register_result(source, target, init).transform
+
+    def register_result(self, source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None) -> RegistrationResult:
+        """The whole result: the transform with its correspondences and inlier weights."""
+        return self.registrar.register(source, target, init=init, candidates=self.candidates)
 
 
 class RefinedMethod:
@@ -336,6 +340,12 @@ class AccuracyResult:
     gap: int
     data: str
     init: str = "none"  # the initial guess every method started from (INITS)
+    # Over all correspondences (p_i, q'_i) of all pairs, RIENet methods only (None for the others, and
+    # for +icp, whose estimate is ICP's): the ROC AUC of the inlier weights for right vs wrong
+    # correspondences (q'_i within RIGHT_RADIUS_M of T_gt p_i; None when every one is right or every
+    # one wrong) and the share that is right.
+    inlier_auc: float | None = None
+    right_fraction: float | None = None
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -384,25 +394,56 @@ def run_accuracy(
         for k in (i, j):
             if k not in scans:
                 scans[k] = seq[k].points
-    T_gt = np.stack([np.linalg.inv(gt[i]) @ gt[j] for i, j in pairs])
-    results = []
-    for spec_m in methods:
-        method = get_method(spec_m)
-        estimates, times = [], []
-        for n, (i, j) in enumerate(pairs):
-            t0 = time.perf_counter()
-            estimates.append(method.register(scans[j], scans[i], guesses[n]))
-            times.append((time.perf_counter() - t0) * 1e3)
-            if progress is not None:
-                progress(method.name, n + 1, len(pairs))
-        m = registration_metrics(np.stack(estimates), T_gt)
-        results.append(AccuracyResult(method.name, m.mae_r_deg, m.mae_t_m, m.mie_r_deg, m.mie_t_m,
-                                      float(np.median(times)), len(pairs), gap, f"{spec}, pairs (i, i+{gap})", init))
-    return results
+    T_gt = np.stack([np.linalg.inv(gt[i]) @ gt[j] for i, j in pairs])  # (P, 4, 4) T_target_source
+    scan_pairs = [(scans[j], scans[i]) for i, j in pairs]
+    data = f"{spec}, pairs (i, i+{gap})"
+    return [score_method(get_method(m), scan_pairs, T_gt, guesses, gap, data, init, progress) for m in methods]
+
+
+def score_method(
+    method: Method,
+    pairs: list[tuple[np.ndarray, np.ndarray]],
+    T_gt: np.ndarray,
+    guesses: list[np.ndarray | None],
+    gap: int,
+    data: str,
+    init: str = "none",
+    progress=None,
+) -> AccuracyResult:
+    """`method` on (source, target) raw scans with ground truth T_gt (P, 4, 4) = T_target_source,
+    each pair started from its guess (a 4x4 or None). A RIENetMethod's correspondences are scored
+    too: its source points are the sampled source in the source frame (the guess is composed into
+    the transform, not applied to them) and its pseudo targets are in the target frame, so T_gt is
+    the reference that correspondence_right needs."""
+    estimates, times = [], []
+    weights: list[np.ndarray] = []  # (n,) per pair
+    right: list[np.ndarray] = []  # (n,) bool per pair
+    for n, (source, target) in enumerate(pairs):
+        t0 = time.perf_counter()
+        res = method.register_result(source, target, guesses[n]) if isinstance(method, RIENetMethod) else None
+        estimates.append(method.register(source, target, guesses[n]) if res is None else res.transform)
+        times.append((time.perf_counter() - t0) * 1e3)
+        if res is not None:
+            weights.append(res.inlier_weights)
+            right.append(correspondence_right(res.source_points, res.pseudo_targets, T_gt[n]))
+        if progress is not None:
+            progress(method.name, n + 1, len(pairs))
+    m = registration_metrics(np.stack(estimates), T_gt)
+    inliers: InlierMetrics | None = inlier_metrics(np.concatenate(weights), np.concatenate(right)) if weights else None
+    auc = None if inliers is None or np.isnan(inliers.inlier_auc) else inliers.inlier_auc
+    return AccuracyResult(method.name, m.mae_r_deg, m.mae_t_m, m.mie_r_deg, m.mie_t_m, float(np.median(times)),
+                          len(pairs), gap, data, init, auc, None if inliers is None else inliers.right_fraction)
+
+
+def _cell(value: float | None, digits: int) -> str:
+    return "-" if value is None else f"{value:.{digits}f}"
 
 
 def markdown_table(results: list[AccuracyResult]) -> str:
-    head = "| method | MAE(R) deg | MAE(t) m | MIE(R) deg | MIE(t) m | ms/pair | pairs | gap |\n|---|---|---|---|---|---|---|---|\n"
-    rows = [f"| {r.method} | {r.mae_r_deg:.4f} | {r.mae_t_m:.4f} | {r.mie_r_deg:.4f} | {r.mie_t_m:.4f} | {r.ms_per_pair:.0f} | {r.pairs} | {r.gap} |"
+    """One row per method; "-" where a method has no inlier weights (or the AUC is undefined)."""
+    head = ("| method | MAE(R) deg | MAE(t) m | MIE(R) deg | MIE(t) m | inlier AUC | right | ms/pair | pairs | gap |\n"
+            "|---|---|---|---|---|---|---|---|---|---|\n")
+    rows = [f"| {r.method} | {r.mae_r_deg:.4f} | {r.mae_t_m:.4f} | {r.mie_r_deg:.4f} | {r.mie_t_m:.4f} | "
+            f"{_cell(r.inlier_auc, 3)} | {_cell(r.right_fraction, 3)} | {r.ms_per_pair:.0f} | {r.pairs} | {r.gap} |"
             for r in results]
     return head + "\n".join(rows) + "\n"

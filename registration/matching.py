@@ -7,6 +7,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from registration.knn import nearest_neighbours
+
 
 
 def _no_grad(*tensors: torch.Tensor) -> bool:
@@ -112,8 +114,6 @@ def candidate_indices(src: torch.Tensor, tgt: torch.Tensor, k: int) -> torch.Ten
     k = min(k, tgt.shape[1])
     if src.device.type != "cpu":
         return torch.cdist(src, tgt).topk(k, dim=-1, largest=False, sorted=False).indices
-    from registration.preprocess import nearest_neighbours  # pykdtree: not needed on a GPU
-
     # A kNN index is ~5x faster than the dense (N, M) distances and top-k on CPU.
     out = [nearest_neighbours(s_.detach().numpy(), t.detach().numpy(), k) for s_, t in zip(src, tgt)]
     return torch.from_numpy(np.stack(out).reshape(src.shape[0], src.shape[1], k))

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from registration.knn import knn_indices
 from registration.pack import PackSequence, TrainPack
 
 
@@ -65,11 +66,10 @@ class TrainBatch:
     centers: np.ndarray  # (B, 3) metres: x_n = x - center
     names: list[str]
 
-    def to(self, device: torch.device) -> "TrainBatch":
-        move = lambda t: None if t is None else t.to(device)  # noqa: E731
-        return TrainBatch(move(self.source), move(self.target), move(self.source_knn), move(self.target_knn),
-                          self.guided, self.candidates, move(self.T_teacher), self.T_gt, self.T_teacher_metric,
-                          self.centers, self.names)
+    def inputs(self, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The network's inputs on `device`; the reference motions stay where they are, read only by
+        the loss that uses them (the teacher's) or by the metrics (the ground truth)."""
+        return self.source.to(device), self.target.to(device), self.source_knn.to(device), self.target_knn.to(device)
 
 
 def rotation_zyx(yaw_deg: float, pitch_deg: float, roll_deg: float) -> np.ndarray:
@@ -89,22 +89,6 @@ def random_motion(rng: np.random.Generator, yaw_deg: float, tilt_deg: float, tra
     T[:3, :3] = rotation_zyx(yaw, pitch, roll)
     T[:3, 3] = rng.uniform(-1, 1, 3) * translation_m
     return T
-
-
-def knn_indices(xyz: np.ndarray, k: int) -> np.ndarray:
-    """(N, k) int64 nearest neighbours of each point, itself excluded (pykdtree when present, else torch)."""
-    try:
-        from pykdtree.kdtree import KDTree
-    except ImportError:
-        pts = torch.from_numpy(np.ascontiguousarray(xyz, dtype=np.float32))
-        idx = torch.cdist(pts, pts).topk(k + 1, largest=False).indices.numpy()
-    else:
-        tree = KDTree(np.ascontiguousarray(xyz, dtype=np.float32), leafsize=16)
-        idx = tree.query(np.ascontiguousarray(xyz, dtype=np.float32), k=k + 1)[1].astype(np.int64)
-    own = np.arange(len(xyz))[:, None]
-    keep = idx != own
-    keep[keep.sum(1) > k, -1] = False  # a duplicate point listed before itself: drop the farthest
-    return idx[keep].reshape(len(xyz), k)
 
 
 def network_motion(T: np.ndarray, center: np.ndarray) -> np.ndarray:

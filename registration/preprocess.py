@@ -10,6 +10,7 @@ import torch
 from kiss_icp.voxelization import voxel_down_sample as kiss_voxel_down_sample
 
 from odom.errors import RegistrationError
+from registration.knn import nearest_neighbours  # noqa: F401  (re-exported)
 
 
 def clean_points(xyz: np.ndarray, min_points: int = 3) -> np.ndarray:
@@ -91,20 +92,6 @@ def knn_numpy(xyz: np.ndarray, k: int) -> np.ndarray:
     if (idx[:, 0] == np.arange(len(idx))).all():  # the usual case: each point is its own nearest hit
         return idx[:, 1:]
     return _drop_self(torch.from_numpy(idx)[None])[0].numpy()  # duplicated points
-
-
-def nearest_neighbours(query: np.ndarray, points: np.ndarray, k: int) -> np.ndarray:
-    """(Q, k) int64 indices into `points` of each query's k nearest points, nearest first.
-
-    pykdtree in float32: 1.7 ms for 2048 points and k = 17 here, against open3d's kNN search at
-    2.5 ms and scipy cKDTree's 7 ms.
-    """
-    from pykdtree.kdtree import KDTree
-
-    k = min(k, len(points))
-    tree = KDTree(np.ascontiguousarray(points, dtype=np.float32), leafsize=16)
-    _, idx = tree.query(np.ascontiguousarray(query, dtype=np.float32), k=k)
-    return idx.reshape(len(query), k).astype(np.int64)
 
 
 def knn_graph(xyz: torch.Tensor, k: int) -> torch.Tensor:

@@ -183,11 +183,10 @@ class PackTrainer:
 
     # -- steps -----------------------------------------------------------------------------------
     def forward(self, batch: TrainBatch) -> RIENetOutput:
-        b = batch.to(self.device)
+        src, tgt, src_knn, tgt_knn = batch.inputs(self.device)
         if batch.guided:
-            return self.model(b.source, b.target, b.source_knn, b.target_knn, candidates=batch.candidates,
-                              n_iters=self.rienet.n_iters_with_init)
-        return self.model(b.source, b.target, b.source_knn, b.target_knn)
+            return self.model(src, tgt, src_knn, tgt_knn, candidates=batch.candidates, n_iters=self.rienet.n_iters_with_init)
+        return self.model(src, tgt, src_knn, tgt_knn)
 
     def losses(self, batch: TrainBatch, out: RIENetOutput) -> tuple[torch.Tensor, dict[str, float]]:
         terms = self.loss(out)

@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 
 from odom.datasets import get_sequence
-from registration.api import Registrar
-from registration.bench import benchmark_pairs, get_method
-from registration.config import load_rienet_config
-from registration.metrics import pair_errors
+from registration.api import Fitness, Registrar, RegistrationResult, Timing
+from registration.bench import GuessMethod, RIENetMethod, benchmark_pairs, get_method, markdown_table, score_method
+from registration.config import RIENetConfig, load_rienet_config
+from registration.metrics import correspondence_right, inlier_metrics, pair_errors
+from registration.synthetic import random_transform, synthetic_pair
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -152,3 +153,71 @@ def test_bench_tool_rejects_a_sequence_without_ground_truth(tmp_path: Path, caps
         rng.normal(size=(500, 4)).astype(np.float32).tofile(folder / f"{i:06d}.bin")
     assert _bench_tool().main([str(folder), "--gap", "1", "--methods", "icp"]) == 1
     assert "ground-truth" in capsys.readouterr().out
+
+
+class _FixedCorrespondences(RIENetMethod):
+    """A RIENet method whose results are given: (source (n, 3), pseudo (n, 3), weights (n,)) per pair."""
+
+    def __init__(self, results: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> None:
+        self.name, self.candidates, self.results, self.calls = "fixed", None, results, 0
+
+    def register_result(self, source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None) -> RegistrationResult:
+        src, pseudo, w = self.results[self.calls]
+        self.calls += 1
+        return RegistrationResult(np.eye(4), src, pseudo, w, Fitness(float(w.mean()), 0.0), Timing(0.0, 0.0, 0.0, 0.0))
+
+
+def test_bench_feeds_inlier_metrics_the_ground_truth_labels() -> None:
+    # Two pairs with different motions (metres, so that the identity or the other pair's motion
+    # labels differently). Per pair: 3 right correspondences (the pseudo target 0.2 m from T p) and
+    # 5 wrong ones (2 m off), 6/16 right over both pairs.
+    rng = np.random.default_rng(4)
+    T_gt = np.stack([random_transform(rng, 20.0, 5.0), random_transform(rng, 20.0, 5.0)])  # (2, 4, 4)
+    right = np.array([True, False, True, False, False, True, False, False])  # (8,)
+    cases = []
+    for T in T_gt:
+        src = rng.normal(size=(8, 3)) * 10.0  # (8, 3) source frame
+        offset = rng.normal(size=(8, 3))
+        offset *= np.where(right, 0.2, 2.0)[:, None] / np.linalg.norm(offset, axis=1, keepdims=True)
+        cases.append((src, src @ T[:3, :3].T + T[:3, 3] + offset))  # pseudo (8, 3), target frame
+    scans = [(np.zeros((1, 3)), np.zeros((1, 3)))] * 2  # not read by the fixed results
+    for weights, auc in ((np.where(right, 0.9, 0.1), 1.0), (np.where(right, 0.1, 0.9), 0.0), (np.full(8, 0.7), 0.5)):
+        method = _FixedCorrespondences([(src, pseudo, weights) for src, pseudo in cases])
+        r = score_method(method, scans, T_gt, [None, None], gap=1, data="constructed")
+        assert method.calls == 2
+        assert r.inlier_auc == auc and r.right_fraction == 6 / 16, r
+        for src, pseudo in cases:
+            np.testing.assert_array_equal(correspondence_right(src, pseudo, T_gt[0 if src is cases[0][0] else 1]), right)
+
+
+SMALL = dict(preset="test", k=8, conv_channels=[8, 8, 16, 16], emb_dims=32, k2=4, num_points=256,
+             voxel_size=0.2, n_iters=2, n_iters_with_init=2, device="cpu")
+
+
+def test_bench_scores_rienet_correspondences_on_synthetic_pairs() -> None:
+    """Guided RIENet (random weights, small net) from a guess near the truth: the bench's right
+    fraction and AUC are those of the result's own correspondences against the ground truth."""
+    rng = np.random.default_rng(0)
+    pairs, T_gt, guesses = [], [], []
+    for _ in range(2):
+        src, tgt, T = synthetic_pair(3000, rng, max_angle_deg=5.0, max_translation=1.0)
+        pairs.append((src, tgt))
+        T_gt.append(T)
+        guesses.append(random_transform(rng, 0.5, 0.1) @ T)
+    T_gt = np.stack(T_gt)  # (2, 4, 4) T_target_source
+    method = RIENetMethod("rienet-test-guided4", RIENetConfig(**SMALL), weights=None, candidates=4)
+    r = score_method(method, pairs, T_gt, guesses, gap=1, data="synthetic", init="constant-velocity")
+    assert r.inlier_auc is not None and r.right_fraction is not None
+    assert 0.0 <= r.inlier_auc <= 1.0 and 0.0 < r.right_fraction < 1.0, r
+    weights, right = [], []
+    for (src, tgt), T, guess in zip(pairs, T_gt, guesses):
+        res = method.register_result(src, tgt, guess)  # the same sampling: the same result
+        weights.append(res.inlier_weights)
+        right.append(correspondence_right(res.source_points, res.pseudo_targets, T))
+    expected = inlier_metrics(np.concatenate(weights), np.concatenate(right))
+    assert r.right_fraction == expected.right_fraction and r.inlier_auc == expected.inlier_auc
+    assert r.right_fraction > 0.2  # measured 0.42: the pseudo targets lie near T_gt p, not near guess p
+    guess = score_method(GuessMethod(), pairs, T_gt, guesses, gap=1, data="synthetic")
+    assert guess.inlier_auc is None and guess.right_fraction is None
+    table = markdown_table([r, guess])
+    assert f"| {r.inlier_auc:.3f} | {r.right_fraction:.3f} |" in table and "| init |" in table and "| - | - |" in table

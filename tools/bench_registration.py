@@ -6,7 +6,9 @@
 
 Accuracy: pairs (i, i + gap) of a sequence with ground truth (e.g. kitti/01), voxel 0.3 m,
 2048 points, no initial guess (or --init constant-velocity); MAE(R) deg, MAE(t) m, MIE(R) deg, MIE(t) m and median ms per
-pair for each method on the same pairs. Methods: rienet-fast, rienet-paper, rienet-fast+icp,
+pair for each method on the same pairs. RIENet methods (not +icp) add, over all their correspondences, the
+inlier weights' ROC AUC for right vs wrong ones (the pseudo target within 0.6 m of where the ground truth
+puts the source point) and the share that is right. Methods: rienet-fast, rienet-paper, rienet-fast+icp,
 fpfh-ransac, icp, init (the guess itself), and [LABEL=]rienet@CHECKPOINT[+icp] for any trained checkpoint.
 --json-dir writes OUT/<method>.json and OUT/table.md.
 """
