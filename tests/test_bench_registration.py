@@ -1,4 +1,5 @@
-"""The shipped weights on real KITTI pairs, and the accuracy benchmark tool's outputs."""
+"""The shipped weights on real KITTI pairs against no motion and random weights, and the accuracy
+benchmark tool's outputs, with the inlier evaluation it scores."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from odom.datasets import get_sequence
 from registration.api import Fitness, Registrar, RegistrationResult, Timing
 from registration.bench import GuessMethod, RIENetMethod, benchmark_pairs, get_method, markdown_table, score_method
 from registration.config import RIENetConfig, load_rienet_config
-from registration.metrics import correspondence_right, inlier_metrics, pair_errors
+from registration.metrics import PairErrors, correspondence_right, inlier_metrics, pair_errors
 from registration.synthetic import random_transform, synthetic_pair
 
 REPO = Path(__file__).resolve().parents[1]
@@ -27,20 +28,28 @@ def _bench_tool():
     return module
 
 
-KEYS = {"mae_r_deg", "mae_t_m", "mie_r_deg", "mie_t_m", "ms_per_pair", "pairs", "gap"}
+KEYS = {"mae_r_deg", "mae_t_m", "mie_r_deg", "mie_t_m", "ms_per_pair", "pairs", "gap", "inlier_auc", "right_fraction"}
 
-# registration/weights/fast.pt on these 5 pairs, each registered with 4 sampling seeds (20
-# registrations; the true motion is ~1.0 m per pair), measured 2026-12-14 (MODEL_CARD.md): rotation
-# mean 1.95 deg, max 5.38 deg; translation mean 1.26 m, max 2.23 m, i.e. WORSE than estimating no
-# motion at all. One seed alone is not a measurement: over four permutations of the same voxels the
-# 5-pair mean ranged 0.55-1.35 m. The issue's target (0.2 deg, 10 cm) is MISSED by these
-# under-trained CPU weights. (A retrained candidate reached 1.40 deg / 0.89 m but broke loop closure
-# on the demo town and is not shipped: MODEL_CARD.md.)
+# registration/weights/fast.pt on 5 pairs of consecutive scans (the true motion ~1.0 m and ~2.2 deg
+# per pair), each registered with 4 sampling seeds: 20 registrations. One seed alone is not a
+# measurement: over four permutations of the same voxels the 5-pair mean ranged 0.55-1.35 m.
+# Measured (mean MIE over the 20), against estimating no motion (the identity) and the same
+# network with random weights (Registrar(config, weights=None), seeds 0-3):
+#
+#                      rotation deg   translation m
+#   shipped fast.pt        1.95           1.26
+#   no motion              2.22           1.01
+#   random weights         6.03           1.95
+#
+# The shipped weights beat no motion in rotation but NOT in translation, where they are 1.25x the
+# no-motion error (random weights 1.94x); single registrations reach 5.4 deg and 2.2 m. The issue's
+# target (0.2 deg, 10 cm) is missed by these under-trained CPU weights (MODEL_CARD.md).
 SEEDS = (0, 1, 2, 3)
-MAX_ROT_DEG = 7.0  # any single registration
-MAX_TRANS_M = 2.6
-MEAN_ROT_DEG = 2.3  # over all 20
-MEAN_TRANS_M = 1.45
+
+
+def _no_motion(ref: list[np.ndarray]) -> PairErrors:
+    """Per-pair errors of estimating the identity against `ref` (4, 4) transforms."""
+    return pair_errors(np.repeat(np.eye(4)[None], len(ref), axis=0), np.stack(ref))
 
 
 def test_shipped_fast_weights_register_kitti_pairs(kitti_root: Path) -> None:
@@ -54,35 +63,58 @@ def test_shipped_fast_weights_register_kitti_pairs(kitti_root: Path) -> None:
         for i, j in pairs:
             est.append(registrar.register(seq[j].points, seq[i].points).transform)
             ref.append(np.linalg.inv(gt[i]) @ gt[j])
-    err = pair_errors(np.stack(est), np.stack(ref))
+    err, still = pair_errors(np.stack(est), np.stack(ref)), _no_motion(ref)
     assert len(err.mie_r_deg) == len(SEEDS) * 5
-    assert err.mie_r_deg.max() < MAX_ROT_DEG, err.mie_r_deg
-    assert err.mie_t_m.max() < MAX_TRANS_M, err.mie_t_m
-    assert err.mie_r_deg.mean() < MEAN_ROT_DEG, err.mie_r_deg
-    assert err.mie_t_m.mean() < MEAN_TRANS_M, err.mie_t_m
+    assert err.mie_r_deg.mean() < 0.95 * still.mie_r_deg.mean(), (err.mie_r_deg, still.mie_r_deg)  # 0.88x
+    # worse than no motion (1.25x, above); random weights reach 1.94x
+    assert err.mie_t_m.mean() < 1.4 * still.mie_t_m.mean(), (err.mie_t_m, still.mie_t_m)
 
 
 # The same weights from the odometry's situation: a constant-velocity guess (the previous pair's
 # true motion, within 8 mm / 0.16 deg here) and guided matching among each point's 8 nearest target
-# points. Measured 2026-12-14 over 4 seeds x 5 pairs: rotation mean 0.125 deg, max 0.229 deg;
-# translation mean 6.7 cm, max 11.5 cm. Rotation improves on the guess; translation does not (the
-# guess is better than 2048 sampled points resolve). Dense matching from the same guess: 1.23 deg / 0.78 m.
+# points, 4 seeds x 5 pairs. There the pose does not tell the shipped weights from random ones:
+#
+#                      rotation deg (mean, max)   translation m (mean, max)   inlier AUC
+#   shipped fast.pt        0.125, 0.229               0.067, 0.115              0.72
+#   random weights         0.122, 0.255               0.056, 0.103              0.51
+#   the guess itself       0.161, 0.218               0.008, 0.015
+#
+# Both improve the guess's rotation and neither its translation (the guess is better than 2048
+# sampled points resolve): the pose limits below test guided matching from a guess, whatever the
+# weights. What the shipped weights add is the inlier evaluation: their weights rank right
+# correspondences (pseudo target within 0.6 m of the true position) above wrong ones, random ones
+# do not. Dense matching from the same guess: 1.23 deg / 0.78 m.
 GUIDED_PAIRS = ((5, 6), (13, 14), (21, 22), (29, 30), (37, 38))
+
+
+def _guided_registrations(seq, weights) -> tuple[list[np.ndarray], list[np.ndarray], float]:
+    """(estimates, ground truth, inlier AUC over all correspondences) of the fast preset with
+    `weights` on GUIDED_PAIRS from the constant-velocity guess, for every seed."""
+    gt = seq.gt_poses
+    est, ref, w, right = [], [], [], []
+    for seed in SEEDS:
+        cfg = load_rienet_config("fast").model_copy(update={"device": "cpu", "seed": seed})
+        registrar = Registrar(cfg, weights=weights)
+        for i, j in GUIDED_PAIRS:
+            guess = np.linalg.inv(gt[i - 1]) @ gt[i]
+            T = np.linalg.inv(gt[i]) @ gt[j]
+            res = registrar.register(seq[j].points, seq[i].points, init=guess, candidates=8)
+            est.append(res.transform)
+            ref.append(T)
+            w.append(res.inlier_weights)
+            right.append(correspondence_right(res.source_points, res.pseudo_targets, T))
+    return est, ref, inlier_metrics(np.concatenate(w), np.concatenate(right)).inlier_auc
 
 
 def test_shipped_fast_weights_guided_from_a_constant_velocity_guess(kitti_root: Path) -> None:
     seq = get_sequence("kitti/01", kitti_root)
     gt = seq.gt_poses
-    est, ref = [], []
-    for seed in SEEDS:
-        cfg = load_rienet_config("fast").model_copy(update={"device": "cpu", "seed": seed})
-        registrar = Registrar(cfg, weights="default")
-        for i, j in GUIDED_PAIRS:
-            guess = np.linalg.inv(gt[i - 1]) @ gt[i]
-            est.append(registrar.register(seq[j].points, seq[i].points, init=guess, candidates=8).transform)
-            ref.append(np.linalg.inv(gt[i]) @ gt[j])
+    est, ref, auc = _guided_registrations(seq, "default")
+    _, _, auc_random = _guided_registrations(seq, None)
+    assert auc > 0.65 and auc > auc_random + 0.1, (auc, auc_random)
     err = pair_errors(np.stack(est), np.stack(ref))
-    assert err.mie_r_deg.max() < 0.35 and err.mie_r_deg.mean() < 0.17, err.mie_r_deg
+    guess = pair_errors(np.stack([np.linalg.inv(gt[i - 1]) @ gt[i] for i, _ in GUIDED_PAIRS] * len(SEEDS)), np.stack(ref))
+    assert err.mie_r_deg.mean() < 0.9 * guess.mie_r_deg.mean() and err.mie_r_deg.max() < 0.35, err.mie_r_deg
     assert err.mie_t_m.max() < 0.16 and err.mie_t_m.mean() < 0.09, err.mie_t_m
 
 
@@ -102,24 +134,28 @@ def test_benchmark_pairs_and_methods() -> None:
         get_method("sift")
 
 
-# consecutive scans (~1 m apart): ICP converges; the under-trained fast weights stay near their 5-pair limits above
-LIMITS = {"icp": (0.5, 0.3), "rienet-fast": (MAX_ROT_DEG, MAX_TRANS_M)}
-
-
 def test_bench_tool_writes_json_and_table(kitti_root: Path, tmp_path: Path, capsys) -> None:
     out = tmp_path / "bench"
-    argv = ["kitti/01", "--data-root", str(kitti_root), "--gap", "1", "--max-pairs", "2", "--methods", "rienet-fast,icp", "--json-dir", str(out)]
+    argv = ["kitti/01", "--data-root", str(kitti_root), "--gap", "1", "--max-pairs", "2", "--methods", "rienet-fast,icp,init",
+            "--json-dir", str(out)]
     assert _bench_tool().main(argv) == 0
     stdout = capsys.readouterr().out
-    for method in ("rienet-fast", "icp"):
-        data = json.loads((out / f"{method}.json").read_text())
+    rienet, icp, still = (json.loads((out / f"{m}.json").read_text()) for m in ("rienet-fast", "icp", "init"))
+    for data in (rienet, icp, still):
         assert KEYS <= data.keys()
         assert data["pairs"] == 2 and data["gap"] == 1
-        assert 0.0 <= data["mie_r_deg"] < LIMITS[method][0] and 0.0 <= data["mie_t_m"] < LIMITS[method][1], data
         assert data["mae_r_deg"] <= data["mie_r_deg"] + 1e-9  # |euler| mean <= the angle for small errors
+    # consecutive scans (~1 m, 1.9 deg apart; "init" is no motion here): ICP converges. The shipped
+    # fast weights beat no motion in rotation only (measured 1.43 vs 1.87 deg; random weights 6.7 deg)
+    # and are worse in translation (1.51 vs 1.05 m), which this test leaves to the 20-registration one above.
+    assert icp["mie_r_deg"] < 0.5 and icp["mie_t_m"] < 0.3, icp
+    assert rienet["mie_r_deg"] < 0.9 * still["mie_r_deg"], (rienet, still)
+    assert 0.0 <= rienet["inlier_auc"] <= 1.0 and 0.0 < rienet["right_fraction"] < 1.0, rienet
+    assert icp["inlier_auc"] is icp["right_fraction"] is still["inlier_auc"] is still["right_fraction"] is None
     table = (out / "table.md").read_text()
-    assert "| rienet-fast |" in table and "| icp |" in table and "MIE(t) m" in table
-    assert "| icp |" in stdout
+    assert "| rienet-fast |" in table and "| icp |" in table and "MIE(t) m" in table and "| inlier AUC | right |" in table
+    assert f"| {rienet['inlier_auc']:.3f} | {rienet['right_fraction']:.3f} |" in table
+    assert "| icp |" in stdout and "| - | - |" in stdout
 
 
 def test_bench_constant_velocity_init_scores_the_guess_and_icp_from_it(kitti_root: Path, tmp_path: Path) -> None:
@@ -186,8 +222,8 @@ def test_bench_feeds_inlier_metrics_the_ground_truth_labels() -> None:
         r = score_method(method, scans, T_gt, [None, None], gap=1, data="constructed")
         assert method.calls == 2
         assert r.inlier_auc == auc and r.right_fraction == 6 / 16, r
-        for src, pseudo in cases:
-            np.testing.assert_array_equal(correspondence_right(src, pseudo, T_gt[0 if src is cases[0][0] else 1]), right)
+    for (src, pseudo), T in zip(cases, T_gt):  # the construction is what correspondence_right labels
+        np.testing.assert_array_equal(correspondence_right(src, pseudo, T), right)
 
 
 SMALL = dict(preset="test", k=8, conv_channels=[8, 8, 16, 16], emb_dims=32, k2=4, num_points=256,
@@ -216,7 +252,7 @@ def test_bench_scores_rienet_correspondences_on_synthetic_pairs() -> None:
         right.append(correspondence_right(res.source_points, res.pseudo_targets, T))
     expected = inlier_metrics(np.concatenate(weights), np.concatenate(right))
     assert r.right_fraction == expected.right_fraction and r.inlier_auc == expected.inlier_auc
-    assert r.right_fraction > 0.2  # measured 0.42: the pseudo targets lie near T_gt p, not near guess p
+    assert r.right_fraction > 0.2  # measured 0.42
     guess = score_method(GuessMethod(), pairs, T_gt, guesses, gap=1, data="synthetic")
     assert guess.inlier_auc is None and guess.right_fraction is None
     table = markdown_table([r, guess])

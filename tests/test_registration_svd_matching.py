@@ -186,6 +186,80 @@ def test_graph_inlier_inference_path_equals_the_convolutions() -> None:
     assert (fast - fast.mean()).abs().max() > 1e-3  # the weights vary: the comparison means something
 
 
+def _graph_inlier_logits(module, src: torch.Tensor, pseudo: torch.Tensor, knn: torch.Tensor) -> torch.Tensor:
+    """g (B, N) of GraphInlierEvaluator by hand, through its nn.Sequential layers in whatever mode they are in:
+    edges e_ik = x_i - x_k over p_i's k2 neighbours, v on the p and q' edges in one batch, e = v(e^p) - v(e^q'),
+    tau = softmax over the neighbours of u(e), g on the tau-weighted sum of u's hidden layer."""
+    B, N, _ = src.shape
+    idx = knn[..., : module.k2]  # (B, N, k2)
+    both = torch.cat([src, pseudo])  # (2B, N, 3)
+    rows = torch.arange(2 * B)[:, None, None]  # (2B, 1, 1)
+    edges = both[:, :, None, :] - both[rows, torch.cat([idx, idx])]  # (2B, N, k2, 3)
+    f = module.v(edges.permute(0, 3, 2, 1))  # (2B, c2, k', N)
+    e = f[:B] - f[B:]  # (B, c2, k', N)
+    h = module.u_hidden(e)  # (B, att, k', N)
+    tau = torch.softmax(module.u_logits(h), dim=2)  # (B, att, k', N)
+    return module.g((tau * h).sum(dim=2))[:, 0]  # (B, N)
+
+
+def test_graph_inlier_weight_is_one_minus_tanh_of_the_logit() -> None:
+    from registration.inlier import GraphInlierEvaluator
+
+    torch.manual_seed(11)
+    # float64: the logits are spread below by a factor ~600, which float32's rounding would follow
+    module = GraphInlierEvaluator(k2=8, kernel_size=3, edge_channels=(16, 32), attention_channels=16, weight_hidden=8).double()
+    with torch.no_grad():
+        bn = module.v[1]
+        bn.running_mean.uniform_(-0.5, 0.5)
+        bn.running_var.uniform_(0.5, 2.0)
+        bn.weight.uniform_(0.5, 1.5)
+        bn.bias.uniform_(-0.2, 0.2)
+    src = torch.randn(2, 200, 3, dtype=torch.float64) * 5  # (B, N, 3)
+    pseudo = src + torch.rand(2, 200, 1, dtype=torch.float64) * torch.randn_like(src)  # each correspondence 0-1 m off on its own scale
+    knn = torch.randint(0, 200, (2, 200, 10))  # (B, N, K)
+    module.eval()  # the channels-last path with BN folded: it does not call module.g
+    with torch.no_grad():  # the seeded init gives g within 0.22-0.26: spread it to std 2 around 0
+        g0 = _graph_inlier_logits(module, src, pseudo, knn)
+        last = module.g[2]
+        scale = 2.0 / g0.std()
+        last.bias.copy_((last.bias - g0.mean()) * scale)
+        last.weight.mul_(scale)
+    with torch.no_grad():
+        w_eval = module(src, pseudo, knn)
+        g_eval = _graph_inlier_logits(module, src, pseudo, knn)  # the Sequential layers, BN on running stats
+    torch.testing.assert_close(w_eval, 1.0 - torch.tanh(g_eval.abs()), atol=1e-6, rtol=0)
+    module.train()  # BN on the batch statistics, the convolution path
+    logits = []  # module.g's output inside forward
+    hook = module.g.register_forward_hook(lambda _m, _i, out: logits.append(out[:, 0]))
+    with torch.no_grad():
+        w_train = module(src, pseudo, knn)
+    hook.remove()
+    with torch.no_grad():
+        g_train = _graph_inlier_logits(module, src, pseudo, knn)
+    assert len(logits) == 1
+    torch.testing.assert_close(logits[0], g_train, atol=1e-6, rtol=0)
+    torch.testing.assert_close(w_train, 1.0 - torch.tanh(logits[0].abs()), atol=1e-6, rtol=0)
+    assert g_eval.abs().max() > 3.0 and (g_eval.abs() < 0.2).any()  # w from ~0 to ~1
+    assert (g_train > 0).any() and (g_train < 0).any()  # |g| matters
+    assert (g_eval - g_train).abs().max() > 1e-2  # the two BN modes differ: each path is checked on its own
+
+
+def test_mlp_inlier_weight_is_one_minus_tanh_of_the_logit() -> None:
+    from registration.inlier import MLPInlierEvaluator
+
+    torch.manual_seed(12)
+    module = MLPInlierEvaluator((32, 16))
+    with torch.no_grad():
+        module.mlp[4].weight.mul_(4.0)
+    src = torch.randn(2, 100, 3) * 5  # (B, N, 3)
+    pseudo = src + torch.randn_like(src)
+    with torch.no_grad():
+        w = module(src, pseudo, torch.zeros(2, 100, 4, dtype=torch.long))
+        g = module.mlp(torch.cat([src, pseudo], dim=-1))[..., 0]  # (B, N)
+    torch.testing.assert_close(w, 1.0 - torch.tanh(g.abs()), atol=1e-6, rtol=0)
+    assert g.abs().max() > 1.5 and (g.abs() < 0.3).any()
+
+
 @pytest.mark.parametrize("training", [False, True])
 def test_edge_layer_pooled_equals_pooling_its_output(training: bool) -> None:
     from registration.features import EdgeLayer
