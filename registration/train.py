@@ -128,6 +128,7 @@ class TrainSummary:
     best: ValResult | None
     history: list[dict] = field(default_factory=list)  # validation results, one dict per run
     stopped_by: str = "max_steps"
+    steps_per_hour: float = 0.0  # this run's training rate (validation included)
 
 
 class Trainer:
@@ -315,7 +316,7 @@ class Trainer:
             self._validate_and_keep_best()  # the untrained baseline of the curve
         bar = tqdm(total=cfg.max_steps, initial=self.step, disable=not progress, dynamic_ncols=True, mininterval=2.0)
         stopped_by = "max_steps"
-        last_saved = self.step
+        last_saved = first_step = self.step
         while self.step < cfg.max_steps:
             if deadline is not None and time.perf_counter() > deadline:
                 stopped_by = "max_minutes"
@@ -323,8 +324,10 @@ class Trainer:
             terms = self.train_step(self.next_batch())
             f = terms.as_floats()
             bar.update(1)
+            rate = (self.step - first_step) / max(time.perf_counter() - self._t0, 1e-9) * 3600.0
             bar.set_postfix(loss=f"{f['total']:.3f}", lg=f"{f['global_alignment']:.3f}", ln=f"{f['neighbourhood_consensus']:.3f}",
-                            ls=f"{f['spatial_consistency']:.3f}", lr=f"{self.scheduler.get_last_lr()[0]:.1e}", refresh=False)
+                            ls=f"{f['spatial_consistency']:.3f}", lr=f"{self.scheduler.get_last_lr()[0]:.1e}",
+                            steps_per_h=f"{rate:.0f}", refresh=False)
             if self.step % cfg.validation.every_steps == 0:
                 val = self._validate_and_keep_best()
                 if val is not None:
@@ -343,8 +346,10 @@ class Trainer:
             self.save(self.out_dir / "last.pt")
         if self.best is None:  # no validation data: the last model is the one to ship
             self.save_weights(self.out_dir / "best.pt")
-        wall = time.perf_counter() - self._t0 + self._wall0
-        return TrainSummary(self.step, wall, self.best, list(self.history), stopped_by)
+        run_s = time.perf_counter() - self._t0
+        wall = run_s + self._wall0
+        rate = (self.step - first_step) / max(run_s, 1e-9) * 3600.0
+        return TrainSummary(self.step, wall, self.best, list(self.history), stopped_by, rate)
 
 
 def get_trainer(config: TrainConfig) -> Trainer:

@@ -118,7 +118,7 @@ def main() -> int:
         Path(args.export).parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(out / "best.pt", args.export)
     best = summary.best
-    print(f"{summary.steps} steps in {summary.wall_s / 60:.1f} min (stopped by {summary.stopped_by}); "
+    print(f"{summary.steps} steps in {summary.wall_s / 60:.1f} min, {summary.steps_per_hour:.0f} steps/h (stopped by {summary.stopped_by}); "
           f"best val at step {best.step if best else '-'}: {best.as_dict() if best else 'no validation data'}; weights {out / 'best.pt'}")
     return 0
 

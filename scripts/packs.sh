@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# Build the training packs from ../shared/data (once; skipped when present). Never commit them.
+#   data_packs/real.npz       the 254 real unlabelled KITTI raw scans of 3 drives + kiss-icp's trajectories
+#   data_packs/val_synth.npz  the held-out synthetic town val-a (seed 101, 250 m) with its ground truth
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PY:-.venv/bin/python}
+SHARED=${SHARED:-../shared/data}
+mkdir -p data_packs
+if [ ! -f data_packs/real.npz ]; then
+  "$PY" tools/build_train_pack.py data_packs/real.npz \
+    raw0926="$SHARED/kitti-raw-2011_09_26/velodyne" \
+    extra_a="$SHARED/kitti-raw-extra/a/velodyne" \
+    extra_b="$SHARED/kitti-raw-extra/b/velodyne" --no-progress
+fi
+if [ ! -f data_packs/val_synth.npz ]; then
+  "$PY" tools/build_train_pack.py data_packs/val_synth.npz val_a=synthetic/val-a@101:250 --no-progress
+fi
+ls -la data_packs

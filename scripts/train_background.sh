@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# Start or resume a long RIENet training run in the background, for MINUTES of wall time.
+#   scripts/train_background.sh MINUTES [THREADS] [NAME]
+# NAME teacher (default): configs/train_teacher.json, the paper's losses + kiss-icp's trajectory as teacher.
+# NAME paper: the same recipe with the paper's losses alone (teacher off, identity guesses), its ablation.
+# Resumes from runs/NAME/last.pt, else from the committed state registration/weights/train_state/NAME_last.pt,
+# else starts from the shipped fast weights. Log: runs/NAME/train.log. scripts/save_train_state.sh NAME
+# copies the state for committing. NICE=19 runs it at the lowest priority.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+MINUTES=${1:?usage: scripts/train_background.sh MINUTES [THREADS] [NAME]}
+THREADS=${2:-1}
+NAME=${3:-teacher}
+PY=${PY:-.venv/bin/python}
+OUT=runs/$NAME
+COMMITTED=registration/weights/train_state/${NAME}_last.pt
+case "$NAME" in
+  teacher) RECIPE=() ;;
+  paper) RECIPE=(--set teacher=null --set sampler.guess_from_teacher=false) ;;
+  *) echo "error: unknown run name $NAME (teacher or paper)" >&2; exit 2 ;;
+esac
+bash scripts/packs.sh >/dev/null
+mkdir -p "$OUT"
+if [ -f "$OUT/last.pt" ]; then START=(--resume "$OUT/last.pt")
+elif [ -f "$COMMITTED" ]; then START=(--resume "$COMMITTED")
+else START=(--init-weights registration/weights/fast.pt --override huber_beta=0.0225)
+fi
+nohup nice -n "${NICE:-0}" "$PY" tools/train_pack.py --settings configs/train_teacher.json "${RECIPE[@]}" "${START[@]}" \
+  --out-dir "$OUT" --max-minutes "$MINUTES" --threads "$THREADS" --no-progress --log-every 100 >> "$OUT/train.log" 2>&1 &
+echo "training $NAME in the background (pid $!), log $OUT/train.log, ${MINUTES} min"
