@@ -1,35 +1,35 @@
 """Mapping back end: GTSAM pose graph, loop closure candidates and the global point map.
 
-The only package that imports gtsam.
+The only package that imports gtsam. The names below load on first use, so that
+``mapping.errors`` imports without gtsam or pydantic.
 """
 
-from mapping.config import LoopClosureConfig, MapConfig, MappingConfig, MotionPriorConfig, PoseGraphConfig
-from mapping.global_map import GlobalMap, get_global_map
-from mapping.loop_closure import (
-    DescriptorMatch,
-    LoopCandidateCheck,
-    LoopClosureDetector,
-    get_loop_closure_detector,
-)
-from mapping.noise import CovarianceAverage
-from mapping.pose_graph import FactorCounts, FactorKind, GraphErrors, PoseGraph, get_pose_graph
+from importlib import import_module
 
-__all__ = [
-    "CovarianceAverage",
-    "DescriptorMatch",
-    "FactorCounts",
-    "FactorKind",
-    "GlobalMap",
-    "GraphErrors",
-    "LoopCandidateCheck",
-    "LoopClosureConfig",
-    "LoopClosureDetector",
-    "MapConfig",
-    "MappingConfig",
-    "MotionPriorConfig",
-    "PoseGraph",
-    "PoseGraphConfig",
-    "get_global_map",
-    "get_loop_closure_detector",
-    "get_pose_graph",
-]
+_EXPORTS = {
+    "LoopClosureConfig": "mapping.config",
+    "MapConfig": "mapping.config",
+    "MappingConfig": "mapping.config",
+    "MotionPriorConfig": "mapping.config",
+    "PoseGraphConfig": "mapping.config",
+    "GlobalMap": "mapping.global_map",
+    "get_global_map": "mapping.global_map",
+    "DescriptorMatch": "mapping.loop_closure",
+    "LoopCandidateCheck": "mapping.loop_closure",
+    "LoopClosureDetector": "mapping.loop_closure",
+    "get_loop_closure_detector": "mapping.loop_closure",
+    "CovarianceAverage": "mapping.noise",
+    "FactorCounts": "mapping.pose_graph",
+    "FactorKind": "mapping.pose_graph",
+    "GraphErrors": "mapping.pose_graph",
+    "PoseGraph": "mapping.pose_graph",
+    "get_pose_graph": "mapping.pose_graph",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'mapping' has no attribute {name!r}")
+    return getattr(import_module(_EXPORTS[name]), name)

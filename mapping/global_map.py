@@ -14,7 +14,7 @@ import numpy as np
 import open3d as o3d
 
 from mapping.config import MapConfig
-from odom.errors import MappingError
+from mapping.errors import MappingError
 
 PoseLookup = Mapping[int, np.ndarray] | Callable[[int], np.ndarray]
 

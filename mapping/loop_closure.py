@@ -18,9 +18,9 @@ from scipy.spatial.transform import Rotation
 from mapping.config import LoopClosureConfig
 from mapping.noise import axis_sigmas
 from mapping.pose_graph import LoopClosure, measurement_error
-from odom.errors import MappingError
-from odom.metrics import LoopClosureErrors
-from odom.trajectory import relative, rotation_angle_deg
+from mapping.errors import MappingError
+from mapping.factor_errors import LoopClosureErrors
+from registration.geometry import relative, rotation_angle_deg
 
 PoseLookup = Mapping[int, np.ndarray] | Callable[[int], np.ndarray]
 

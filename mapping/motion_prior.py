@@ -24,7 +24,7 @@ from typing import Literal
 import gtsam
 import numpy as np
 
-from odom.errors import MappingError
+from mapping.errors import MappingError
 
 MotionModel = Literal["velocity", "acceleration"]
 

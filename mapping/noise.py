@@ -9,7 +9,7 @@ import gtsam
 import numpy as np
 
 from mapping.config import PoseGraphConfig
-from odom.errors import MappingError
+from mapping.errors import MappingError
 
 _ROT = slice(0, 3)
 _TRANS = slice(3, 6)

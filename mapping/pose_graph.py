@@ -17,8 +17,8 @@ from gtsam.symbol_shorthand import X
 from mapping.config import PoseGraphConfig
 from mapping.motion_prior import motion_prior_factor, motion_prior_terms, poses_needed
 from mapping.noise import between_noise, clamp_covariance, get_robust_kernel, prior_noise
-from odom.errors import MappingError
-from odom.trajectory import orthonormalize, rotation_angle_deg
+from mapping.errors import MappingError
+from registration.geometry import orthonormalize, rotation_angle_deg
 
 logger = logging.getLogger(__name__)
 

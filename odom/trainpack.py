@@ -43,14 +43,20 @@ class PackSource:
             except ValueError as exc:
                 raise DatasetError(f"{text!r}: the frame range after '#' is START:STOP") from exc
             frames = (a, b)
-        kw: dict = {}
-        if spec.startswith("synthetic/") and "@" in spec:
-            spec, opts = spec.split("@", 1)
-            seed, _, length = opts.partition(":")
-            kw["synthetic_seed"] = int(seed)
-            if length:
-                kw["synthetic_length_m"] = float(length)
+        spec, kw = split_synthetic_options(spec)
         return cls(name, spec, frames, data_root if spec.startswith("kitti/") else None, **kw)
+
+
+def split_synthetic_options(spec: str) -> tuple[str, dict]:
+    """`synthetic/NAME@SEED[:LENGTH_M]` -> (`synthetic/NAME`, {synthetic_seed, synthetic_length_m}); others unchanged."""
+    kw: dict = {}
+    if spec.startswith("synthetic/") and "@" in spec:
+        spec, opts = spec.split("@", 1)
+        seed, _, length = opts.partition(":")
+        kw["synthetic_seed"] = int(seed)
+        if length:
+            kw["synthetic_length_m"] = float(length)
+    return spec, kw
 
 
 def kiss_trajectory(scans: list[np.ndarray], config: KissIcpConfig | None = None) -> np.ndarray:

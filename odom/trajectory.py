@@ -14,6 +14,7 @@ from typing import IO
 import numpy as np
 
 from odom.errors import DatasetError
+from registration.geometry import invert, nearest_rotation, orthonormalize, relative, rotation_angle_deg  # noqa: F401  (re-exported)
 
 
 @dataclass
@@ -50,42 +51,6 @@ def cumulative_distance(poses: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(steps)])
 
 
-def relative(T_a: np.ndarray, T_b: np.ndarray) -> np.ndarray:
-    """T_a_b = inv(T_a) @ T_b."""
-    return invert(T_a) @ T_b
-
-
-def invert(T: np.ndarray) -> np.ndarray:
-    """Inverse of a rigid 4x4 transform (or a stack (..., 4, 4))."""
-    R = T[..., :3, :3]
-    t = T[..., :3, 3:]
-    out = np.zeros_like(T, dtype=np.float64)
-    Rt = np.swapaxes(R, -1, -2)
-    out[..., :3, :3] = Rt
-    out[..., :3, 3:] = -Rt @ t
-    out[..., 3, 3] = 1.0
-    return out
-
-
-def orthonormalize(T: np.ndarray) -> np.ndarray:
-    """(4, 4) copy of T with its rotation projected onto SO(3) (nearest in Frobenius norm).
-
-    Poses read from text files or composed in float32 are orthonormal only to ~1e-8, and
-    kiss-icp (Sophus) aborts the process on such a matrix. Already orthonormal (to 1e-12): unchanged."""
-    out = np.array(T, dtype=np.float64)
-    out[:3, :3] = nearest_rotation(out[:3, :3])
-    return out
-
-
-def nearest_rotation(R: np.ndarray) -> np.ndarray:
-    """(3, 3) rotation nearest to R in Frobenius norm (R itself when orthonormal to 1e-12)."""
-    R = np.asarray(R, dtype=np.float64)
-    if np.abs(R.T @ R - np.eye(3)).max() < 1e-12 and np.linalg.det(R) > 0:
-        return R
-    U, _, Vt = np.linalg.svd(R)
-    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
-
-
 def _so3_left_jacobian(phi: np.ndarray) -> np.ndarray:
     """(3, 3) V(phi) with t = V(phi) u for the SE(3) exponential of the twist (phi, u)."""
     theta = float(np.linalg.norm(phi))
@@ -106,14 +71,6 @@ def se3_power(T: np.ndarray, a: float) -> np.ndarray:
     out[:3, :3] = Rotation.from_rotvec(a * phi).as_matrix()
     out[:3, 3] = _so3_left_jacobian(a * phi) @ (a * u)
     return out
-
-
-def rotation_angle_deg(R: np.ndarray) -> np.ndarray:
-    """Angle of rotation matrices (..., 3, 3) in degrees; atan2 keeps tiny angles accurate."""
-    cos = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
-    axis = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
-    sin = np.linalg.norm(axis, axis=-1) / 2.0
-    return np.degrees(np.arctan2(sin, cos))
 
 
 def camera_to_lidar(poses_cam: np.ndarray, Tr: np.ndarray) -> np.ndarray:

@@ -16,8 +16,8 @@ import numpy as np
 import torch
 from pykdtree.kdtree import KDTree
 
-from odom.errors import CheckpointError, ConfigError, RegistrationError
-from odom.trajectory import orthonormalize, rotation_angle_deg
+from registration.errors import CheckpointError, ConfigError, RegistrationError
+from registration.geometry import orthonormalize, rotation_angle_deg
 from registration.checkpoint import load_model_weights
 from registration.config import RIENetConfig
 from registration.covariance import estimate_normals, registration_covariance

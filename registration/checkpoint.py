@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Any
 import torch
 from torch import nn
 
-from odom.errors import CheckpointError
+from registration.errors import CheckpointError
 from registration.fields import MODEL_FIELD_DEFAULTS, MODEL_FIELDS
 
 if TYPE_CHECKING:

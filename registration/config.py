@@ -7,8 +7,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from odom.errors import ConfigError
-from odom.yamlio import read_yaml_mapping
+from registration.errors import ConfigError
+from registration.yamlio import read_yaml_mapping
 from registration.fields import MODEL_FIELD_DEFAULTS, MODEL_FIELDS  # noqa: F401  (re-exported)
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 import torch
 from torch import nn
 
-from odom.errors import RegistrationError
+from registration.errors import RegistrationError
 from registration.features import DGCNN
 from registration.inlier import GraphInlierEvaluator, MLPInlierEvaluator
 from registration.matching import GuidedMatching, MatchingMap, MatchingRefinement, NeighbourhoodScore, PointPredictor

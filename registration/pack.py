@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from odom.errors import DatasetError
+from registration.errors import DatasetError
 
 QUANTUM_M = 0.01
 _LIMIT = np.iinfo(np.int16).max * QUANTUM_M

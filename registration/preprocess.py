@@ -9,7 +9,7 @@ import pandas as pd
 import torch
 from kiss_icp.voxelization import voxel_down_sample as kiss_voxel_down_sample
 
-from odom.errors import RegistrationError
+from registration.errors import RegistrationError
 from registration.knn import nearest_neighbours  # noqa: F401  (re-exported)
 
 

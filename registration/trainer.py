@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from odom.errors import CheckpointError, ConfigError
+from registration.errors import CheckpointError, ConfigError
 from registration.checkpoint import load_checkpoint, save_checkpoint
 from registration.fields import MODEL_FIELD_DEFAULTS, MODEL_FIELDS
 from registration.losses import RIENetLoss, TeacherLoss, get_loss

@@ -12,7 +12,7 @@ import pytest
 
 from odom.datasets import get_sequence
 from registration.api import Fitness, Registrar, RegistrationResult, Timing
-from registration.bench import GuessMethod, RIENetMethod, benchmark_pairs, get_method, markdown_table, score_method
+from odom.registration_bench import GuessMethod, RIENetMethod, benchmark_pairs, get_method, markdown_table, score_method
 from registration.config import RIENetConfig, load_rienet_config
 from registration.metrics import PairErrors, correspondence_right, inlier_metrics, pair_errors
 from registration.synthetic import random_transform, synthetic_pair

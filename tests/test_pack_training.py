@@ -231,8 +231,8 @@ def test_losses_never_read_ground_truth(tmp_path, pack, teacher):
 
 
 def test_old_trainer_loss_never_reads_ground_truth(tmp_path):
-    from registration.data import PairBatch
-    from registration.train import TrainConfig, Trainer
+    from odom.rienet_data import PairBatch
+    from odom.rienet_train import TrainConfig, Trainer
 
     rng = np.random.default_rng(0)
     trainer = Trainer(TrainConfig(model="fast", overrides={"num_points": 128, "n_iters": 1, "top_k_inliers": 64},
@@ -240,7 +240,7 @@ def test_old_trainer_loss_never_reads_ground_truth(tmp_path):
     pts = torch.from_numpy(structured_cloud(128, rng).astype(np.float32))[None].repeat(2, 1, 1)
     knn = torch.from_numpy(knn_indices(pts[0].numpy(), 16))[None].repeat(2, 1, 1)
     batch = PairBatch(pts, pts + 0.1, knn, knn, Poison(), np.zeros((2, 3)), np.ones(2), ["a", "b"])
-    assert np.isfinite(float(trainer.train_step(batch).total))
+    assert np.isfinite(float(trainer.train_step(batch).total.detach()))
 
 
 def test_training_smoke_lowers_loss_and_pose_error(tmp_path, pack):

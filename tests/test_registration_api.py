@@ -10,7 +10,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from odom.errors import CheckpointError, ConfigError, RegistrationError
+from registration.errors import CheckpointError, ConfigError, RegistrationError
 from registration import RIENetConfig, Registrar, get_registrar, load_rienet_config
 from registration.api import PreparedCloud
 from registration.checkpoint import load_checkpoint, save_checkpoint
@@ -212,7 +212,7 @@ def test_prepare_drops_non_finite_points(registrar: Registrar) -> None:
 
 
 def test_prepare_real_kitti_scan(kitti_root) -> None:
-    from registration.bench import load_kitti_scan
+    from odom.registration_bench import load_kitti_scan
 
     cfg = load_rienet_config("fast")
     reg = Registrar(cfg.model_copy(update={"device": "cpu"}), weights=None)

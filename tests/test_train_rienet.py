@@ -10,10 +10,10 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from registration.checkpoint import load_checkpoint
-from registration.data import AugmentConfig, PairDataset, SourceSpec
+from odom.rienet_data import AugmentConfig, PairDataset, SourceSpec
 from registration.metrics import pair_errors, registration_metrics
 from registration.synthetic import structured_cloud
-from registration.train import TrainConfig, Trainer, ValidationConfig
+from odom.rienet_train import TrainConfig, Trainer, ValidationConfig
 
 SMALL = dict(k=8, conv_channels=[8, 8, 16, 16], emb_dims=32, k2=4, num_points=96, top_k_inliers=48, huber_beta=0.0225, n_iters=2)
 
@@ -137,7 +137,7 @@ def test_registration_metrics_on_known_cases() -> None:
 
 
 def test_init_weights_fine_tunes_from_a_checkpoint_with_other_voxels(tmp_path: Path) -> None:
-    from odom.errors import CheckpointError
+    from registration.errors import CheckpointError
 
     trainer = Trainer(_config(tmp_path, max_steps=5))
     trainer.fit(progress=False)

@@ -15,12 +15,12 @@ if str(REPO_ROOT) not in sys.path:
 
 def main_guard(main: Callable[[], int | None]) -> None:
     """Run a tool's main(); library errors become one clear line on stderr and exit code 1."""
-    from odom.errors import OdomError
+    from odom.errors import LIBRARY_ERRORS
 
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:
         code = main()
-    except OdomError as exc:
+    except LIBRARY_ERRORS as exc:
         print(f"error: {exc}", file=sys.stderr)
         sys.exit(1)
     except KeyboardInterrupt:

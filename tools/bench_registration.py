@@ -23,7 +23,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from odom.errors import OdomError  # noqa: E402
+from odom.errors import LIBRARY_ERRORS  # noqa: E402
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -46,7 +46,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def run_speed(args: argparse.Namespace) -> None:
-    from registration.bench import run_speed as bench_speed
+    from odom.registration_bench import run_speed as bench_speed
 
     r = bench_speed(args.preset, args.data_root, args.repeats, args.weights)
     print(
@@ -61,8 +61,8 @@ def run_speed(args: argparse.Namespace) -> None:
 
 
 def run_accuracy(args: argparse.Namespace) -> None:
-    from registration.bench import DEFAULT_METHODS, markdown_table
-    from registration.bench import run_accuracy as bench_accuracy
+    from odom.registration_bench import DEFAULT_METHODS, markdown_table
+    from odom.registration_bench import run_accuracy as bench_accuracy
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()] if args.methods else list(DEFAULT_METHODS)
     results = bench_accuracy(args.spec, args.data_root, methods, gap=args.gap, max_pairs=args.max_pairs, init=args.init)
@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             print("nothing to do: pass a sequence SPEC (accuracy) or --speed")
             return 1
-    except OdomError as exc:
+    except LIBRARY_ERRORS as exc:
         print(f"error: {exc}")
         return 1
     return 0

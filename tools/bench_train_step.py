@@ -3,7 +3,7 @@
 
     tools/bench_train_step.py [--threads 2] [--rounds 5] [--steps 8] [--pack data_packs/real.npz]
 
-old: registration.train.Trainer on the 78 real scans (2048 points, dense matching, the paper's
+old: odom.rienet_train.Trainer on the 78 real scans (2048 points, dense matching, the paper's
 losses) — the step the shipped weights were trained with. new: registration.trainer.PackTrainer
 with configs/train_teacher.json (crops of 1024 of the 2048 points, half the steps guided, the
 teacher's losses added). Rounds alternate old and new so that load drifts hit both alike; the
@@ -34,8 +34,8 @@ def main() -> int:
     import numpy as np
     import torch
 
-    from registration.data import SourceSpec
-    from registration.train import TrainConfig, Trainer
+    from odom.rienet_data import SourceSpec
+    from odom.rienet_train import TrainConfig, Trainer
     from registration.trainer import ModelSpec, PackTrainer, PackTrainSettings
 
     torch.set_num_threads(args.threads)

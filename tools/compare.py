@@ -12,7 +12,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import argparse  # noqa: E402
 
-from odom.errors import OdomError  # noqa: E402
+from odom.errors import LIBRARY_ERRORS  # noqa: E402
 from odom.report import write_comparison  # noqa: E402
 
 
@@ -23,7 +23,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         md, png = write_comparison(args.output, args.results)
-    except OdomError as exc:
+    except LIBRARY_ERRORS as exc:
         print(f"compare: {exc}")
         return 1
     print(f"wrote {md} and {png}")

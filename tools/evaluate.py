@@ -17,7 +17,7 @@ from dataclasses import asdict  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from odom.errors import DatasetError, OdomError  # noqa: E402
+from odom.errors import LIBRARY_ERRORS, DatasetError  # noqa: E402
 from odom.metrics import (  # noqa: E402
     KITTI_FRAME_PERIOD_S,
     RunMetrics,
@@ -118,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
         print(format_metrics_table(run))
         if args.json is not None:
             run.to_json(args.json)
-    except OdomError as exc:
+    except LIBRARY_ERRORS as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     except OSError as exc:  # e.g. the --json folder does not exist

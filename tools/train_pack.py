@@ -41,7 +41,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 def _apply(data: dict, items: list[str]) -> None:
-    from odom.errors import ConfigError
+    from registration.errors import ConfigError
 
     for item in items:
         key, sep, value = item.partition("=")
@@ -59,7 +59,7 @@ def _apply(data: dict, items: list[str]) -> None:
 def model_fields(args) -> dict:
     import torch
 
-    from odom.errors import ConfigError
+    from registration.errors import ConfigError
 
     source = args.resume or args.init_weights
     if source:
@@ -82,7 +82,7 @@ def main() -> int:
     args = parse_args()
     from pathlib import Path
 
-    from odom.errors import ConfigError
+    from registration.errors import ConfigError
     from registration.trainer import ModelSpec, PackTrainer, PackTrainSettings, fit
 
     path = Path(args.settings)

@@ -49,16 +49,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def source_spec(text: str, data_root: str | None):
     """[NAME=]SPEC, SPEC = synthetic/NAME[@SEED[:LENGTH]] | kitti/NN | folder."""
-    from registration.data import SourceSpec
+    from odom.rienet_data import SourceSpec
+    from odom.trainpack import split_synthetic_options
 
-    spec = text.split("=", 1)[1] if "=" in text.split("/", 1)[0] else text
-    kw: dict = {}
-    if spec.startswith("synthetic/") and "@" in spec:
-        spec, opts = spec.split("@", 1)
-        seed, _, length = opts.partition(":")
-        kw["synthetic_seed"] = int(seed)
-        if length:
-            kw["synthetic_length_m"] = float(length)
+    spec, kw = split_synthetic_options(text.split("=", 1)[1] if "=" in text.split("/", 1)[0] else text)
     return SourceSpec(spec=spec, data_root=data_root if spec.startswith("kitti/") else None, **kw)
 
 
@@ -79,7 +73,7 @@ def main() -> int:
     from pydantic import ValidationError
 
     from odom.errors import ConfigError
-    from registration.train import TrainConfig, Trainer, load_train_config
+    from odom.rienet_train import TrainConfig, Trainer, load_train_config
 
     cfg = load_train_config(args.config)
     data = cfg.model_dump()

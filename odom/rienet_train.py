@@ -21,7 +21,7 @@ from odom.errors import CheckpointError, ConfigError
 from registration.api import keep_freed_memory, resolve_device
 from registration.checkpoint import load_checkpoint, load_model_weights, save_checkpoint
 from registration.config import RIENetConfig, load_rienet_config
-from registration.data import AugmentConfig, PairBatch, PairDataset, SourceSpec, collate, open_source
+from odom.rienet_data import AugmentConfig, PairBatch, PairDataset, SourceSpec, collate, open_source
 from registration.losses import LossTerms, get_loss
 from registration.metrics import RegistrationEvaluator, RegistrationMetrics
 from registration.model import get_model, knn_size
