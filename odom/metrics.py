@@ -13,7 +13,6 @@ import json
 import resource
 import sys
 import warnings
-from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, fields
 from enum import StrEnum
 from pathlib import Path

@@ -3,7 +3,7 @@
 # Prepare here: `bash scripts/packs.sh` (data_packs/, ~35 MB: within the 64 MiB carry), and the
 # committed state registration/weights/train_state/teacher_last.pt. Then, through the device tool:
 #   run(command="bash scripts/gpu_kit.sh 9", carry=["data_packs"], timeout_s=660)
-# It needs only torch and numpy there. It writes $OUT/run/{last.pt,best.pt,history.json,train.log};
+# It needs only torch and numpy there, and no install: it runs the tools as modules from the repository root. It writes $OUT/run/{last.pt,best.pt,history.json,train.log};
 # bring last.pt back as runs/teacher/last.pt (or the committed state) and continue on either machine.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -19,5 +19,5 @@ done
 if [ -f "$STATE" ]; then START=(--resume "$STATE"); else START=(--init-weights registration/weights/fast.pt --override huber_beta=0.0225); fi
 mkdir -p "$OUT/run"
 "$PY" -c "import torch; print('torch', torch.__version__, 'cuda', torch.cuda.is_available())"
-"$PY" tools/train_pack.py --settings "$SETTINGS" "${START[@]}" --device "$DEVICE" --out-dir "$OUT/run" \
+"$PY" -m tools.train_pack --settings "$SETTINGS" "${START[@]}" --device "$DEVICE" --out-dir "$OUT/run" \
   --max-minutes "$MINUTES" --set checkpoint_minutes=2 --no-progress --log-every 200 2>&1 | tee "$OUT/run/train.log"

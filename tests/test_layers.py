@@ -40,3 +40,15 @@ def test_the_check_sees_function_level_imports(tmp_path):
     f = tmp_path / "m.py"
     f.write_text("import numpy\n\ndef g():\n    from odom.errors import ConfigError\n    import mapping.noise\n")
     assert [m for _, m in imported_modules(f)] == ["numpy", "odom.errors", "mapping.noise"]
+
+
+def test_tools_are_console_scripts_without_path_hacks():
+    """Every tool has a `cli` entry point in pyproject.toml and none edits sys.path."""
+    import tomllib
+
+    scripts = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["scripts"]
+    tools = sorted(p.stem for p in (REPO / "tools").glob("*.py") if not p.stem.startswith("_"))
+    assert sorted(v.split(":")[0].removeprefix("tools.") for v in scripts.values()) == tools
+    assert all(v.endswith(":cli") for v in scripts.values())
+    for p in sorted((REPO / "tools").glob("*.py")):
+        assert "sys.path" not in p.read_text(), p.name

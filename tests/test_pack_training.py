@@ -295,7 +295,8 @@ BLOCKED = ("pydantic", "scipy", "yaml", "pykdtree", "kiss_icp", "open3d", "panda
 
 
 def test_kit_trainer_runs_with_torch_and_numpy_only(tmp_path, pack):
-    """The GPU kit's command, with every other library made unimportable: one step, then a resume."""
+    """The GPU kit's command, run as a module from the repository root as on the device, with every
+    other library made unimportable: one step, then a resume."""
     save_pack(tmp_path / "kit.npz", pack)
     settings = {"train_packs": [str(tmp_path / "kit.npz")], "val_packs": [str(tmp_path / "kit.npz:b")],
                 "sampler": {"train_points": None, "curriculum_steps": 0}, "val_pairs": 1, "val_every": 1000,
@@ -304,14 +305,14 @@ def test_kit_trainer_runs_with_torch_and_numpy_only(tmp_path, pack):
     block = "import sys\n" + "".join(f"sys.modules[{m!r}] = None\n" for m in BLOCKED)
     (tmp_path / "sitecustomize.py").write_text(block)
     env = {"PYTHONPATH": str(tmp_path), "PATH": "/usr/bin:/bin"}
-    base = [sys.executable, str(REPO / "tools/train_pack.py"), "--settings", str(tmp_path / "s.json"), "--no-progress",
+    base = [sys.executable, "-m", "tools.train_pack", "--settings", str(tmp_path / "s.json"), "--no-progress",
             "--override", "num_points=256", "--override", "top_k_inliers=64", "--steps", "1"]
     run = subprocess.run([*base, "--init-weights", str(REPO / "registration/weights/fast.pt")], env=env,
-                         capture_output=True, text=True, timeout=300)
+                         capture_output=True, text=True, timeout=300, cwd=REPO)
     assert run.returncode == 0, run.stderr[-2000:]
     assert "1 steps" in run.stdout and (tmp_path / "kit/last.pt").is_file()
     again = subprocess.run([*base[:-1], "2", "--resume", str(tmp_path / "kit/last.pt")], env=env,
-                           capture_output=True, text=True, timeout=300)
+                           capture_output=True, text=True, timeout=300, cwd=REPO)
     assert again.returncode == 0, again.stderr[-2000:]
     assert "2 steps" in again.stdout
 

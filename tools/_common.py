@@ -1,4 +1,4 @@
-"""Shared plumbing for the thin CLIs: import path, logging, and one-line error reporting."""
+"""Shared plumbing for the thin CLIs: logging and one-line error reporting."""
 
 from __future__ import annotations
 
@@ -9,8 +9,6 @@ from typing import Callable
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_CONFIG = REPO_ROOT / "configs" / "default.yaml"  # the pipeline the tools run without --config
-if str(REPO_ROOT) not in sys.path:
-    sys.path.insert(0, str(REPO_ROOT))
 
 
 def main_guard(main: Callable[[], int | None]) -> None:

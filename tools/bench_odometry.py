@@ -19,8 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import REPO_ROOT, main_guard  # noqa: E402
+from tools._common import REPO_ROOT, main_guard
 
 VARIANTS: dict[str, list[str]] = {
     "kiss-icp": ["--method", "kiss-icp"],
@@ -236,5 +235,9 @@ def main() -> int:
     return 0
 
 
-if __name__ == "__main__":
+def cli() -> None:
     main_guard(main)
+
+
+if __name__ == "__main__":
+    cli()

@@ -9,12 +9,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from dataclasses import asdict
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import DEFAULT_CONFIG, main_guard  # noqa: E402
+from tools._common import DEFAULT_CONFIG, main_guard
 
 DEFAULT_FRAMES = 200
 
@@ -66,5 +64,9 @@ def main() -> int:
     return 0
 
 
-if __name__ == "__main__":
+def cli() -> None:
     main_guard(main)
+
+
+if __name__ == "__main__":
+    cli()

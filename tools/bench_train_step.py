@@ -17,8 +17,7 @@ import json
 import time
 from pathlib import Path
 
-import _common  # noqa: F401  (repo on sys.path)
-from _common import REPO_ROOT, main_guard
+from tools._common import REPO_ROOT, main_guard
 
 
 def main() -> int:
@@ -74,5 +73,9 @@ def main() -> int:
     return 0
 
 
-if __name__ == "__main__":
+def cli() -> None:
     main_guard(main)
+
+
+if __name__ == "__main__":
+    cli()

@@ -12,8 +12,7 @@ from __future__ import annotations
 
 import argparse
 
-import _common  # noqa: F401  (repo on sys.path)
-from _common import main_guard
+from tools._common import main_guard
 
 
 def main() -> int:
@@ -51,5 +50,9 @@ def main() -> int:
     return 0
 
 
-if __name__ == "__main__":
+def cli() -> None:
     main_guard(main)
+
+
+if __name__ == "__main__":
+    cli()

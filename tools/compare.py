@@ -8,12 +8,11 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import argparse  # noqa: E402
+import argparse
 
-from odom.errors import LIBRARY_ERRORS  # noqa: E402
-from odom.report import write_comparison  # noqa: E402
+from odom.errors import LIBRARY_ERRORS
+from odom.report import write_comparison
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -30,5 +29,9 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-if __name__ == "__main__":
+def cli() -> None:
     sys.exit(main())
+
+
+if __name__ == "__main__":
+    cli()

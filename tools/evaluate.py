@@ -8,17 +8,15 @@ from pathlib import Path
 
 # The package may or may not be pip-installed: make the repo importable from anywhere.
 REPO_ROOT = Path(__file__).resolve().parents[1]
-if str(REPO_ROOT) not in sys.path:
-    sys.path.insert(0, str(REPO_ROOT))
 
-import argparse  # noqa: E402
-import json  # noqa: E402
-from dataclasses import asdict  # noqa: E402
+import argparse
+import json
+from dataclasses import asdict
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from odom.errors import LIBRARY_ERRORS, DatasetError  # noqa: E402
-from odom.metrics import (  # noqa: E402
+from odom.errors import LIBRARY_ERRORS, DatasetError
+from odom.metrics import (
     KITTI_FRAME_PERIOD_S,
     RunMetrics,
     combine_sequences,
@@ -26,7 +24,7 @@ from odom.metrics import (  # noqa: E402
     format_metrics_table,
     format_sequence_table,
 )
-from odom.trajectory import camera_to_lidar, read_frame_indices, read_kitti_poses  # noqa: E402
+from odom.trajectory import camera_to_lidar, read_frame_indices, read_kitti_poses
 
 CALIB_HELP = (
     "KITTI calib.txt whose Tr line (velodyne -> cam0) converts both files from the camera to the "
@@ -127,5 +125,9 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-if __name__ == "__main__":
+def cli() -> None:
     sys.exit(main())
+
+
+if __name__ == "__main__":
+    cli()

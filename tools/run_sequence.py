@@ -6,12 +6,10 @@ from __future__ import annotations
 import argparse
 import os
 import re
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import DEFAULT_CONFIG, REPO_ROOT, main_guard  # noqa: E402
+from tools._common import DEFAULT_CONFIG, REPO_ROOT, main_guard
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -134,5 +132,9 @@ def main() -> int:
     return 130 if result.interrupted else 0  # a shell's code for SIGINT: scripts chaining runs can tell
 
 
-if __name__ == "__main__":
+def cli() -> None:
     main_guard(main)
+
+
+if __name__ == "__main__":
+    cli()

@@ -18,8 +18,7 @@ import json
 import sys
 import time
 
-import _common  # noqa: F401  (repo on sys.path)
-from _common import main_guard
+from tools._common import main_guard
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -135,5 +134,9 @@ def main() -> int:
     return 0
 
 
-if __name__ == "__main__":
+def cli() -> None:
     main_guard(main)
+
+
+if __name__ == "__main__":
+    cli()

@@ -18,10 +18,9 @@ import json
 import shutil
 from pathlib import Path
 
-import _common  # noqa: F401  (repo on sys.path)
 import yaml
 
-from _common import main_guard
+from tools._common import main_guard
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -117,5 +116,9 @@ def main() -> int:
     return 0
 
 
-if __name__ == "__main__":
+def cli() -> None:
     main_guard(main)
+
+
+if __name__ == "__main__":
+    cli()

@@ -13,8 +13,7 @@ import argparse
 import json
 from pathlib import Path
 
-import _common  # noqa: F401  (repo on sys.path)
-from _common import main_guard
+from tools._common import main_guard
 
 
 def main() -> int:
@@ -48,5 +47,9 @@ def main() -> int:
     return 0
 
 
-if __name__ == "__main__":
+def cli() -> None:
     main_guard(main)
+
+
+if __name__ == "__main__":
+    cli()

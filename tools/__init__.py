@@ -1,0 +1,1 @@
+"""The command-line tools (console scripts `rienet-*` in pyproject.toml; `python tools/X.py` works too)."""
