@@ -6,8 +6,9 @@
 old: odom.rienet_train.Trainer on the 78 real scans (2048 points, dense matching, the paper's
 losses) — the step the shipped weights were trained with. new: registration.trainer.PackTrainer
 with configs/train_teacher.json (crops of 1024 of the 2048 points, half the steps guided, the
-teacher's losses added). Rounds alternate old and new so that load drifts hit both alike; the
-median step of each round is reported, with their ratio per round.
+teacher's losses added). Rounds alternate old and new so that load drifts hit both alike. Each
+round reports the old recipe's median step, the new one's median global and guided steps and
+their mix at the recipe's guided share, and the ratio.
 """
 
 from __future__ import annotations
@@ -51,25 +52,37 @@ def main() -> int:
         old.train_step(old.next_batch())
         return time.perf_counter() - t0
 
-    def time_new() -> float:
-        t0 = time.perf_counter()
-        new.train_step(new.sampler.batch(new.step, new.settings.batch_size))
-        return time.perf_counter() - t0
+    def time_new(count: int) -> tuple[float, float, float]:
+        """Median global and guided steps (count of each), and their mix at the recipe's guided share."""
+        times: dict[bool, list[float]] = {False: [], True: []}
+        while min(len(v) for v in times.values()) < count:
+            batch = new.sampler.batch(new.step, new.settings.batch_size)
+            t0 = time.perf_counter()
+            new.train_step(batch)
+            if len(times[batch.guided]) < count:
+                times[batch.guided].append(time.perf_counter() - t0)
+        g, d = float(np.median(times[True])), float(np.median(times[False]))
+        f = new.sampler.settings.guided_fraction
+        return d, g, f * g + (1 - f) * d
 
     for _ in range(3):  # warm-up: scan caches, allocator
-        time_old(), time_new()
+        time_old()
+    time_new(2)
     rows = []
     for r in range(args.rounds):
         o = float(np.median([time_old() for _ in range(args.steps)]))
-        n = float(np.mean([time_new() for _ in range(2 * args.steps)]))  # mean: the regimes alternate at random
-        rows.append((o, n))
-        print(f"round {r + 1}: old {o * 1e3:.0f} ms/step, new {n * 1e3:.0f} ms/step, speed-up {o / n:.2f}x", flush=True)
-    o, n = (float(np.median(c)) for c in zip(*rows))
-    ratios = [a / b for a, b in rows]
-    print(f"threads {args.threads}: old {o * 1e3:.0f} ms/step ({3600 / o:.0f} steps/h), new {n * 1e3:.0f} ms/step "
-          f"({3600 / n:.0f} steps/h); speed-up median {np.median(ratios):.2f}x (rounds {min(ratios):.2f}-{max(ratios):.2f})")
+        d, g, n = time_new(args.steps)
+        rows.append((o, n, d, g))
+        print(f"round {r + 1}: old {o * 1e3:.0f} ms/step; new {n * 1e3:.0f} ms/step (global {d * 1e3:.0f}, guided "
+              f"{g * 1e3:.0f}); speed-up {o / n:.2f}x", flush=True)
+    o, n, d, g = (float(np.median(c)) for c in zip(*rows))
+    ratios = [row[0] / row[1] for row in rows]
+    print(f"threads {args.threads}: old {o * 1e3:.0f} ms/step ({3600 / o:.0f} steps/h); new {n * 1e3:.0f} ms/step "
+          f"({3600 / n:.0f} steps/h; global {d * 1e3:.0f}, guided {g * 1e3:.0f}); speed-up median "
+          f"{np.median(ratios):.2f}x (rounds {min(ratios):.2f}-{max(ratios):.2f})")
     if args.json:
-        Path(args.json).write_text(json.dumps({"threads": args.threads, "old_s": o, "new_s": n, "ratios": ratios}, indent=1) + "\n")
+        Path(args.json).write_text(json.dumps({"threads": args.threads, "old_s": o, "new_s": n, "new_global_s": d,
+                                               "new_guided_s": g, "ratios": ratios}, indent=1) + "\n")
     return 0
 
 
