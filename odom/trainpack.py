@@ -28,9 +28,12 @@ class PackSource:
     data_root: str | None = None
     synthetic_seed: int | None = None
     synthetic_length_m: float = 300.0
+    path_from: str | None = None  # synthetic: drive along this KITTI poses file (a folder: its NAME.txt)
+    max_frames: int | None = None  # synthetic: generate at most this many frames
 
     @classmethod
-    def parse(cls, text: str, data_root: str | None = None) -> "PackSource":
+    def parse(cls, text: str, data_root: str | None = None, path_from: str | None = None,
+              max_frames: int | None = None) -> "PackSource":
         """`NAME=SPEC[@SEED[:LENGTH_M]][#START:STOP]`."""
         if "=" not in text:
             raise DatasetError(f"{text!r}: a pack source is NAME=SPEC (e.g. raw0926=../shared/data/kitti-raw-2011_09_26/velodyne)")
@@ -44,6 +47,8 @@ class PackSource:
                 raise DatasetError(f"{text!r}: the frame range after '#' is START:STOP") from exc
             frames = (a, b)
         spec, kw = split_synthetic_options(spec)
+        if spec.startswith("synthetic/"):
+            kw.update(path_from=path_from, max_frames=max_frames)
         return cls(name, spec, frames, data_root if spec.startswith("kitti/") else None, **kw)
 
 
@@ -74,8 +79,10 @@ def build_sequence(source: PackSource, voxel_size: float, teacher: bool = True, 
     if source.spec.startswith("synthetic/"):
         from odom.datasets.synthetic import SyntheticConfig
 
-        synthetic_config = SyntheticConfig(seed=source.synthetic_seed, length_m=source.synthetic_length_m)
-    seq = get_sequence(source.spec, source.data_root, synthetic_config=synthetic_config, cache_dir=cache_dir)
+        synthetic_config = SyntheticConfig(seed=source.synthetic_seed, length_m=source.synthetic_length_m,
+                                           max_frames=source.max_frames)
+    seq = get_sequence(source.spec, source.data_root, synthetic_config=synthetic_config, cache_dir=cache_dir,
+                       path_from=None if source.path_from is None else Path(source.path_from))
     if source.frames is not None:
         seq = FrameRange(seq, *source.frames)
     raw, vox = [], []

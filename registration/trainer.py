@@ -300,7 +300,11 @@ class PackTrainer:
         self.step = int(extra["step"])
         self._wall0 = float(extra.get("wall_s", 0.0))
         self.history = list(extra.get("history", []))
-        self.best = extra.get("best")
+        saved = extra["settings"]
+        same_validation = all(saved.get(k) == getattr(self.settings, k)
+                              for k in ("val_packs", "val_global_gap", "val_guided_gap", "val_pairs"))
+        # a best scored on other validation sets does not compare: the next validation sets it anew
+        self.best = extra.get("best") if same_validation else None
 
     def init_weights(self, path: str | Path, ignore: tuple[str, ...] = ()) -> None:
         data = load_checkpoint(path, self.rienet, ignore)

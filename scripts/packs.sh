@@ -2,6 +2,9 @@
 # Build the training packs from ../shared/data (once; skipped when present). Never commit them.
 #   data_packs/real.npz       the 254 real unlabelled KITTI raw scans of 3 drives + kiss-icp's trajectories
 #   data_packs/val_synth.npz  the held-out synthetic town val-a (seed 101, 250 m) with its ground truth
+#   data_packs/val_highway.npz a synthetic sensor along the KITTI 01 ground-truth path (240 frames,
+#                             486 m, ~2 m per frame; seed 201), with its ground truth: highway
+#                             displacements, which the slow real drives lack. Not KITTI 01's scans.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
@@ -15,5 +18,9 @@ if [ ! -f data_packs/real.npz ]; then
 fi
 if [ ! -f data_packs/val_synth.npz ]; then
   "$PY" tools/build_train_pack.py data_packs/val_synth.npz val_a=synthetic/val-a@101:250 --no-progress
+fi
+if [ ! -f data_packs/val_highway.npz ]; then
+  "$PY" tools/build_train_pack.py data_packs/val_highway.npz hw01=synthetic/01@201 \
+    --path-from "$SHARED/kitti-gt-poses" --max-frames 240 --no-progress
 fi
 ls -la data_packs

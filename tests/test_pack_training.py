@@ -281,6 +281,11 @@ def test_fit_checkpoints_and_resumes(tmp_path, pack):
     assert again.step == 3 and len(again.history) == 3
     for p, q in zip(trainer.model.parameters(), again.model.parameters()):
         assert torch.equal(p, q)
+    assert again.best == trainer.best and again.best is not None
+    other = _trainer(tmp_path, pack)
+    other.settings = replace(other.settings, val_pairs=3)  # other validation: the stored best does not compare
+    other.resume(out / "last.pt")
+    assert other.best is None and other.step == 3
 
 
 def test_validation_batches_use_inference_point_count(pack):

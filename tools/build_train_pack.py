@@ -22,6 +22,8 @@ def main() -> int:
     p.add_argument("--voxel", type=float, default=0.3, help="voxel size in metres (RIENet's input grid)")
     p.add_argument("--data-root", default=None)
     p.add_argument("--no-teacher", action="store_true", help="skip the kiss-icp trajectory")
+    p.add_argument("--path-from", default=None, help="synthetic sources: drive along this KITTI poses file (a folder: NAME.txt)")
+    p.add_argument("--max-frames", type=int, default=None, help="synthetic sources: at most this many frames")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args()
     from tqdm import tqdm
@@ -29,7 +31,7 @@ def main() -> int:
     from odom.trainpack import PackSource, build_pack
     from registration.pack import save_pack
 
-    sources = [PackSource.parse(s, args.data_root) for s in args.sources]
+    sources = [PackSource.parse(s, args.data_root, args.path_from, args.max_frames) for s in args.sources]
     bars: dict[str, tqdm] = {}
 
     def progress(name: str, i: int, n: int) -> None:
