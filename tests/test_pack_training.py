@@ -340,3 +340,15 @@ def test_gpu_kit_script_runs_on_cpu(tmp_path, pack):
     missing = subprocess.run(["bash", str(REPO / "scripts/gpu_kit.sh"), "1"], env=env, capture_output=True, text=True,
                              timeout=60, cwd=REPO)
     assert missing.returncode == 1 and "gone.npz missing" in missing.stderr
+
+
+def test_train_pack_validate_scores_weights_files(tmp_path, pack):
+    save_pack(tmp_path / "v.npz", pack)
+    settings = {"train_packs": [str(tmp_path / "v.npz")], "val_packs": [str(tmp_path / "v.npz:a")], "val_pairs": 1}
+    (tmp_path / "s.json").write_text(json.dumps(settings))
+    run = subprocess.run([sys.executable, "-m", "tools.train_pack", "--settings", str(tmp_path / "s.json"),
+                          "--override", "num_points=256", "--validate", str(REPO / "registration/weights/fast.pt")],
+                         capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "fast.pt: step 0 val score" in run.stdout and "a/guided1 MIE" in run.stdout
+    assert not (tmp_path / "run").exists()  # nothing trained, nothing written

@@ -5,6 +5,7 @@ the teacher's (kiss-icp's trajectory over the scans, no ground truth) unless the
 
     tools/train_pack.py --settings configs/train_teacher.json [--init-weights registration/weights/fast.pt]
                         [--resume OUT/last.pt] [--max-minutes M] [--out-dir DIR] [--device cuda]
+    tools/train_pack.py --settings configs/train_teacher.json --validate W.pt [W2.pt ...]
 
 The model comes from --resume's or --init-weights' checkpoint (its stored config), or from
 --model PRESET (needs the full install). OUT/best.pt holds the best-on-validation weights,
@@ -36,6 +37,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--log-every", type=int, default=50, help="a log line every N steps (with --no-progress)")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--validate", nargs="+", default=None, metavar="WEIGHTS",
+                   help="no training: score each weights file on the settings' validation packs and print the sets")
     return p.parse_args(argv)
 
 
@@ -77,6 +80,25 @@ def model_fields(args) -> dict:
     return {**fields, **overrides}
 
 
+def print_validation(val, out=print) -> None:
+    out(f"step {val.step} val score {val.score:.3f}: " + "; ".join(
+        f"{s.name} MIE {s.mie_r_deg:.3f} deg / {s.mie_t_m:.3f} m, AUC {s.inlier_auc:.3f}, right {s.right_fraction:.2f}"
+        for s in val.sets))
+    sys.stdout.flush()
+
+
+def validate_weights(settings, args) -> int:
+    from registration.trainer import ModelSpec, PackTrainer
+
+    for path in args.validate:
+        args.init_weights = path
+        trainer = PackTrainer(settings, ModelSpec(model_fields(args)))
+        trainer.init_weights(path)
+        print(f"{path}:", end=" ")
+        print_validation(trainer.validate())
+    return 0
+
+
 def main() -> int:
     args = parse_args()
     from pathlib import Path
@@ -97,6 +119,8 @@ def main() -> int:
         if value is not None:
             data[key] = value
     settings = PackTrainSettings.from_dict(data)
+    if args.validate:
+        return validate_weights(settings, args)
     trainer = PackTrainer(settings, ModelSpec(model_fields(args)))
     if args.resume:
         trainer.resume(args.resume)
@@ -121,10 +145,7 @@ def main() -> int:
                   f"{rate():.0f} steps/h", flush=True)
 
     def on_validation(val) -> None:
-        line = f"step {val.step} val score {val.score:.3f}: " + "; ".join(
-            f"{s.name} MIE {s.mie_r_deg:.3f} deg / {s.mie_t_m:.3f} m, AUC {s.inlier_auc:.3f}, right {s.right_fraction:.2f}" for s in val.sets)
-        (bar.write if bar is not None else print)(line)
-        sys.stdout.flush()
+        print_validation(val, bar.write if bar is not None else print)
 
     summary = fit(trainer, on_step, on_validation)
     if bar is not None:
