@@ -1,4 +1,4 @@
-"""RIENet configuration: one pydantic model, YAML presets in configs/rienet_<preset>.yaml."""
+"""RIENet configuration: one pydantic model; presets are registration/presets/<preset>.yaml (package data)."""
 
 from __future__ import annotations
 
@@ -11,12 +11,12 @@ from registration.errors import ConfigError
 from registration.yamlio import read_yaml_mapping
 from registration.fields import MODEL_FIELD_DEFAULTS, MODEL_FIELDS  # noqa: F401  (re-exported)
 
-CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
+PRESET_DIR = Path(__file__).resolve().parent / "presets"  # package data: works from any install
 
 
 
 class RIENetConfig(BaseModel):
-    """Defaults are the paper's KITTI setting (configs/rienet_paper.yaml)."""
+    """Defaults are the paper's KITTI setting (registration/presets/paper.yaml)."""
 
     model_config = ConfigDict(extra="forbid")
 
@@ -82,12 +82,12 @@ class RIENetConfig(BaseModel):
 
 
 def load_rienet_config(preset_or_path: str | Path = "paper") -> RIENetConfig:
-    """Load a preset name (configs/rienet_<preset>.yaml) or a YAML file path."""
+    """Load a preset name (registration/presets/<preset>.yaml) or a YAML file path."""
     path = Path(preset_or_path)
     if not (path.suffix in (".yaml", ".yml") or path.exists()):
-        path = CONFIG_DIR / f"rienet_{preset_or_path}.yaml"
+        path = PRESET_DIR / f"{preset_or_path}.yaml"
         if not path.is_file():
-            known = sorted(p.stem.removeprefix("rienet_") for p in CONFIG_DIR.glob("rienet_*.yaml"))
+            known = sorted(p.stem for p in PRESET_DIR.glob("*.yaml"))
             raise ConfigError(f"unknown RIENet preset {preset_or_path!r} (known: {', '.join(known)})")
     data = read_yaml_mapping(path, "RIENet config")
     data = data.get("registration", data)  # accept a nested `registration:` section too
