@@ -315,7 +315,7 @@ class PackTrainer:
 class FitSummary:
     steps: int
     wall_s: float
-    stopped_by: str  # "max_steps" or "max_minutes"
+    stopped_by: str  # "max_steps", "max_minutes" or "stop_file"
     best: dict | None
 
 
@@ -348,18 +348,27 @@ def fit(trainer: PackTrainer, on_step=None, on_validation=None) -> FitSummary:
     if trainer.step == 0:
         validate()  # the curve's starting point
     stopped_by = "max_steps"
-    while trainer.step < s.max_steps:
-        if deadline is not None and time.perf_counter() > deadline:
-            stopped_by = "max_minutes"
-            break
-        floats = trainer.train_step(trainer.sampler.batch(trainer.step, s.batch_size))
-        if on_step is not None:
-            on_step(trainer.step, floats)
-        if trainer.step % s.val_every == 0:
-            validate()
-        if time.perf_counter() - last_save > 60.0 * s.checkpoint_minutes:
-            trainer.save(out / "last.pt")
-            last_save = time.perf_counter()
+    stop_file = out / "STOP"  # `touch OUT/STOP` ends a background run cleanly at the next step
+    try:
+        while trainer.step < s.max_steps:
+            if deadline is not None and time.perf_counter() > deadline:
+                stopped_by = "max_minutes"
+                break
+            if stop_file.exists():
+                stop_file.unlink()
+                stopped_by = "stop_file"
+                break
+            floats = trainer.train_step(trainer.sampler.batch(trainer.step, s.batch_size))
+            if on_step is not None:
+                on_step(trainer.step, floats)
+            if trainer.step % s.val_every == 0:
+                validate()
+            if time.perf_counter() - last_save > 60.0 * s.checkpoint_minutes:
+                trainer.save(out / "last.pt")
+                last_save = time.perf_counter()
+    except KeyboardInterrupt:
+        trainer.save(out / "last.pt")  # Ctrl-C keeps every step done
+        raise
     if not trainer.history or trainer.history[-1]["step"] != trainer.step:
         validate()
     trainer.save(out / "last.pt")

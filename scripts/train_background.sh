@@ -5,7 +5,8 @@
 # NAME paper: the same recipe with the paper's losses alone (teacher off, identity guesses), its ablation.
 # Resumes from runs/NAME/last.pt, else from the committed state registration/weights/train_state/NAME_last.pt,
 # else starts from the shipped fast weights. Log: runs/NAME/train.log. scripts/save_train_state.sh NAME
-# copies the state for committing. NICE=19 runs it at the lowest priority.
+# copies the state for committing. NICE=19 runs it at the lowest priority. `touch runs/NAME/STOP` ends it
+# cleanly at the next step (its state saved), as does Ctrl-C in the foreground.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 MINUTES=${1:?usage: scripts/train_background.sh MINUTES [THREADS] [NAME]}

@@ -352,3 +352,25 @@ def test_train_pack_validate_scores_weights_files(tmp_path, pack):
     assert run.returncode == 0, run.stderr[-2000:]
     assert "fast.pt: step 0 val score" in run.stdout and "a/guided1 MIE" in run.stdout
     assert not (tmp_path / "run").exists()  # nothing trained, nothing written
+
+
+def test_fit_stops_on_the_stop_file_and_keeps_its_state(tmp_path, pack):
+    from registration.trainer import fit
+
+    trainer = _trainer(tmp_path, pack)
+    trainer.settings = replace(trainer.settings, max_steps=50, val_every=1000)
+    out = Path(trainer.settings.out_dir)
+    out.mkdir(parents=True)
+    calls = []
+
+    def on_step(step, floats):
+        calls.append(step)
+        if step == 2:
+            (out / "STOP").touch()
+
+    summary = fit(trainer, on_step)
+    assert summary.stopped_by == "stop_file" and summary.steps == 2 and calls == [1, 2]
+    assert not (out / "STOP").exists()
+    again = _trainer(tmp_path, pack)
+    again.resume(out / "last.pt")
+    assert again.step == 2
