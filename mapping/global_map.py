@@ -88,13 +88,7 @@ class GlobalMap:
 
     def to_ply(self, path: str | Path, poses: PoseLookup) -> int:
         """Write the world map to a .ply file; returns the number of points written."""
-        pts = self.points(poses)
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-        if not o3d.io.write_point_cloud(str(path), pcd):
-            raise MappingError(f"{path}: open3d could not write the point cloud")
-        return len(pts)
+        return write_ply(path, self.points(poses))
 
     def _thin(self) -> bool:
         """Halve every stored keyframe (keep every other point) and the cap for later ones,
@@ -123,3 +117,13 @@ class GlobalMap:
 
 def get_global_map(config: MapConfig | None = None) -> GlobalMap:
     return GlobalMap(config or MapConfig())
+
+
+def write_ply(path: str | Path, points: np.ndarray) -> int:
+    """Write (n, 3) points to a .ply file; MappingError naming the file when open3d cannot."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+    if not o3d.io.write_point_cloud(str(path), pcd):
+        raise MappingError(f"{path}: open3d could not write the point cloud")
+    return len(points)

@@ -168,10 +168,9 @@ class OdometryPipeline:
         self._writer.close()
         map_points = self.frontend.map_points()
         if map_points is not None and len(map_points):
-            import open3d as o3d
+            from mapping.global_map import write_ply
 
-            pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(map_points))
-            o3d.io.write_point_cloud(str(self.output_dir / "map.ply"), pcd)
+            write_ply(self.output_dir / "map.ply", map_points)
             self.visualizer.log_map(map_points, force=True)
         self.visualizer.close()
         return poses
