@@ -350,7 +350,3 @@ class Trainer:
         wall = run_s + self._wall0
         rate = (self.step - first_step) / max(run_s, 1e-9) * 3600.0
         return TrainSummary(self.step, wall, self.best, list(self.history), stopped_by, rate)
-
-
-def get_trainer(config: TrainConfig) -> Trainer:
-    return Trainer(config)

@@ -76,16 +76,6 @@ class NeighbourhoodScore(nn.Module):
         return S_t.view(B, Mq, N).transpose(1, 2)
 
 
-def neighbourhood_score_bruteforce(M: torch.Tensor, knn_p: torch.Tensor, knn_q: torch.Tensor) -> torch.Tensor:
-    """Direct evaluation of Eq. 2 with the (B, N, k2, Mq, k2) gather; for tests only."""
-    B, N, Mq = M.shape
-    k2 = knn_p.shape[-1]
-    b = torch.arange(B).view(B, 1, 1, 1, 1)
-    ii = knn_p.view(B, N, k2, 1, 1)
-    jj = knn_q.view(B, 1, 1, Mq, k2)
-    return M[b, ii, jj].sum(dim=(2, 4)) / k2  # (B, N, Mq)
-
-
 class MatchingRefinement(nn.Module):
     """M' = softmax_j(-exp(alpha - S) * D)."""
 

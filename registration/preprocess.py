@@ -6,11 +6,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-import torch
 from kiss_icp.voxelization import voxel_down_sample as kiss_voxel_down_sample
 
 from registration.errors import RegistrationError
-from registration.knn import nearest_neighbours  # noqa: F401  (re-exported)
+from registration.knn import knn_indices, nearest_neighbours  # noqa: F401  (nearest_neighbours re-exported)
 
 
 def clean_points(xyz: np.ndarray, min_points: int = 3) -> np.ndarray:
@@ -88,33 +87,7 @@ def sample_indices(n_available: int, num_points: int, rng: np.random.Generator) 
 
 def knn_numpy(xyz: np.ndarray, k: int) -> np.ndarray:
     """(N, k) int64 indices of the k nearest neighbours of each point, the point itself excluded."""
-    idx = nearest_neighbours(xyz, xyz, k + 1)
-    if (idx[:, 0] == np.arange(len(idx))).all():  # the usual case: each point is its own nearest hit
-        return idx[:, 1:]
-    return _drop_self(torch.from_numpy(idx)[None])[0].numpy()  # duplicated points
-
-
-def knn_graph(xyz: torch.Tensor, k: int) -> torch.Tensor:
-    """(B, N, k) kNN indices of (B, N, 3) points, the point itself excluded (torch; for training batches)."""
-    with torch.no_grad():
-        dist = torch.cdist(xyz, xyz)  # (B, N, N)
-        idx = dist.topk(k + 1, dim=-1, largest=False, sorted=True).indices  # (B, N, k+1)
-    return _drop_self(idx)
-
-
-def _drop_self(idx: torch.Tensor) -> torch.Tensor:
-    """Remove each point's own index from its sorted (B, N, k+1) neighbour list.
-
-    The nearest hit is normally the point itself; with duplicated points it may be a twin, in
-    which case the last (farthest) column goes instead so that every row keeps k entries.
-    """
-    B, N, kp1 = idx.shape
-    own = torch.arange(N, device=idx.device).view(1, N, 1)
-    is_self = idx == own  # (B, N, k+1)
-    no_self = ~is_self.any(-1, keepdim=True)
-    drop = is_self | (no_self & (torch.arange(kp1, device=idx.device) == kp1 - 1))
-    # exactly one True per row: keep the others in their order
-    return idx[~drop].view(B, N, kp1 - 1)
+    return knn_indices(xyz, k)
 
 
 @dataclass(frozen=True)

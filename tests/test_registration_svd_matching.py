@@ -13,9 +13,9 @@ from registration.matching import (
     MatchingRefinement,
     NeighbourhoodScore,
     PointPredictor,
-    neighbourhood_score_bruteforce,
 )
-from registration.preprocess import Normalization, knn_graph, knn_numpy, sample_indices
+from oracles import knn_graph, neighbourhood_score_bruteforce
+from registration.preprocess import Normalization, knn_numpy, sample_indices
 from registration.svd import weighted_procrustes
 
 

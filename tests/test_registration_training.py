@@ -8,7 +8,7 @@ import torch
 from registration.config import RIENetConfig
 from registration.losses import get_loss
 from registration.model import get_model
-from registration.preprocess import knn_graph
+from oracles import knn_graph
 from registration.synthetic import structured_cloud
 
 SMALL = dict(k=8, conv_channels=[8, 8, 16, 16], emb_dims=32, k2=4, num_points=64, top_k_inliers=32, huber_beta=0.01)
