@@ -54,12 +54,10 @@ def pair_errors(T_est: np.ndarray, T_gt: np.ndarray) -> PairErrors:
     e_gt = Rotation.from_matrix(R_gt).as_euler("zyx", degrees=True)
     d_euler = (e_est - e_gt + 180.0) % 360.0 - 180.0  # (P, 3) wrapped
     dt = T_est[:, :3, 3] - T_gt[:, :3, 3]  # (P, 3)
-    R_err = np.transpose(R_gt, (0, 2, 1)) @ R_est
-    cos = np.clip((np.trace(R_err, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
     return PairErrors(
         mae_r_deg=np.abs(d_euler).mean(axis=1),
         mae_t_m=np.abs(dt).mean(axis=1),
-        mie_r_deg=np.degrees(np.arccos(cos)),
+        mie_r_deg=pair_rotation_deg(T_est, T_gt),
         mie_t_m=np.linalg.norm(dt, axis=1),
     )
 

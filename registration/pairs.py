@@ -22,11 +22,12 @@ which a loss may read; its ground truth becomes `T_gt`, for validation metrics o
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
 
+from registration.errors import DatasetError
 from registration.knn import knn_indices
 from registration.pack import PackSequence, TrainPack
 
@@ -66,6 +67,12 @@ class TrainBatch:
     centers: np.ndarray  # (B, 3) metres: x_n = x - center
     names: list[str]
 
+    @property
+    def reference(self) -> np.ndarray:
+        """(B, 4, 4) metric motion the metrics score against: the ground truth where the data has
+        it, else the teacher's."""
+        return self.T_gt if self.T_gt is not None else self.T_teacher_metric
+
     def inputs(self, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """The network's inputs on `device`; the reference motions stay where they are, read only by
         the loss that uses them (the teacher's) or by the metrics (the ground truth)."""
@@ -92,9 +99,11 @@ def random_motion(rng: np.random.Generator, yaw_deg: float, tilt_deg: float, tra
 
 
 def network_motion(T: np.ndarray, center: np.ndarray) -> np.ndarray:
-    """Metric T (x -> R x + t) in network coordinates x_n = x - center."""
+    """Metric T (x -> R x + t) in network coordinates x_n = x - center, for (4, 4) or (B, 4, 4) T
+    with (3,) or (B, 3) centers; network_motion(T_n, -center) maps back to metres."""
+    T = np.asarray(T, dtype=np.float64)
     out = T.copy()
-    out[:3, 3] = T[:3, :3] @ center + T[:3, 3] - center
+    out[..., :3, 3] = np.einsum("...ij,...j->...i", T[..., :3, :3], center) + T[..., :3, 3] - center
     return out
 
 
@@ -128,7 +137,7 @@ class PairSampler:
     def __init__(self, pack: TrainPack, settings: SamplerSettings) -> None:
         usable = [s for s in pack.sequences if len(s) > settings.min_gap]
         if not usable:
-            raise ValueError(f"no pack sequence has more than {settings.min_gap} scans")
+            raise DatasetError(f"no pack sequence has more than {settings.min_gap} scans")
         self.sequences = usable
         self.settings = settings
         sizes = np.array([len(s) for s in usable], dtype=np.float64)
@@ -212,8 +221,6 @@ def validation_batches(pack: TrainPack, cfg: SamplerSettings, gap: int, per_sequ
     """Fixed pairs (source i + gap, target i) spread over each sequence, at the inference point
     count; guided pairs start from the teacher's motion off by a fixed draw of the full guess error
     (whatever the training guess is, so that runs with different recipes are scored alike)."""
-    from dataclasses import replace
-
     cfg = replace(cfg, guess_from_teacher=True)
     pairs = []
     for s, seq in enumerate(pack.sequences):

@@ -23,7 +23,7 @@ from registration.losses import RIENetLoss, TeacherLoss, get_loss
 from registration.metrics import correspondence_right, inlier_metrics, pair_rotation_deg
 from registration.model import RIENetOutput, get_model, knn_size
 from registration.pack import TrainPack, load_pack
-from registration.pairs import PairSampler, SamplerSettings, TrainBatch, validation_batches
+from registration.pairs import PairSampler, SamplerSettings, TrainBatch, network_motion, validation_batches
 
 
 class ModelSpec:
@@ -141,12 +141,10 @@ class Validation:
 
 def _metric_transforms(out: RIENetOutput, centers: np.ndarray) -> np.ndarray:
     """(B, 4, 4) metric estimates from the network frame x_n = x - center."""
-    R = out.rotation.double().cpu().numpy()
-    t = out.translation.double().cpu().numpy()
-    T = np.tile(np.eye(4), (len(R), 1, 1))
-    T[:, :3, :3] = R
-    T[:, :3, 3] = t - np.einsum("bij,bj->bi", R, centers) + centers
-    return T
+    T_n = np.tile(np.eye(4), (len(centers), 1, 1))
+    T_n[:, :3, :3] = out.rotation.double().cpu().numpy()
+    T_n[:, :3, 3] = out.translation.double().cpu().numpy()
+    return network_motion(T_n, -centers)
 
 
 class PackTrainer:
@@ -219,12 +217,11 @@ class PackTrainer:
         self.model.eval()
         out = self.forward(batch)
         _, floats = self.losses(batch, out)
-        T_ref = batch.T_gt if batch.T_gt is not None else batch.T_teacher_metric
         last = out.iterations[-1]
         c = batch.centers[:, None, :]
         src = batch.source.double().numpy() + c
         pseudo = last.pseudo_target.double().cpu().numpy() + c
-        right = correspondence_right(src, pseudo, T_ref)
+        right = correspondence_right(src, pseudo, batch.reference)
         return _metric_transforms(out, batch.centers), last.weights.double().cpu().numpy(), right, floats["loss"]
 
     # -- validation ------------------------------------------------------------------------------
@@ -248,7 +245,7 @@ class PackTrainer:
             for batch in batches:
                 T, w, r, loss = self.val_step(batch)
                 T_est.append(T)
-                T_ref.append(batch.T_gt if batch.T_gt is not None else batch.T_teacher_metric)
+                T_ref.append(batch.reference)
                 weights.append(w)
                 right.append(r)
                 losses.append(loss)
@@ -278,16 +275,19 @@ class PackTrainer:
             "best": self.best,
         }
 
-    def save(self, path: str | Path) -> None:
+    def _write(self, path: str | Path, extra: dict) -> None:
         path = Path(path)
         tmp = path.with_name(path.name + ".part")
-        save_checkpoint(tmp, self.model, self.rienet, extra=self.state())
+        save_checkpoint(tmp, self.model, self.rienet, extra=extra)
         tmp.replace(path)  # never half written
 
+    def save(self, path: str | Path) -> None:
+        """The resumable state."""
+        self._write(path, self.state())
+
     def save_weights(self, path: str | Path, val: Validation | None) -> None:
-        extra = {"kind": "weights", "step": self.step, "settings": asdict(self.settings),
-                 "val": None if val is None else val.as_dict()}
-        save_checkpoint(path, self.model, self.rienet, extra=extra)
+        self._write(path, {"kind": "weights", "step": self.step, "settings": asdict(self.settings),
+                           "val": None if val is None else val.as_dict()})
 
     def resume(self, path: str | Path) -> None:
         data = load_checkpoint(path, self.rienet)

@@ -29,6 +29,7 @@ def main() -> int:
     from tqdm import tqdm
 
     from odom.trainpack import PackSource, build_pack
+    from odom.trajectory import cumulative_distance
     from registration.pack import save_pack
 
     sources = [PackSource.parse(s, args.data_root, args.path_from, args.max_frames) for s in args.sources]
@@ -45,7 +46,7 @@ def main() -> int:
         bar.close()
     save_pack(args.out, pack)
     for seq in pack.sequences:
-        path = "-" if seq.teacher is None else f"{sum(float(((seq.teacher[i + 1] - seq.teacher[i])[:3, 3] ** 2).sum() ** 0.5) for i in range(len(seq) - 1)):.1f} m"
+        path = "-" if seq.teacher is None else f"{cumulative_distance(seq.teacher)[-1]:.1f} m"
         print(f"{seq.name}: {len(seq)} scans, mean {sum(len(s) for s in seq.scans) / len(seq):.0f} voxels, "
               f"teacher path {path}, ground truth {'yes' if seq.gt is not None else 'no'}")
     print(f"wrote {args.out}")
