@@ -17,10 +17,11 @@ from odom.datasets.synthetic import (
     beam_elevations_deg,
     build_town,
     ensure_synthetic,
-    generate_trajectory,
+    generate_path,
     kitti_tr,
     manifest_path,
     plan_drive,
+    random_terrain,
 )
 from odom.errors import DatasetError
 from odom.trajectory import camera_to_lidar, invert, read_kitti_poses, relative, rotation_angle_deg
@@ -112,7 +113,8 @@ def test_ground_truth_matches_drive(town) -> None:
 
 def test_default_trajectory_is_1km_with_turns_and_revisit() -> None:
     config = SyntheticConfig()
-    poses = generate_trajectory(config, np.random.default_rng(0))
+    rng = np.random.default_rng(0)
+    poses = generate_path(config, rng, random_terrain(config, rng)).poses
     pos = poses[:, :3, 3]
     steps = np.linalg.norm(np.diff(pos, axis=0), axis=1)
     assert 950.0 < steps.sum() < 1020.0
