@@ -120,6 +120,14 @@ class ValResult:
     def as_dict(self) -> dict:
         return {"step": self.step, "loss": self.loss, **(self.metrics.as_dict() if self.metrics else {})}
 
+    @classmethod
+    def from_dict(cls, d: dict) -> ValResult:
+        """The inverse of as_dict (metrics when it holds them)."""
+        metrics = None
+        if "mie_r_deg" in d:
+            metrics = RegistrationMetrics(**{k: d[k] for k in ("mae_r_deg", "mae_t_m", "mie_r_deg", "mie_t_m", "pairs")})
+        return cls(d["step"], d["loss"], metrics)
+
 
 @dataclass
 class TrainSummary:
@@ -131,30 +139,17 @@ class TrainSummary:
     steps_per_hour: float = 0.0  # this run's training rate (validation included)
 
 
-class Trainer:
-    def __init__(self, config: TrainConfig) -> None:
+class TrainData:
+    """A run's training pairs and fixed validation batches, opened on first use with the model's
+    input preparation (voxelisation, point count, kNN size, coordinate scale)."""
+
+    def __init__(self, config: TrainConfig, rienet: RIENetConfig) -> None:
         self.config = config
-        if config.num_threads is not None:
-            torch.set_num_threads(config.num_threads)
-        self.rienet = config.rienet_config()
-        self.device = resolve_device(config.device)
-        if self.rienet.keep_freed_memory and self.device.type == "cpu":
-            keep_freed_memory()  # reuse the freed (B, N, M) maps: page faults cost ~40% on CPU
-        torch.manual_seed(config.seed)
-        self.model = get_model(self.rienet).to(self.device)
-        self.loss = get_loss(self.rienet)
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-        self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lambda s: lr_factor(config, s))
-        self.step = 0
-        self.epoch = 0
-        self.history: list[dict] = []
-        self.best: ValResult | None = None
-        self.out_dir = Path(config.out_dir)
+        self.rienet = rienet
         self._train: PairDataset | None = None
         self._val: list[PairBatch] | None = None
 
-    # -- data ----------------------------------------------------------------------------------
-    def _dataset(self, sources: list[SourceSpec], seed: int) -> PairDataset:
+    def dataset(self, sources: list[SourceSpec], seed: int) -> PairDataset:
         cache = Path(self.config.cache_dir) if self.config.cache_dir else None
         r = self.rienet
         return PairDataset(
@@ -173,11 +168,11 @@ class Trainer:
         )
 
     @property
-    def train_data(self) -> PairDataset:
+    def train(self) -> PairDataset:
         if self._train is None:
             if not self.config.sources:
                 raise ConfigError("no training sources: give at least one (kitti/NN, synthetic/NAME or a scan folder)")
-            self._train = self._dataset(self.config.sources, self.config.seed)
+            self._train = self.dataset(self.config.sources, self.config.seed)
         return self._train
 
     @property
@@ -185,18 +180,58 @@ class Trainer:
         if self._val is None:
             self._val = []
             if self.config.validation.sources:
-                data = self._dataset(self.config.validation.sources, self.config.seed + 1)
+                data = self.dataset(self.config.validation.sources, self.config.seed + 1)
                 samples = [p for g in self.config.validation.gaps for p in data.fixed_pairs(g, self.config.validation.pairs_per_gap)]
                 bs = self.config.batch_size
                 self._val = [collate(samples[i : i + bs]) for i in range(0, len(samples), bs)]
         return self._val
 
-    def next_batch(self) -> PairBatch:
-        """Samples (epoch, index) for index in this step's slice; one epoch = len(dataset) samples."""
-        data, bs = self.train_data, self.config.batch_size
+    def batch(self, step: int) -> tuple[int, PairBatch]:
+        """(epoch, batch) of a step: samples (epoch, index) for index in the step's slice; one
+        epoch = len(dataset) samples."""
+        data, bs = self.train, self.config.batch_size
         per_epoch = max(1, len(data) // bs)
-        self.epoch, k = divmod(self.step, per_epoch)
-        return collate([data.sample(self.epoch, k * bs + b) for b in range(bs)])
+        epoch, k = divmod(step, per_epoch)
+        return epoch, collate([data.sample(epoch, k * bs + b) for b in range(bs)])
+
+
+class Trainer:
+    """The training loop of a TrainConfig: model, loss, optimiser, schedule, checkpoints, with its
+    data from TrainData."""
+
+    def __init__(self, config: TrainConfig) -> None:
+        self.config = config
+        if config.num_threads is not None:
+            torch.set_num_threads(config.num_threads)
+        self.rienet = config.rienet_config()
+        self.device = resolve_device(config.device)
+        if self.rienet.keep_freed_memory and self.device.type == "cpu":
+            keep_freed_memory()  # reuse the freed (B, N, M) maps: page faults cost ~40% on CPU
+        torch.manual_seed(config.seed)
+        self.model = get_model(self.rienet).to(self.device)
+        self.loss = get_loss(self.rienet)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lambda s: lr_factor(config, s))
+        self.step = 0
+        self.epoch = 0
+        self.history: list[dict] = []
+        self.best: ValResult | None = None
+        self.out_dir = Path(config.out_dir)
+        self.data = TrainData(config, self.rienet)
+
+    # -- data ----------------------------------------------------------------------------------
+    @property
+    def train_data(self) -> PairDataset:
+        return self.data.train
+
+    @property
+    def val_batches(self) -> list[PairBatch]:
+        return self.data.val_batches
+
+    def next_batch(self) -> PairBatch:
+        """This step's batch (see TrainData.batch); sets the epoch it belongs to."""
+        self.epoch, batch = self.data.batch(self.step)
+        return batch
 
     # -- steps ---------------------------------------------------------------------------------
     def _forward(self, batch: PairBatch):
@@ -287,10 +322,7 @@ class Trainer:
         self.history = list(extra.get("history", []))
         best = extra.get("best")
         if best is not None:
-            metrics = None
-            if "mie_r_deg" in best:
-                metrics = RegistrationMetrics(**{k: best[k] for k in ("mae_r_deg", "mae_t_m", "mie_r_deg", "mie_t_m", "pairs")})
-            self.best = ValResult(best["step"], best["loss"], metrics)
+            self.best = ValResult.from_dict(best)
 
     # -- loop ----------------------------------------------------------------------------------
     def _validate_and_keep_best(self) -> ValResult | None:
