@@ -195,12 +195,45 @@ class Registrar:
         phi_q = self.target_features(tgt)
         t2 = time.perf_counter()
 
+        T0 = self._initial_guess(init)
+        n_iters = self.config.n_iters if init is None else self.config.n_iters_with_init
+        norm = Normalization(tgt.centroid, self.config.coord_scale)
+        T_n, pseudo, w = self._iterate(src, tgt, phi_q, T0, norm, n_iters, candidates)
+        t3 = time.perf_counter()
+
+        transform = norm.to_metric(orthonormalize(T_n)) @ T0  # both factors on SO(3)
+        fitness = Fitness(float(w.mean()), float((w > self.config.inlier_threshold).mean()))
+        t4 = time.perf_counter()
+        pre_ms = (t1 - t0) * 1e3
+        timing = Timing(
+            preprocess_ms=pre_ms,
+            features_ms=0.0 if cached else (t2 - t1) * 1e3,
+            network_ms=(t3 - t2) * 1e3,
+            total_ms=(t4 - t0) * 1e3,
+        )
+        return RegistrationResult(transform, src.points.copy(), pseudo, w, fitness, timing, self._normals(src),
+                                  self.config.sigma_floor)
+
+    @staticmethod
+    def _initial_guess(init: np.ndarray | None) -> np.ndarray:
+        """`init` checked (finite 4x4) and put on SE(3); the identity for None."""
         T0 = np.eye(4) if init is None else np.asarray(init, dtype=np.float64)
         if T0.shape != (4, 4) or not np.isfinite(T0).all():
             raise RegistrationError(f"init must be a finite 4x4 matrix, got shape {T0.shape}")
-        T0 = orthonormalize(T0)
-        n_iters = self.config.n_iters if init is None else self.config.n_iters_with_init
-        norm = Normalization(tgt.centroid, self.config.coord_scale)
+        return orthonormalize(T0)
+
+    def _iterate(
+        self,
+        src: PreparedCloud,
+        tgt: PreparedCloud,
+        phi_q: torch.Tensor,
+        T0: np.ndarray,
+        norm: Normalization,
+        n_iters: int,
+        candidates: int | None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The network on the source moved by T0, both in the target's normalisation: the (4, 4)
+        normalised transform, the (n, 3) metric pseudo targets and the (n,) inlier weights."""
         phi_p = None  # (1, n, d): the source's cached features, when the guess barely rotates it
         if self._has_features(src) and rotation_angle_deg(T0[:3, :3]) <= self.config.feature_reuse_max_deg:
             phi_p = src.features
@@ -222,20 +255,7 @@ class Registrar:
             T_n[:3, 3] = out.translation[0].double().cpu().numpy()
             pseudo = norm.points_to_metric(last.pseudo_target[0].cpu().numpy())
             w = last.weights[0].double().cpu().numpy()
-        t3 = time.perf_counter()
-
-        transform = norm.to_metric(orthonormalize(T_n)) @ T0  # both factors on SO(3)
-        fitness = Fitness(float(w.mean()), float((w > self.config.inlier_threshold).mean()))
-        t4 = time.perf_counter()
-        pre_ms = (t1 - t0) * 1e3
-        timing = Timing(
-            preprocess_ms=pre_ms,
-            features_ms=0.0 if cached else (t2 - t1) * 1e3,
-            network_ms=(t3 - t2) * 1e3,
-            total_ms=(t4 - t0) * 1e3,
-        )
-        return RegistrationResult(transform, src.points.copy(), pseudo, w, fitness, timing, self._normals(src),
-                                  self.config.sigma_floor)
+        return T_n, pseudo, w
 
     def _normals(self, cloud: PreparedCloud) -> np.ndarray | None:
         if self.config.covariance_model != "point_to_plane":
