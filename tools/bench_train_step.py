@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Time one RIENet training step, the earlier recipe against the pack recipe, in one process.
+"""Time one RIENet training step, the scan-folder recipe ("old") against the pack recipe ("new"), in one process.
 
     tools/bench_train_step.py [--threads 2] [--rounds 5] [--steps 8] [--pack data_packs/real.npz]
 
@@ -21,7 +21,7 @@ from pathlib import Path
 from tools._common import REPO_ROOT, main_guard
 
 
-def main() -> int:
+def parse_args() -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--rounds", type=int, default=5)
@@ -30,7 +30,26 @@ def main() -> int:
     p.add_argument("--scans", default="../shared/data/kitti-raw-2011_09_26/velodyne", help="the old recipe's scan folder")
     p.add_argument("--settings", default=str(REPO_ROOT / "configs/train_teacher.json"))
     p.add_argument("--json", default=None, help="write the figures here")
-    args = p.parse_args()
+    return p.parse_args()
+
+
+def summarise(args: argparse.Namespace, rows: list[tuple[float, float, float, float]]) -> None:
+    """The medians over the rounds (old, new mix, new global, new guided seconds), printed and,
+    with --json, written."""
+    import numpy as np
+
+    o, n, d, g = (float(np.median(c)) for c in zip(*rows))
+    ratios = [row[0] / row[1] for row in rows]
+    print(f"threads {args.threads}: old {o * 1e3:.0f} ms/step ({3600 / o:.0f} steps/h); new {n * 1e3:.0f} ms/step "
+          f"({3600 / n:.0f} steps/h; global {d * 1e3:.0f}, guided {g * 1e3:.0f}); speed-up median "
+          f"{np.median(ratios):.2f}x (rounds {min(ratios):.2f}-{max(ratios):.2f})")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"threads": args.threads, "old_s": o, "new_s": n, "new_global_s": d,
+                                               "new_guided_s": g, "ratios": ratios}, indent=1) + "\n")
+
+
+def main() -> int:
+    args = parse_args()
     import numpy as np
     import torch
 
@@ -75,14 +94,7 @@ def main() -> int:
         rows.append((o, n, d, g))
         print(f"round {r + 1}: old {o * 1e3:.0f} ms/step; new {n * 1e3:.0f} ms/step (global {d * 1e3:.0f}, guided "
               f"{g * 1e3:.0f}); speed-up {o / n:.2f}x", flush=True)
-    o, n, d, g = (float(np.median(c)) for c in zip(*rows))
-    ratios = [row[0] / row[1] for row in rows]
-    print(f"threads {args.threads}: old {o * 1e3:.0f} ms/step ({3600 / o:.0f} steps/h); new {n * 1e3:.0f} ms/step "
-          f"({3600 / n:.0f} steps/h; global {d * 1e3:.0f}, guided {g * 1e3:.0f}); speed-up median "
-          f"{np.median(ratios):.2f}x (rounds {min(ratios):.2f}-{max(ratios):.2f})")
-    if args.json:
-        Path(args.json).write_text(json.dumps({"threads": args.threads, "old_s": o, "new_s": n, "new_global_s": d,
-                                               "new_guided_s": g, "ratios": ratios}, indent=1) + "\n")
+    summarise(args, rows)
     return 0
 
 

@@ -69,13 +69,11 @@ def default_output(spec: str) -> Path:
     return out
 
 
-def main() -> int:
-    args = parse_args()
+def open_sequence(args: argparse.Namespace, config):
+    """The sequence of args.spec (a synthetic one generated with a progress bar), narrowed to
+    --frames and --drop-frames."""
     from odom.datasets import FrameSelection, drop_frames, get_sequence, parse_frames
-    from odom.trajectory import write_frame_indices
-    from odom.pipeline import OdometryPipeline
 
-    config = resolve_config(args)
     bar = None
 
     def generation_progress(done: int, total: int) -> None:
@@ -104,11 +102,10 @@ def main() -> int:
         frames = drop_frames(frames, args.drop_frames, args.drop_seed)
     if list(frames) != list(range(len(seq))):
         seq = FrameSelection(seq, frames)
-    out = args.output or default_output(args.spec)
-    if isinstance(seq, FrameSelection):  # which scans of the sequence the poses are of, one per line
-        out.mkdir(parents=True, exist_ok=True)
-        write_frame_indices(out / "frames.txt", seq.source_indices)
-    result = OdometryPipeline(seq, config, out, progress=not args.no_progress, stop_on_interrupt=True).run()
+    return seq
+
+
+def print_summary(args: argparse.Namespace, config, result, out: Path) -> None:
     m = result.metrics
     if result.interrupted:
         print(f"stopped by Ctrl-C after {m.frames} of {result.frames_requested} frames: the run was finished on those "
@@ -120,15 +117,34 @@ def main() -> int:
                  if t.kitti_t_rel_pct is not None else f"KITTI devkit: n/a ({t.kitti_reason})")
         print(f"  RPE {t.rpe_rot_deg:.4f} deg / {t.rpe_trans_m * 100:.2f} cm, ATE {t.ate_rmse_m:.3f} m, {kitti}")
     print(f"  results: {out}")
+
+
+def serve_web_viewer(port: int) -> None:
+    """The web viewer lives in this process: keep serving until the user is done."""
+    print(f"  web viewer on http://localhost:{port} - Ctrl-C to stop")
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass
+
+
+def main() -> int:
+    args = parse_args()
+    from odom.datasets import FrameSelection
+    from odom.pipeline import OdometryPipeline
+    from odom.trajectory import write_frame_indices
+
+    config = resolve_config(args)
+    seq = open_sequence(args, config)
+    out = args.output or default_output(args.spec)
+    if isinstance(seq, FrameSelection):  # which scans of the sequence the poses are of, one per line
+        out.mkdir(parents=True, exist_ok=True)
+        write_frame_indices(out / "frames.txt", seq.source_indices)
+    result = OdometryPipeline(seq, config, out, progress=not args.no_progress, stop_on_interrupt=True).run()
+    print_summary(args, config, result, out)
     if config.visualization.mode == "web":
-        # The web viewer lives in this process: keep serving until the user is done.
-        port = config.visualization.web_port or 9090
-        print(f"  web viewer on http://localhost:{port} - Ctrl-C to stop")
-        try:
-            while True:
-                time.sleep(1.0)
-        except KeyboardInterrupt:
-            pass
+        serve_web_viewer(config.visualization.web_port or 9090)
     return 130 if result.interrupted else 0  # a shell's code for SIGINT: scripts chaining runs can tell
 
 
