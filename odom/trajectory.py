@@ -1,4 +1,4 @@
-"""Pose and trajectory types, KITTI/TUM pose files and LiDAR/camera frame changes.
+"""Poses: KITTI pose files, TUM pose lines, PoseWriter and LiDAR/camera frame changes.
 
 Convention: a pose is a 4x4 float64 matrix T_world_sensor. A relative transform
 T_a_b = inv(T_world_a) @ T_world_b maps points of frame b into frame a.
@@ -7,7 +7,6 @@ T_a_b = inv(T_world_a) @ T_world_b maps points of frame b into frame a.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
@@ -15,34 +14,6 @@ import numpy as np
 
 from odom.errors import DatasetError
 from registration.geometry import invert, nearest_rotation, orthonormalize, relative, rotation_angle_deg  # noqa: F401  (re-exported)
-
-
-@dataclass
-class Trajectory:
-    """A timed trajectory: poses (F, 4, 4) and timestamps (F,) in seconds."""
-
-    poses: np.ndarray
-    timestamps: np.ndarray
-
-    def __post_init__(self) -> None:
-        self.poses = np.asarray(self.poses, dtype=np.float64)
-        self.timestamps = np.asarray(self.timestamps, dtype=np.float64)
-        if self.poses.ndim != 3 or self.poses.shape[1:] != (4, 4):
-            raise ValueError(f"poses must be (F, 4, 4), got {self.poses.shape}")
-        if len(self.timestamps) != len(self.poses):
-            raise ValueError(f"{len(self.timestamps)} timestamps for {len(self.poses)} poses")
-
-    def __len__(self) -> int:
-        return len(self.poses)
-
-    @property
-    def positions(self) -> np.ndarray:
-        """(F, 3) positions in metres."""
-        return self.poses[:, :3, 3]
-
-    def path_lengths(self) -> np.ndarray:
-        """(F,) cumulative distance travelled in metres, starting at 0."""
-        return cumulative_distance(self.poses)
 
 
 def cumulative_distance(poses: np.ndarray) -> np.ndarray:
@@ -153,36 +124,10 @@ def format_tum_pose(stamp: float, T: np.ndarray) -> str:
     return f"{stamp:.6f} {t[0]:.9f} {t[1]:.9f} {t[2]:.9f} {q[0]:.9f} {q[1]:.9f} {q[2]:.9f} {q[3]:.9f}"
 
 
-def write_tum(path: str | Path, trajectory: Trajectory) -> None:
-    with Path(path).open("w") as fh:
-        for stamp, T in zip(trajectory.timestamps, trajectory.poses):
-            fh.write(format_tum_pose(float(stamp), T) + "\n")
-
-
-def read_tum(path: str | Path) -> Trajectory:
-    path = Path(path)
-    try:
-        data = np.loadtxt(path, ndmin=2)
-    except (OSError, ValueError) as exc:
-        raise DatasetError(f"{path}: cannot read TUM poses ({exc})") from exc
-    if data.shape[1] != 8:
-        raise DatasetError(f"{path}: TUM lines need 8 columns, got {data.shape[1]}")
-    poses = np.tile(np.eye(4), (len(data), 1, 1))
-    poses[:, :3, :3] = quaternion_xyzw_to_rotation(data[:, 4:8])
-    poses[:, :3, 3] = data[:, 1:4]
-    return Trajectory(poses, data[:, 0])
-
-
 def rotation_to_quaternion_xyzw(R: np.ndarray) -> np.ndarray:
     from scipy.spatial.transform import Rotation
 
     return Rotation.from_matrix(nearest_rotation(R)).as_quat()  # scipy rejects det <= 0
-
-
-def quaternion_xyzw_to_rotation(q: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
-    return Rotation.from_quat(q).as_matrix()
 
 
 class PoseWriter:

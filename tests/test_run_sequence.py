@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from odom.trajectory import read_kitti_poses, read_tum
+from odom.trajectory import read_kitti_poses
 
 REPO = Path(__file__).resolve().parents[1]
 TOOL = REPO / "tools" / "run_sequence.py"
@@ -54,8 +54,8 @@ def test_kiss_icp_outputs(kiss_run: Path, kitti_root: Path) -> None:
     assert est.shape == (40, 4, 4)
     # Written in the camera frame: directly comparable with KITTI's poses/01.txt.
     assert np.linalg.norm(est[-1][:3, 3] - gt[-1][:3, 3]) < 1.0
-    tum = read_tum(kiss_run / "poses_tum.txt")
-    np.testing.assert_allclose(tum.positions, est[:, :3, 3], atol=1e-6)
+    tum = np.loadtxt(kiss_run / "poses_tum.txt", ndmin=2)  # stamp tx ty tz qx qy qz qw
+    np.testing.assert_allclose(tum[:, 1:4], est[:, :3, 3], atol=1e-6)
     assert (kiss_run / "trajectory.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 

@@ -11,18 +11,15 @@ from scipy.spatial.transform import Rotation
 from odom.errors import DatasetError
 from odom.trajectory import (
     PoseWriter,
-    Trajectory,
     camera_to_lidar,
     cumulative_distance,
     invert,
     lidar_to_camera,
     read_kitti_poses,
-    read_tum,
     relative,
     rotation_angle_deg,
     se3_power,
     write_kitti_poses,
-    write_tum,
 )
 
 # KITTI Tr (velodyne -> cam0) of sequences 04-10, from ../shared/data/README.md
@@ -34,6 +31,15 @@ TR_04_10[:3, :4] = np.array(
         9.999773098287e-01, -1.805528627661e-03, -6.496203536139e-03, -3.339968064433e-01,
     ]
 ).reshape(3, 4)  # fmt: skip
+
+
+def tum_poses(path: Path) -> np.ndarray:
+    """(F, 4, 4) poses of a TUM file ('stamp tx ty tz qx qy qz qw' lines)."""
+    data = np.loadtxt(path, ndmin=2)
+    poses = np.tile(np.eye(4), (len(data), 1, 1))
+    poses[:, :3, :3] = Rotation.from_quat(data[:, 4:8]).as_matrix()
+    poses[:, :3, 3] = data[:, 1:4]
+    return poses
 
 
 def random_poses(n: int, seed: int = 0) -> np.ndarray:
@@ -69,15 +75,6 @@ def test_read_kitti_errors_name_file_and_line(tmp_path: Path) -> None:
         read_kitti_poses(empty)
 
 
-def test_tum_write_read_round_trip(tmp_path: Path) -> None:
-    traj = Trajectory(random_poses(30, seed=1), 0.1 * np.arange(30) + 1000.0)
-    write_tum(tmp_path / "poses.tum", traj)
-    back = read_tum(tmp_path / "poses.tum")
-    assert len(back) == 30
-    np.testing.assert_allclose(back.timestamps, traj.timestamps, atol=1e-6)
-    np.testing.assert_allclose(back.poses, traj.poses, atol=1e-8)
-
-
 def test_invert_and_relative() -> None:
     poses = random_poses(20, seed=2)
     inv = invert(poses)
@@ -108,13 +105,6 @@ def test_rotation_angle_and_cumulative_distance() -> None:
     np.testing.assert_allclose(cumulative_distance(poses), [0.0, 5.0, 7.0, 7.0])
 
 
-def test_trajectory_validates_shapes() -> None:
-    with pytest.raises(ValueError, match="timestamps"):
-        Trajectory(random_poses(3), np.zeros(2))
-    with pytest.raises(ValueError, match=r"\(F, 4, 4\)"):
-        Trajectory(np.zeros((3, 3, 4)), np.zeros(3))
-
-
 def test_pose_writer_is_incremental_and_rewrites(tmp_path: Path) -> None:
     kitti, tum = tmp_path / "poses.txt", tmp_path / "poses.tum"
     poses_lidar = random_poses(5, seed=4)
@@ -130,9 +120,9 @@ def test_pose_writer_is_incremental_and_rewrites(tmp_path: Path) -> None:
         new = random_poses(3, seed=5)
         writer.rewrite(np.array([0.0, 0.1, 0.2]), new)
         np.testing.assert_allclose(read_kitti_poses(kitti), lidar_to_camera(new, TR_04_10), atol=1e-6)
-        back = read_tum(tum)
+        back = tum_poses(tum)
         assert len(back) == 3
-        np.testing.assert_allclose(back.poses, lidar_to_camera(new, TR_04_10), atol=1e-6)
+        np.testing.assert_allclose(back, lidar_to_camera(new, TR_04_10), atol=1e-6)
     finally:
         writer.close()
 
