@@ -13,9 +13,10 @@ import json
 import resource
 import sys
 import warnings
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
 from enum import StrEnum
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -23,6 +24,9 @@ from scipy.spatial.transform import Rotation
 from mapping.factor_errors import LoopClosureErrors, OdometryFactorErrors  # noqa: F401  (re-exported)
 from odom.errors import DatasetError
 from odom.trajectory import cumulative_distance, invert, rotation_angle_deg
+
+if TYPE_CHECKING:  # odom.frontend imports this module
+    from odom.frontend import FrontendSummary
 
 KITTI_LENGTHS_M = (100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0)
 KITTI_STEP_FRAMES = 10
@@ -277,13 +281,6 @@ def paired_difference(rot_a: np.ndarray, trans_a: np.ndarray, rot_b: np.ndarray,
     return PairedRpeDifference(n, rot, rot_se, trans, trans_se)
 
 
-def paired_rpe_difference(gt_poses: np.ndarray, est_a: np.ndarray, est_b: np.ndarray) -> PairedRpeDifference:
-    """RPE(b) - RPE(a), frame pair by frame pair, against the same ground truth."""
-    if len(gt_poses) < 3:
-        raise DatasetError(f"a paired RPE difference needs at least 3 poses, got {len(gt_poses)}")
-    return paired_difference(*relative_pose_errors(gt_poses, est_a), *relative_pose_errors(gt_poses, est_b))
-
-
 RPE_CSV_HEADER = "motion,rpe_rot_deg,rpe_trans_m"
 
 
@@ -472,20 +469,26 @@ class FallbackCounts:
     def total(self) -> int:
         return sum(getattr(self, f.name) for f in fields(self))
 
-    @property
-    def failures(self) -> int:
-        """Fallbacks where a check failed, i.e. all but no_better_fit (where the prediction fitted as well)."""
-        return self.total - self.no_better_fit
-
     def summary(self) -> str:
         """'no_better_fit 30, off_motion_model 2', largest first; 'none' without fallbacks."""
         counts = sorted(((getattr(self, f.name), f.name) for f in fields(self)), key=lambda c: -c[0])
         return ", ".join(f"{name} {n}" for n, name in counts if n) or "none"
 
 
+# The front end's counts that metrics.json carries, each under its FrontendSummary field's name.
+SUMMARY_KEYS = ("keyframes", "keyframe_factors", "loop_closures", "loop_closures_withdrawn", "startup_frames",
+                "fallbacks", "fallback_reasons", "icp_seeded_by_rienet", "icp_beyond_motion_model",
+                "graph_recoveries", "stage_ms")
+
+
 @dataclass
 class RunMetrics:
-    """The summary written to a results folder's metrics.json. None = not applicable."""
+    """The summary written to a results folder's metrics.json. None = not applicable.
+
+    ``frontend`` is the front end's summary of the run (``odom.frontend.FrontendSummary``):
+    metrics.json holds its counts (SUMMARY_KEYS) as top-level keys beside this class's fields,
+    every one null when there is none (poses scored by tools/evaluate.py). Read back from a file,
+    it holds those counts only."""
 
     method: str
     frames: int
@@ -497,25 +500,14 @@ class RunMetrics:
     rpe_trans_m: float | None
     seconds_per_frame: float | None = None
     peak_rss_mb: float | None = None
-    keyframes: int | None = None
-    keyframe_factors: int | None = None  # frame-to-keyframe estimates that passed the checks and entered the graph
-    loop_closures: int | None = None  # in the pose graph at the end
-    loop_closures_withdrawn: int | None = None  # verified, then withdrawn as inconsistent with other closures
-    # frames whose odometry covariance was raised while a start settled (odom.startup; learned methods)
-    startup_frames: int | None = None
-    fallbacks: int | None = None
-    fallback_reasons: FallbackCounts | None = None  # fallbacks by reason (sums to fallbacks)
-    icp_seeded_by_rienet: int | None = None  # frames whose kiss-icp refinement started from RIENet's estimate
-    icp_beyond_motion_model: int | None = None  # frames whose ICP left the motion model's bounds and stood on its fit
-    graph_recoveries: int | None = None  # ISAM2 failures absorbed by a batch re-solve (learned methods)
-    mean_inlier_weight: float | None = None
+    mean_inlier_weight: float | None = None  # over the frames that have one (RIENet registrations)
     kitti_reason: str | None = None
     segments: list[SegmentError] = field(default_factory=list)
     speed_bins: list[SpeedBinError] = field(default_factory=list)  # devkit errors by driving speed
-    stage_ms: StageTimes | None = None  # learned front end only
     end_error_m: float | None = None  # last frame's position error, first poses coincident
     loop_closure_errors: LoopClosureErrors | None = None  # with ground truth and at least one closure
     odometry_factor_errors: OdometryFactorErrors | None = None  # with ground truth (learned methods)
+    frontend: FrontendSummary | None = None
 
     @classmethod
     def from_trajectory_metrics(
@@ -523,49 +515,24 @@ class RunMetrics:
         metrics: TrajectoryMetrics | None,
         method: str,
         frames: int | None = None,
+        frontend: FrontendSummary | None = None,
         seconds_per_frame: float | None = None,
         peak_rss_mb: float | None = None,
-        keyframes: int | None = None,
-        loop_closures: int | None = None,
-        fallbacks: int | None = None,
-        fallback_reasons: FallbackCounts | None = None,
-        keyframe_factors: int | None = None,
         mean_inlier_weight: float | None = None,
-        stage_ms: StageTimes | None = None,
-        graph_recoveries: int | None = None,
-        icp_seeded_by_rienet: int | None = None,
-        icp_beyond_motion_model: int | None = None,
         loop_closure_errors: LoopClosureErrors | None = None,
         odometry_factor_errors: OdometryFactorErrors | None = None,
-        loop_closures_withdrawn: int | None = None,
-        startup_frames: int | None = None,
     ) -> RunMetrics:
-        counts = dict(
-            loop_closures_withdrawn=loop_closures_withdrawn,
-            startup_frames=startup_frames,
-            loop_closure_errors=loop_closure_errors,
-            odometry_factor_errors=odometry_factor_errors,
-            graph_recoveries=graph_recoveries,
-            icp_seeded_by_rienet=icp_seeded_by_rienet,
-            icp_beyond_motion_model=icp_beyond_motion_model,
-            stage_ms=stage_ms,
-            seconds_per_frame=seconds_per_frame,
-            peak_rss_mb=peak_rss_mb,
-            keyframes=keyframes,
-            keyframe_factors=keyframe_factors,
-            loop_closures=loop_closures,
-            fallbacks=fallbacks,
-            fallback_reasons=fallback_reasons,
-            mean_inlier_weight=mean_inlier_weight,
-        )
+        """`frames` is required without trajectory metrics (no ground truth); with them it is theirs."""
+        if metrics is None and frames is None:
+            raise ValueError("frames is required when there are no trajectory metrics")
+        run = cls(method, metrics.frames if metrics is not None else frames, None, None, None, None, None, None,
+                  seconds_per_frame=seconds_per_frame, peak_rss_mb=peak_rss_mb, mean_inlier_weight=mean_inlier_weight,
+                  kitti_reason="no ground truth", loop_closure_errors=loop_closure_errors,
+                  odometry_factor_errors=odometry_factor_errors, frontend=frontend)
         if metrics is None:
-            if frames is None:
-                raise ValueError("frames is required when there are no trajectory metrics")
-            return cls(method, frames, None, None, None, None, None, None,
-                       kitti_reason="no ground truth", **counts)
-        return cls(
-            method=method,
-            frames=metrics.frames,
+            return run
+        return replace(
+            run,
             path_m=metrics.path_m,
             kitti_t_rel_pct=metrics.kitti_t_rel_pct,
             kitti_r_rel_deg_per_100m=metrics.kitti_r_rel_deg_per_100m,
@@ -576,11 +543,17 @@ class RunMetrics:
             kitti_reason=metrics.kitti_reason,
             segments=list(metrics.segments),
             speed_bins=list(metrics.speed_bins),
-            **counts,
         )
 
+    def to_dict(self) -> dict[str, object]:
+        """metrics.json's content: this class's fields, the front end's counts (SUMMARY_KEYS) beside them."""
+        data = {f.name: _plain(getattr(self, f.name)) for f in fields(self) if f.name != "frontend"}
+        s = self.frontend
+        data.update({key: None if s is None else _plain(getattr(s, key)) for key in SUMMARY_KEYS})
+        return data
+
     def to_json(self, path: str | Path) -> None:
-        Path(path).write_text(json.dumps(asdict(self), indent=2) + "\n")
+        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
 
     @classmethod
     def from_json(cls, path: str | Path) -> RunMetrics:
@@ -593,22 +566,39 @@ class RunMetrics:
             raise DatasetError(f"{path}: not valid JSON ({exc})") from exc
         if not isinstance(data, dict):
             raise DatasetError(f"{path}: not a metrics file (top level is not an object)")
-        known = {f.name for f in fields(cls)}
+        known = {f.name for f in fields(cls)} - {"frontend"}
         try:
             kwargs = {k: v for k, v in data.items() if k in known}
             kwargs["segments"] = [SegmentError(**s) for s in data.get("segments", [])]
             kwargs["speed_bins"] = [SpeedBinError(**b) for b in data.get("speed_bins", [])]  # older files have none
-            if data.get("stage_ms") is not None:
-                kwargs["stage_ms"] = StageTimes(**data["stage_ms"])
             if data.get("loop_closure_errors") is not None:  # older files have none
                 kwargs["loop_closure_errors"] = LoopClosureErrors(**data["loop_closure_errors"])
             if data.get("odometry_factor_errors") is not None:  # older files have none
                 kwargs["odometry_factor_errors"] = OdometryFactorErrors(**data["odometry_factor_errors"])
-            if data.get("fallback_reasons") is not None:
-                kwargs["fallback_reasons"] = FallbackCounts(**data["fallback_reasons"])
-            return cls(**kwargs)
+            return cls(**kwargs, frontend=_summary_from_json(data))
         except TypeError as exc:  # a required key missing or a segment malformed
             raise DatasetError(f"{path}: not a metrics file ({exc})") from exc
+
+
+def _plain(value: object) -> object:
+    """A metrics.json value: dataclasses (and lists of them) as plain dicts."""
+    if isinstance(value, list):
+        return [_plain(v) for v in value]
+    return asdict(value) if is_dataclass(value) else value
+
+
+def _summary_from_json(data: dict) -> FrontendSummary | None:
+    """The front end's counts of a metrics.json (keys an older file lacks are None); None when all are null."""
+    from odom.frontend import FrontendSummary  # odom.frontend imports this module
+
+    counts = {key: data.get(key) for key in SUMMARY_KEYS}
+    if all(v is None for v in counts.values()):
+        return None
+    if counts["fallback_reasons"] is not None:
+        counts["fallback_reasons"] = FallbackCounts(**counts["fallback_reasons"])
+    if counts["stage_ms"] is not None:
+        counts["stage_ms"] = StageTimes(**counts["stage_ms"])
+    return FrontendSummary(**counts)
 
 
 def format_metrics_table(run: RunMetrics) -> str:
@@ -628,22 +618,22 @@ def format_metrics_table(run: RunMetrics) -> str:
         ("RPE rotation [deg/frame]", num(run.rpe_rot_deg, ".5f")),
         ("RPE translation [m/frame]", num(run.rpe_trans_m, ".5f")),
     ]
+    f = run.frontend
     optional = [
         ("seconds per frame", run.seconds_per_frame, ".4f"),
         ("peak RSS [MiB]", run.peak_rss_mb, ".0f"),
-        ("keyframes", run.keyframes, "d"),
-        ("keyframe factors", run.keyframe_factors, "d"),
-        ("loop closures", run.loop_closures, "d"),
-        ("loop closures withdrawn (inconsistent)", run.loop_closures_withdrawn, "d"),
-        ("loop closure errors", run.loop_closure_errors.summary() if run.loop_closure_errors is not None else None, "s"),
-        ("odometry factor errors", run.odometry_factor_errors.summary() if run.odometry_factor_errors is not None
-         else None, "s"),
-        ("start-up frames (covariance raised)", run.startup_frames, "d"),
-        ("fallbacks", run.fallbacks, "d"),
-        ("fallback reasons", run.fallback_reasons.summary() if run.fallback_reasons is not None else None, "s"),
-        ("ICP seeded by RIENet", run.icp_seeded_by_rienet, "d"),
-        ("ICP beyond the motion model", run.icp_beyond_motion_model, "d"),
-        ("pose graph recoveries", run.graph_recoveries, "d"),
+        ("keyframes", f and f.keyframes, "d"),
+        ("keyframe factors", f and f.keyframe_factors, "d"),
+        ("loop closures", f and f.loop_closures, "d"),
+        ("loop closures withdrawn (inconsistent)", f and f.loop_closures_withdrawn, "d"),
+        ("loop closure errors", run.loop_closure_errors and run.loop_closure_errors.summary(), "s"),
+        ("odometry factor errors", run.odometry_factor_errors and run.odometry_factor_errors.summary(), "s"),
+        ("start-up frames (covariance raised)", f and f.startup_frames, "d"),
+        ("fallbacks", f and f.fallbacks, "d"),
+        ("fallback reasons", f and f.fallback_reasons and f.fallback_reasons.summary(), "s"),
+        ("ICP seeded by RIENet", f and f.icp_seeded_by_rienet, "d"),
+        ("ICP beyond the motion model", f and f.icp_beyond_motion_model, "d"),
+        ("pose graph recoveries", f and f.graph_recoveries, "d"),
         ("mean inlier weight", run.mean_inlier_weight, ".3f"),
     ]
     rows += [(name, num(value, fmt)) for name, value, fmt in optional if value is not None]

@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from odom.errors import DatasetError
-from odom.metrics import RunMetrics, TrajectoryMetrics, paired_difference, read_rpe_per_frame
+from odom.metrics import (FallbackCounts, LoopClosureErrors, OdometryFactorErrors, RunMetrics, TrajectoryMetrics,
+                          paired_difference, read_rpe_per_frame)
 from odom.trajectory import cumulative_distance, read_kitti_poses, rotation_angle_deg
 
 DPI = 100
@@ -36,7 +37,7 @@ class ReportData:
     loop_pairs: Sequence[tuple[int, int]] = ()  # (frame_a, frame_b) of each loop closure
     mean_inlier_weight: np.ndarray | None = None  # (F,) NaN where absent (kiss-icp, fallbacks)
     trajectory_metrics: TrajectoryMetrics | None = None  # None without ground truth
-    run_metrics: RunMetrics | None = None  # run-level numbers: seconds_per_frame, peak_rss_mb, fallbacks
+    run_metrics: RunMetrics | None = None  # run-level numbers: seconds_per_frame, peak_rss_mb, the front end's counts
     notes: list[str] = field(default_factory=list)  # free-form lines shown under the tables
 
     def __post_init__(self) -> None:
@@ -279,33 +280,34 @@ def _run_table(data: ReportData) -> list[str]:
     mean_w = float(np.nanmean(w)) if data.has_inlier_weights and w is not None else None
     duration = float(data.timestamps[-1] - data.timestamps[0]) if len(data.timestamps) > 1 else 0.0
     run = data.run_metrics
-    spf = run.seconds_per_frame if run is not None else None
+    f = run and run.frontend
+    spf = run and run.seconds_per_frame
     rows = [
         ("keyframes", str(len(data.keyframe_indices))),
-        ("keyframe factors (frame-to-keyframe estimates in the graph)",
-         _fmt(run.keyframe_factors if run is not None else None)),
+        ("keyframe factors (frame-to-keyframe estimates in the graph)", _fmt(f and f.keyframe_factors)),
         ("loop closures", str(len(data.loop_pairs))),
-        ("loop closures withdrawn as inconsistent with other closures",
-         _fmt(run.loop_closures_withdrawn if run is not None else None)),
-        ("start-up frames (odometry covariance raised until the motion model settled)",
-         _fmt(run.startup_frames if run is not None else None)),
+        ("loop closures withdrawn as inconsistent with other closures", _fmt(f and f.loop_closures_withdrawn)),
+        ("start-up frames (odometry covariance raised until the motion model settled)", _fmt(f and f.startup_frames)),
         ("odometry factors against the ground truth (odometry_factors.csv)",
-         run.odometry_factor_errors.summary() if run is not None and run.odometry_factor_errors is not None else "n/a"),
-        ("loop closures against the ground truth (loop_closures.csv)",
-         run.loop_closure_errors.summary() if run is not None and run.loop_closure_errors is not None else "n/a"),
-        ("fallbacks (RIENet's estimate not used)", _fmt(run.fallbacks if run is not None else None)),
-        ("fallback reasons", run.fallback_reasons.summary() if run is not None and run.fallback_reasons is not None
-         else "n/a"),
-        ("ICP seeded by RIENet", _fmt(run.icp_seeded_by_rienet if run is not None else None)),
-        ("ICP beyond the motion model, kept on its fit", _fmt(run.icp_beyond_motion_model if run is not None else None)),
+         _summary(run and run.odometry_factor_errors)),
+        ("loop closures against the ground truth (loop_closures.csv)", _summary(run and run.loop_closure_errors)),
+        ("fallbacks (RIENet's estimate not used)", _fmt(f and f.fallbacks)),
+        ("fallback reasons", _summary(f and f.fallback_reasons)),
+        ("ICP seeded by RIENet", _fmt(f and f.icp_seeded_by_rienet)),
+        ("ICP beyond the motion model, kept on its fit", _fmt(f and f.icp_beyond_motion_model)),
         ("mean inlier weight", _fmt(mean_w)),
         ("seconds per frame", _fmt(spf, 4)),
         ("frames per second", _fmt(1.0 / spf if spf else None, 2)),
         ("total run time [s]", _fmt(spf * len(data.est_poses) if spf is not None else None, 1)),
         ("sequence duration [s]", _fmt(duration, 1)),
-        ("peak RSS [MiB]", _fmt(run.peak_rss_mb if run is not None else None, 0)),
+        ("peak RSS [MiB]", _fmt(run and run.peak_rss_mb, 0)),
     ]
     return ["| run | value |", "|---|---|"] + [f"| {k} | {v} |" for k, v in rows]
+
+
+def _summary(counts: LoopClosureErrors | OdometryFactorErrors | FallbackCounts | None) -> str:
+    """A count summary's one line, n/a without one."""
+    return "n/a" if counts is None else counts.summary()
 
 
 def write_report(out_dir: Path, data: ReportData) -> ReportPaths:
@@ -389,11 +391,12 @@ def comparison_table(runs: Sequence[ResultRun]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for run in runs:
         m = run.metrics
+        f = m.frontend
         cells = [
             m.method, run.name, str(m.frames), _fmt(m.path_m, 1), _fmt(m.kitti_t_rel_pct),
             _fmt(m.kitti_r_rel_deg_per_100m), _fmt(m.ate_rmse_m), _fmt(m.end_error_m), _fmt(m.rpe_rot_deg, 4), _fmt(m.rpe_trans_m, 4),
-            _fmt(m.seconds_per_frame, 4), _fmt(m.peak_rss_mb, 0), _fmt(m.keyframes), _fmt(m.loop_closures),
-            _fmt(m.fallbacks), _fmt(m.mean_inlier_weight),
+            _fmt(m.seconds_per_frame, 4), _fmt(m.peak_rss_mb, 0), _fmt(f and f.keyframes), _fmt(f and f.loop_closures),
+            _fmt(f and f.fallbacks), _fmt(m.mean_inlier_weight),
         ]  # fmt: skip
         lines.append("| " + " | ".join(cells) + " |")
     notes = [f"- {r.name}: KITTI devkit n/a: {r.metrics.kitti_reason}" for r in runs if r.metrics.kitti_reason]

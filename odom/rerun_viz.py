@@ -26,26 +26,15 @@ from __future__ import annotations
 import tempfile
 import time
 import uuid
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from odom.metrics import FallbackReason
 from odom.visualize import FrameView, VisualizationConfig
-
-METRICS = ("mean_inlier_weight", "inlier_ratio", "runtime_ms", "fallback", "trans_err_m", "rot_err_deg")
-ENTITY_PATHS = (
-    "world/trajectory/estimate",
-    "world/trajectory/ground_truth",
-    "world/ego",
-    "world/scan",
-    "world/inliers",
-    "world/inliers/correspondences",
-    "world/map",
-    "world/keyframes",
-    "world/loop_closures",
-) + tuple(f"metrics/{m}" for m in METRICS)
 
 FALLBACK_LOG = "log/fallbacks"
 _ESTIMATE_COLOR = (255, 140, 0)
@@ -170,56 +159,57 @@ class RerunVisualizer:
 
     # -- per frame ---------------------------------------------------------------------------
     def log_frame(self, view: FrameView) -> None:
-        rec, cfg = self.rec, self.config
-        rec.set_time("frame", sequence=int(view.index))
-        rec.set_time("sensor_time", duration=float(view.timestamp))
-        pose = np.asarray(view.pose, dtype=np.float64)
+        rec, cfg, est = self.rec, self.config, view.estimate
+        rec.set_time("frame", sequence=int(est.index))
+        rec.set_time("sensor_time", duration=float(est.timestamp))
+        pose = np.asarray(est.pose, dtype=np.float64)
 
         self._estimate.append(rec, pose[:3, 3])
         if view.gt_pose is not None:
             self._gt.append(rec, np.asarray(view.gt_pose)[:3, 3])
         rec.log("world/ego", rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3]))
 
-        scan = _stride(np.asarray(view.scan_local), cfg.scan_max_points)
+        scan = _stride(np.asarray(est.scan_local), cfg.scan_max_points)
         rec.log(
             "world/scan",
             rr.Points3D(_to_world(pose, scan), colors=[_SCAN_COLOR], radii=[cfg.point_radius]),
         )
         self._log_inliers(view, pose)
 
-        if view.is_keyframe:
+        if est.is_keyframe:
             self._keyframes_since_map += 1
             if self._keyframes_since_map >= cfg.map_every_n_keyframes:
                 self._map_due = True
 
-        self._scalar("mean_inlier_weight", view.mean_inlier_weight)
-        self._scalar("inlier_ratio", view.inlier_ratio)
-        self._scalar("runtime_ms", view.runtime_ms)
-        self._scalar("fallback", 1.0 if view.fallback else 0.0)
-        if view.fallback_reason is not None:
+        self._scalar("mean_inlier_weight", est.mean_inlier_weight)
+        self._scalar("inlier_ratio", est.inlier_ratio)
+        self._scalar("runtime_ms", est.runtime_ms)
+        self._scalar("fallback", 1.0 if est.fallback else 0.0)
+        if est.fallback_reason is not None:
             # no_better_fit is the prediction fitting as well as RIENet (smooth motion), not a failure
-            level = rr.TextLogLevel.INFO if view.fallback_reason == "no_better_fit" else rr.TextLogLevel.WARN
-            text = f"frame {view.index}: {view.fallback_reason}" + (f" ({view.fallback_detail})" if view.fallback_detail else "")
-            rec.log(FALLBACK_LOG, rr.TextLog(text, level=level))
+            failed = est.fallback_reason != FallbackReason.NO_BETTER_FIT
+            detail = f" ({est.fallback_detail})" if est.fallback_detail else ""
+            text = f"frame {est.index}: {est.fallback_reason.value}{detail}"
+            rec.log(FALLBACK_LOG, rr.TextLog(text, level=rr.TextLogLevel.WARN if failed else rr.TextLogLevel.INFO))
         self._scalar("trans_err_m", view.trans_err_m)
         self._scalar("rot_err_deg", view.rot_err_deg)
 
     def _log_inliers(self, view: FrameView, pose: np.ndarray) -> None:
-        rec = self.rec
-        if view.inlier_points is None or view.inlier_weights is None:
+        rec, est = self.rec, view.estimate
+        if est.inlier_points is None or est.inlier_weights is None:
             # kiss-icp frames have no weights: clear so a stale RIENet frame is not shown.
             rec.log("world/inliers", rr.Clear(recursive=True))
             return
-        src = _to_world(pose, np.asarray(view.inlier_points))  # (n, 3)
-        weights = np.asarray(view.inlier_weights, dtype=np.float64)  # (n,)
+        src = _to_world(pose, np.asarray(est.inlier_points))  # (n, 3)
+        weights = np.asarray(est.inlier_weights, dtype=np.float64)  # (n,)
         rec.log("world/inliers", rr.Points3D(src, colors=weight_colors(weights), radii=[-3.0]))
         k = min(self.config.top_correspondences, len(weights))
-        if view.pseudo_targets is None or k == 0:
+        if est.pseudo_targets is None or k == 0:
             rec.log("world/inliers/correspondences", rr.Clear(recursive=False))
             return
         target_pose = pose if view.pseudo_target_pose is None else np.asarray(view.pseudo_target_pose)
         top = np.argpartition(-weights, k - 1)[:k]
-        dst = _to_world(target_pose, np.asarray(view.pseudo_targets)[top])  # (k, 3)
+        dst = _to_world(target_pose, np.asarray(est.pseudo_targets)[top])  # (k, 3)
         segments = np.stack([src[top], dst], axis=1)  # (k, 2, 3)
         rec.log(
             "world/inliers/correspondences",
@@ -269,14 +259,24 @@ class RerunVisualizer:
             self.rec.disconnect()
 
 
+@dataclass
+class LoggingCost:
+    """Wall time of RerunVisualizer per frame [ms]."""
+
+    ms_per_frame: float  # the frames' logging calls
+    ms_per_frame_incl_close: float  # with the final flush spread over the frames
+
+
 def benchmark_logging(
     frames: int = 300, scan_points: int = 120000, inliers: int = 1024, map_points: int = 300000
-) -> dict[str, float]:
+) -> LoggingCost:
     """Mean wall time per frame of RerunVisualizer (mode save, to a temp .rrd) on KITTI-sized
-    synthetic frames, keyframe every 5th frame and map sent on each keyframe call. Returns ms.
+    synthetic frames, keyframe every 5th frame and map sent on each keyframe call.
 
     Run: .venv/bin/python -c "from odom.rerun_viz import benchmark_logging as b; print(b())"
     """
+    from odom.frontend import FrameEstimate
+
     rng = np.random.default_rng(0)
     scan = rng.uniform(-50, 50, (scan_points, 3))
     src = rng.uniform(-30, 30, (inliers, 3))
@@ -289,18 +289,17 @@ def benchmark_logging(
         for i in range(frames):
             pose = np.eye(4)
             pose[:3, 3] = [i * 1.0, np.sin(i / 20.0), 0.0]
-            view = FrameView(
-                index=i, timestamp=0.1 * i, pose=pose, gt_pose=pose, scan_local=scan,
+            est = FrameEstimate(
+                index=i, timestamp=0.1 * i, pose=pose, scan_local=scan, runtime_ms=100.0, is_keyframe=i % 5 == 0,
                 inlier_points=src, inlier_weights=weights, pseudo_targets=src + 0.05,
-                mean_inlier_weight=0.6, inlier_ratio=0.5, runtime_ms=100.0,
-                trans_err_m=0.1, rot_err_deg=0.2, is_keyframe=i % 5 == 0,
+                mean_inlier_weight=0.6, inlier_ratio=0.5,
             )  # fmt: skip
-            viz.log_frame(view)
-            if view.is_keyframe:
+            viz.log_frame(FrameView(estimate=est, gt_pose=pose, trans_err_m=0.1, rot_err_deg=0.2))
+            if est.is_keyframe:
                 keyframes.append(pose)
                 viz.log_keyframes(np.stack(keyframes))
                 viz.log_map(world_map)
         per_frame = (time.perf_counter() - start) / frames * 1000.0
         viz.close()
         total = (time.perf_counter() - start) * 1000.0
-    return {"ms_per_frame": per_frame, "ms_per_frame_incl_close": total / frames}
+    return LoggingCost(ms_per_frame=per_frame, ms_per_frame_incl_close=total / frames)

@@ -8,12 +8,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Literal, Protocol, runtime_checkable
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from odom.errors import ConfigError
+
+if TYPE_CHECKING:  # odom.frontend imports odom.config, which imports this module
+    from odom.frontend import FrameEstimate
 
 VisualizationMode = Literal["none", "spawn", "save", "connect", "web"]
 
@@ -46,35 +49,19 @@ class VisualizationConfig(BaseModel):
 
 @dataclass(kw_only=True)
 class FrameView:
-    """What the run loop knows about one processed frame (keyword-only fields).
+    """One processed frame as the viewer shows it: the front end's estimate and what the run loop
+    adds to it (keyword-only fields).
 
-    Points are in the sensor frame of this frame; the visualizer maps them with ``pose``.
-    ``pseudo_targets`` are expressed in the frame whose world pose is ``pseudo_target_pose``
-    (RIENet's target scan, i.e. the previous keyframe); None means the current frame.
+    The estimate's points are in its sensor frame; the visualizer maps them with ``estimate.pose``.
+    Its ``pseudo_targets`` are in the frame whose world pose is ``pseudo_target_pose`` (RIENet's
+    target scan, the previous frame); None means the current frame.
     """
 
-    index: int
-    timestamp: float  # seconds since the start of the sequence
-    pose: np.ndarray  # (4, 4) T_world_sensor, current estimate
-    scan_local: np.ndarray  # (N, 3) sensor frame
-    runtime_ms: float  # front end + back end time of this frame
-    # why the pose is not the learned estimate (odom.metrics.FallbackReason's value), None when it is
-    fallback_reason: str | None = None
-    fallback_detail: str | None = None  # the failed check in words
-    is_keyframe: bool = False
+    estimate: FrameEstimate
     gt_pose: np.ndarray | None = None  # (4, 4) T_world_sensor
-    inlier_points: np.ndarray | None = None  # (n, 3) RIENet sampled source points, sensor frame
-    inlier_weights: np.ndarray | None = None  # (n,) in [0, 1]
-    pseudo_targets: np.ndarray | None = None  # (n, 3) in the frame of pseudo_target_pose
     pseudo_target_pose: np.ndarray | None = None  # (4, 4) world pose of the pseudo-target frame
-    mean_inlier_weight: float | None = None
-    inlier_ratio: float | None = None
-    trans_err_m: float | None = None  # against ground truth, when it exists
+    trans_err_m: float | None = None  # of the motion from the previous frame, against ground truth
     rot_err_deg: float | None = None
-
-    @property
-    def fallback(self) -> bool:
-        return self.fallback_reason is not None
 
 
 @runtime_checkable

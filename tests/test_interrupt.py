@@ -96,7 +96,8 @@ def test_first_interrupt_finishes_the_run_on_the_frames_done(short_sequence, tmp
     assert result.metrics.ate_rmse_m == pytest.approx(ref.metrics.ate_rmse_m, abs=1e-9)
     assert result.metrics.rpe_trans_m < 0.05  # and a real odometry run: measured ~1 cm per frame
     if method == "rienet":
-        assert (out / "map.ply").is_file() and result.metrics.keyframes == ref.metrics.keyframes >= 1
+        assert (out / "map.ply").is_file() and result.summary.keyframes == ref.summary.keyframes >= 1
+        assert result.metrics.frontend is result.summary
 
 
 def test_second_interrupt_aborts_and_keeps_the_poses_written(short_sequence, tmp_path: Path) -> None:

@@ -14,20 +14,22 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from odom.errors import DatasetError
+from odom.frontend import FrontendSummary
 from odom.metrics import (
     KITTI_LENGTHS_M,
     FallbackCounts,
     FallbackReason,
     LoopClosureErrors,
     OdometryFactorErrors,
+    SUMMARY_KEYS,
     RunMetrics,
+    StageTimes,
     absolute_trajectory_error,
     combine_sequences,
     end_position_error,
     evaluate_trajectory,
     kitti_devkit_errors,
     paired_difference,
-    paired_rpe_difference,
     peak_rss_mb,
     read_rpe_per_frame,
     write_rpe_per_frame,
@@ -193,32 +195,30 @@ def test_rpe_per_frame_known_values() -> None:
     assert m.path_lengths_m == pytest.approx([0, 1, 2, 3, 4])
 
 
-def test_paired_rpe_difference_known_values() -> None:
+def test_paired_difference_known_values() -> None:
     """b moves pose 6 of 11 by 3 cm: the motions 5 -> 6 and 6 -> 7 each err by 3 cm, and a (the
     ground truth itself) errs nowhere. Mean over 10 pairs 0.006 m, standard error from the
     sample spread of [0, ..., 0.03, 0.03, ..., 0]."""
     gt = straight_line(11)
     b = gt.copy()
     b[6, 1, 3] += 0.03
-    d = paired_rpe_difference(gt, gt, b)
+    rpe_a, rpe_b = relative_pose_errors(gt, gt), relative_pose_errors(gt, b)
+    d = paired_difference(*rpe_a, *rpe_b)
     assert d.pairs == 10
     assert d.trans_m == pytest.approx(0.006, abs=1e-12)
     diffs = np.array([0.0] * 5 + [0.03, 0.03] + [0.0] * 3)
     assert d.trans_se_m == pytest.approx(diffs.std(ddof=1) / np.sqrt(10), rel=1e-9)
     assert d.rot_deg == pytest.approx(0.0, abs=1e-9) and d.rot_se_deg == pytest.approx(0.0, abs=1e-9)
     # swapped: the same difference with the opposite sign
-    back = paired_rpe_difference(gt, b, gt)
+    back = paired_difference(*rpe_b, *rpe_a)
     assert back.trans_m == pytest.approx(-0.006, abs=1e-12) and back.trans_se_m == pytest.approx(d.trans_se_m)
 
 
-def test_paired_rpe_difference_rejects_short_or_unequal_input() -> None:
-    gt = straight_line(5)
-    with pytest.raises(DatasetError, match="at least 3 poses"):
-        paired_rpe_difference(gt[:2], gt[:2], gt[:2])
+def test_paired_difference_rejects_short_or_unequal_input() -> None:
+    with pytest.raises(DatasetError, match="at least 2 frame pairs"):
+        paired_difference(np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1))
     with pytest.raises(DatasetError, match="different lengths"):
         paired_difference(np.zeros(4), np.zeros(4), np.zeros(3), np.zeros(4))
-    with pytest.raises(DatasetError):
-        paired_rpe_difference(gt, gt, gt[:4])
 
 
 def test_rpe_per_frame_csv_round_trip_and_bad_files(tmp_path: Path) -> None:
@@ -372,9 +372,10 @@ def test_run_metrics_json_round_trip(tmp_path: Path) -> None:
     est = gt.copy()
     est[:, :3, 3] *= 1.01
     reasons = FallbackCounts(no_better_fit=30, icp_moved_estimate=1, bad_scan=2)
+    summary = FrontendSummary(keyframes=7, fallbacks=reasons.total, fallback_reasons=reasons, loop_closures=3,
+                              stage_ms=StageTimes(rienet_ms=12.5))
     run = RunMetrics.from_trajectory_metrics(
-        evaluate_trajectory(gt, est), method="test", seconds_per_frame=0.05, peak_rss_mb=peak_rss_mb(), keyframes=7,
-        fallbacks=reasons.total, fallback_reasons=reasons, loop_closures=3,
+        evaluate_trajectory(gt, est), method="test", frontend=summary, seconds_per_frame=0.05, peak_rss_mb=peak_rss_mb(),
         loop_closure_errors=LoopClosureErrors.from_errors([0.1, 0.3, 0.2], [0.02, 0.01, 0.05], [4.0, 8.0, 9.0]),
         odometry_factor_errors=OdometryFactorErrors.from_errors([0.001, 0.002], [0.02, 0.04], [5.0, 7.0], [1e-6, 4e-6],
                                                                 [1e-3, 4e-3], [True, False]),
@@ -409,13 +410,24 @@ def test_run_metrics_json_round_trip(tmp_path: Path) -> None:
         RunMetrics.from_json(path)
 
 
+def test_run_metrics_without_a_front_end_writes_its_counts_null(tmp_path: Path) -> None:
+    run = RunMetrics.from_trajectory_metrics(None, method="scored", frames=12)
+    path = tmp_path / "metrics.json"
+    run.to_json(path)
+    data = json.loads(path.read_text())
+    assert all(data[key] is None for key in SUMMARY_KEYS) and "frontend" not in data
+    assert data["kitti_reason"] == "no ground truth" and data["frames"] == 12
+    back = RunMetrics.from_json(path)
+    assert back == run and back.frontend is None
+
+
 def test_fallback_counts_by_reason() -> None:
     counts = FallbackCounts()
     assert counts.total == 0 and counts.summary() == "none"
     for reason in [FallbackReason.NO_BETTER_FIT] * 3 + [FallbackReason.HIGH_RESIDUAL, FallbackReason.BAD_SCAN] * 2:
         counts.add(reason)
     assert (counts.no_better_fit, counts.high_residual, counts.bad_scan) == (3, 2, 2)
-    assert counts.total == 7 and counts.failures == 4  # all but the frames where the prediction fitted as well
+    assert counts.total == 7
     assert counts.summary() == "no_better_fit 3, high_residual 2, bad_scan 2"  # largest first, ties in field order
     # every reason has its own counter
     assert {r.value for r in FallbackReason} == {f.name for f in dataclasses.fields(FallbackCounts)}

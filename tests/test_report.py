@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 
 from odom.errors import DatasetError
-from odom.metrics import FallbackCounts, RunMetrics, evaluate_trajectory, paired_rpe_difference, write_rpe_per_frame
+from odom.frontend import FrontendSummary
+from odom.metrics import (FallbackCounts, RunMetrics, evaluate_trajectory, paired_difference, relative_pose_errors,
+                          write_rpe_per_frame)
 from odom.report import ReportData, comparison_table, load_result, write_comparison, write_report
 from odom.trajectory import write_kitti_poses
 
@@ -61,8 +63,8 @@ def long_run() -> ReportData:
         mean_inlier_weight=w,
         trajectory_metrics=metrics,
         run_metrics=RunMetrics.from_trajectory_metrics(
-            metrics, method="rienet", seconds_per_frame=0.1234, peak_rss_mb=812.0, fallbacks=3,
-            fallback_reasons=FallbackCounts(no_better_fit=2, off_motion_model=1),
+            metrics, method="rienet", seconds_per_frame=0.1234, peak_rss_mb=812.0,
+            frontend=FrontendSummary(fallbacks=3, fallback_reasons=FallbackCounts(no_better_fit=2, off_motion_model=1)),
         ),
     )
 
@@ -132,7 +134,8 @@ def _fake_result(folder: Path, method: str, gt: np.ndarray, scale: float, with_g
     folder.mkdir(parents=True)
     est = _drifting(gt, scale)
     traj = evaluate_trajectory(gt, est)
-    metrics = RunMetrics.from_trajectory_metrics(traj, method=method, seconds_per_frame=0.05, fallbacks=0)
+    metrics = RunMetrics.from_trajectory_metrics(traj, method=method, seconds_per_frame=0.05,
+                                                 frontend=FrontendSummary(fallbacks=0))
     metrics.to_json(folder / "metrics.json")
     write_rpe_per_frame(folder / "rpe_per_frame.csv", traj)
     write_kitti_poses(folder / "poses_kitti.txt", est)
@@ -158,7 +161,7 @@ def test_compare_tool_names_both_methods(tmp_path: Path) -> None:
     assert f"{m_rienet.kitti_t_rel_pct:.3f}" in rows[0] and f"{m_kiss.kitti_t_rel_pct:.3f}" in rows[1]
     assert m_kiss.kitti_t_rel_pct > m_rienet.kitti_t_rel_pct
     # the second run paired with the first against the ground truth of the folder that has it
-    d = paired_rpe_difference(gt, _drifting(gt, 1.01), _drifting(gt, 1.03))
+    d = paired_difference(*relative_pose_errors(gt, _drifting(gt, 1.01)), *relative_pose_errors(gt, _drifting(gt, 1.03)))
     assert d.trans_m > 0.0
     assert f"kiss-icp − rienet: rotation {d.rot_deg:+.5f} ± {d.rot_se_deg:.5f} deg, translation {d.trans_m:+.5f} ± {d.trans_se_m:.5f} m per frame (199 frame pairs)" in table
     _check_png(out / "comparison.png")

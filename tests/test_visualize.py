@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 
 from odom.errors import ConfigError
+from odom.frontend import FrameEstimate
+from odom.metrics import FallbackReason
 from odom.visualize import FrameView, NoopVisualizer, VisualizationConfig, get_visualizer
 from conftest import ISSUE_ENTITY_PATHS as EXPECTED_PATHS
 
@@ -33,26 +35,22 @@ def _views(n: int = N_FRAMES) -> list[FrameView]:
         src = rng.uniform(-10, 10, (64, 3))
         gt = _pose(i)
         gt[0, 3] += 0.1
-        views.append(
-            FrameView(
-                index=i,
-                timestamp=0.1 * i,
-                pose=_pose(i),
-                gt_pose=gt,
-                scan_local=rng.uniform(-40, 40, (5000, 3)),
-                inlier_points=src,
-                inlier_weights=rng.uniform(0, 1, 64),
-                pseudo_targets=src + 0.02,
-                mean_inlier_weight=0.5,
-                inlier_ratio=0.4,
-                runtime_ms=50.0 + i,
-                fallback_reason={3: "off_motion_model", 5: "no_better_fit"}.get(i),
-                fallback_detail="disagrees with the motion model by 2.00 m / 0.10 deg" if i == 3 else None,
-                trans_err_m=0.1,
-                rot_err_deg=0.05 * i,
-                is_keyframe=i % 3 == 0,
-            )
+        est = FrameEstimate(
+            index=i,
+            timestamp=0.1 * i,
+            pose=_pose(i),
+            scan_local=rng.uniform(-40, 40, (5000, 3)),
+            runtime_ms=50.0 + i,
+            inlier_points=src,
+            inlier_weights=rng.uniform(0, 1, 64),
+            pseudo_targets=src + 0.02,
+            mean_inlier_weight=0.5,
+            inlier_ratio=0.4,
+            fallback_reason={3: FallbackReason.OFF_MOTION_MODEL, 5: FallbackReason.NO_BETTER_FIT}.get(i),
+            fallback_detail="disagrees with the motion model by 2.00 m / 0.10 deg" if i == 3 else None,
+            is_keyframe=i % 3 == 0,
         )
+        views.append(FrameView(estimate=est, gt_pose=gt, trans_err_m=0.1, rot_err_deg=0.05 * i))
     return views
 
 
@@ -66,8 +64,8 @@ def rrd_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
     keyframes = []
     for view in _views():
         viz.log_frame(view)
-        if view.is_keyframe:
-            keyframes.append(view.pose)
+        if view.estimate.is_keyframe:
+            keyframes.append(view.estimate.pose)
             viz.log_keyframes(np.stack(keyframes))
             viz.log_map(np.random.default_rng(2).uniform(-50, 50, (3000, 3)))
     viz.log_loop_closures(np.stack([_pose(0), _pose(2)]), np.stack([_pose(9), _pose(7)]))
@@ -85,13 +83,10 @@ def _chunks(path: Path, entity: str) -> list:
 def test_recording_has_every_entity(rrd_file: Path) -> None:
     from rerun.chunk import RrdReader
 
-    from odom.rerun_viz import ENTITY_PATHS
-
     reader = RrdReader(rrd_file)
     logged = {c.entity_path.lstrip("/") for c in reader.store().schema().component_columns()}
     expected = set(EXPECTED_PATHS)
     assert expected <= logged, f"missing: {sorted(expected - logged)}"
-    assert set(ENTITY_PATHS) == expected
     assert len(reader.blueprints()) == 1  # the default layout travels with the file
 
 
@@ -178,12 +173,13 @@ def test_none_mode_does_not_import_rerun() -> None:
         import sys
         sys.path.insert(0, {str(REPO)!r})
         import numpy as np
+        from odom.frontend import FrameEstimate
         from odom.visualize import FrameView, NoopVisualizer, VisualizationConfig, get_visualizer
         viz = get_visualizer(VisualizationConfig())
         assert isinstance(viz, NoopVisualizer), type(viz)
         for i in range(5):
-            viz.log_frame(FrameView(index=i, timestamp=0.1 * i, pose=np.eye(4),
-                                    scan_local=np.zeros((10, 3)), runtime_ms=1.0))
+            est = FrameEstimate(index=i, timestamp=0.1 * i, pose=np.eye(4), scan_local=np.zeros((10, 3)), runtime_ms=1.0)
+            viz.log_frame(FrameView(estimate=est))
         viz.log_keyframes(np.eye(4)[None])
         viz.log_map(np.zeros((3, 3)), force=True)
         viz.close()
@@ -212,7 +208,7 @@ def _at_frame(path: Path, entity: str, column: str, frame: int) -> np.ndarray:
 
 
 def test_scan_and_inliers_are_in_the_world_frame(rrd_file: Path) -> None:
-    view = _views()[7]
+    view = _views()[7].estimate
     scan = _at_frame(rrd_file, "world/scan", "Points3D:positions", 7)
     expected = view.scan_local[::5] @ view.pose[:3, :3].T + view.pose[:3, 3]  # 5000 -> 1000 points
     np.testing.assert_allclose(scan, expected, atol=1e-4)
@@ -220,3 +216,20 @@ def test_scan_and_inliers_are_in_the_world_frame(rrd_file: Path) -> None:
     np.testing.assert_allclose(inliers, view.inlier_points @ view.pose[:3, :3].T + view.pose[:3, 3], atol=1e-4)
     segments = _at_frame(rrd_file, "world/inliers/correspondences", "LineStrips3D:strips", 7)
     assert segments.shape == (16, 2, 3)  # top_correspondences
+
+
+def test_frame_view_adds_ground_truth_and_the_motion_error() -> None:
+    from odom.pipeline import frame_view
+
+    online = [_pose(0), _pose(1)]
+    gt = np.stack([_pose(0), _pose(1)])
+    gt[1, 1, 3] += 0.3  # the ground truth moved 0.3 m further sideways
+    first = frame_view(FrameEstimate(0, 0.0, online[0], np.zeros((0, 3)), 1.0), online[:1], gt)
+    assert first.pseudo_target_pose is None and first.trans_err_m is None
+    np.testing.assert_array_equal(first.gt_pose, gt[0])
+    est = FrameEstimate(1, 0.1, online[1], np.zeros((0, 3)), 1.0)
+    view = frame_view(est, online, gt)
+    assert view.estimate is est
+    np.testing.assert_array_equal(view.pseudo_target_pose, online[0])  # RIENet's target: the previous frame
+    assert view.trans_err_m == pytest.approx(0.3, abs=1e-9) and view.rot_err_deg == pytest.approx(0.0, abs=1e-6)
+    assert frame_view(est, online, None).trans_err_m is None
