@@ -13,17 +13,14 @@ _EXPORTS = {
     "MotionPriorConfig": "mapping.config",
     "PoseGraphConfig": "mapping.config",
     "GlobalMap": "mapping.global_map",
-    "get_global_map": "mapping.global_map",
     "DescriptorMatch": "mapping.loop_closure",
     "LoopCandidateCheck": "mapping.loop_closure",
     "LoopClosureDetector": "mapping.loop_closure",
-    "get_loop_closure_detector": "mapping.loop_closure",
     "CovarianceAverage": "mapping.noise",
-    "FactorCounts": "mapping.pose_graph",
-    "FactorKind": "mapping.pose_graph",
-    "GraphErrors": "mapping.pose_graph",
+    "FactorCounts": "mapping.factor_counts",
+    "FactorKind": "mapping.factor_counts",
+    "GraphErrors": "mapping.graph_solver",
     "PoseGraph": "mapping.pose_graph",
-    "get_pose_graph": "mapping.pose_graph",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -28,46 +28,26 @@ def voxel_down_sample(points: np.ndarray, voxel_m: float) -> np.ndarray:
 
 
 class GlobalMap:
+    """Down-sampled keyframe scans in their sensor frames, at most config.max_points in all."""
+
     def __init__(self, config: MapConfig | None = None) -> None:
         self.config = config or MapConfig()
         self._keyframes: dict[int, np.ndarray] = {}  # kf_id -> (n, 3) float32, sensor frame
-        self._n_points = 0
+        self._n_points = 0  # stored over all keyframes
         self._cap = self.config.max_points_per_keyframe  # halved with every thinning
         self._rng = np.random.default_rng(self.config.seed)
-
-    def __len__(self) -> int:
-        return len(self._keyframes)
-
-    @property
-    def num_points(self) -> int:
-        """Points stored over all keyframes."""
-        return self._n_points
-
-    @property
-    def memory_bytes(self) -> int:
-        """Bytes held by the stored keyframe points."""
-        return sum(p.nbytes for p in self._keyframes.values())
-
-    def keyframe_ids(self) -> list[int]:
-        return list(self._keyframes)
-
-    def keyframe_points(self, kf_id: int) -> np.ndarray:
-        """(n, 3) stored (down-sampled) points of a keyframe in its sensor frame."""
-        if kf_id not in self._keyframes:
-            raise MappingError(f"unknown keyframe {kf_id}")
-        return self._keyframes[kf_id].astype(np.float64)
 
     def add_keyframe(self, kf_id: int, points_local: np.ndarray) -> None:
         """Store a down-sampled copy of a keyframe scan (sensor frame, (N, 3))."""
         if kf_id in self._keyframes:
             raise MappingError(f"keyframe {kf_id} was already added to the map")
-        pts = np.asarray(points_local, dtype=np.float64)
+        pts = np.asarray(points_local, dtype=np.float64)  # (N, 3)
         if pts.ndim != 2 or pts.shape[1] != 3:
             raise MappingError(f"keyframe points must be (N, 3), got {pts.shape}")
         c = self.config
         pts = pts[np.all(np.isfinite(pts), axis=1)]
         pts = pts[np.linalg.norm(pts, axis=1) <= c.max_range_m]
-        pts = voxel_down_sample(pts, c.keyframe_voxel_m)
+        pts = voxel_down_sample(pts, c.keyframe_voxel_m)  # (n, 3)
         if len(pts) > self._cap:
             pts = pts[np.sort(self._rng.choice(len(pts), self._cap, replace=False))]
         self._keyframes[kf_id] = pts.astype(np.float32)
@@ -80,7 +60,7 @@ class GlobalMap:
         kf_id -> 4x4 T_world_sensor), voxel-down-sampled at voxel_size_m."""
         chunks = []
         for kf_id, local in self._keyframes.items():
-            T = self._pose(kf_id, poses)
+            T = self._pose(kf_id, poses)  # (4, 4)
             chunks.append(local.astype(np.float64) @ T[:3, :3].T + T[:3, 3])  # (n, 3)
         if not chunks:
             return np.zeros((0, 3))
@@ -98,25 +78,21 @@ class GlobalMap:
         self._cap = max(1, self._cap // 2)
         self._n_points = 0
         for kf_id, pts in self._keyframes.items():
-            self._keyframes[kf_id] = np.ascontiguousarray(pts[::2])
+            self._keyframes[kf_id] = np.ascontiguousarray(pts[::2])  # (ceil(n / 2), 3)
             self._n_points += len(self._keyframes[kf_id])
         return self._n_points < before
 
     @staticmethod
     def _pose(kf_id: int, poses: PoseLookup) -> np.ndarray:
         if callable(poses):
-            T = np.asarray(poses(kf_id), dtype=np.float64)
+            T = np.asarray(poses(kf_id), dtype=np.float64)  # (4, 4)
         elif kf_id in poses:
-            T = np.asarray(poses[kf_id], dtype=np.float64)
+            T = np.asarray(poses[kf_id], dtype=np.float64)  # (4, 4)
         else:
             raise MappingError(f"no pose for map keyframe {kf_id}")
         if T.shape != (4, 4):
             raise MappingError(f"pose of keyframe {kf_id} must be (4, 4), got {T.shape}")
         return T
-
-
-def get_global_map(config: MapConfig | None = None) -> GlobalMap:
-    return GlobalMap(config or MapConfig())
 
 
 def write_ply(path: str | Path, points: np.ndarray) -> int:

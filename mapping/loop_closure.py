@@ -16,10 +16,11 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from mapping.config import LoopClosureConfig
-from mapping.noise import axis_sigmas
-from mapping.pose_graph import LoopClosure, measurement_error
 from mapping.errors import MappingError
 from mapping.factor_errors import LoopClosureErrors
+from mapping.loop_factors import LoopClosure
+from mapping.measurement import measurement_error
+from mapping.noise import axis_sigmas
 from registration.geometry import relative, rotation_angle_deg
 
 PoseLookup = Mapping[int, np.ndarray] | Callable[[int], np.ndarray]
@@ -78,13 +79,13 @@ def scan_context(
 ) -> np.ndarray:
     """(rings, sectors) max height (z + offset, floored at 0) per polar bin of a sensor-frame scan."""
     pts = np.asarray(points, dtype=np.float64)  # (N, 3)
-    r = np.hypot(pts[:, 0], pts[:, 1])
-    keep = (r > 0.0) & (r < max_radius_m) & np.all(np.isfinite(pts), axis=1)
+    r = np.hypot(pts[:, 0], pts[:, 1])  # (N,)
+    keep = (r > 0.0) & (r < max_radius_m) & np.all(np.isfinite(pts), axis=1)  # (N,)
     pts, r = pts[keep], r[keep]
-    theta = np.mod(np.arctan2(pts[:, 1], pts[:, 0]), 2.0 * np.pi)
-    ring = np.minimum((r / max_radius_m * rings).astype(np.int64), rings - 1)
-    sector = np.minimum((theta / (2.0 * np.pi) * sectors).astype(np.int64), sectors - 1)
-    height = np.maximum(pts[:, 2] + height_offset_m, 0.0)
+    theta = np.mod(np.arctan2(pts[:, 1], pts[:, 0]), 2.0 * np.pi)  # (n,) after the crop
+    ring = np.minimum((r / max_radius_m * rings).astype(np.int64), rings - 1)  # (n,)
+    sector = np.minimum((theta / (2.0 * np.pi) * sectors).astype(np.int64), sectors - 1)  # (n,)
+    height = np.maximum(pts[:, 2] + height_offset_m, 0.0)  # (n,)
     desc = np.zeros((rings, sectors))
     np.maximum.at(desc, (ring, sector), height)
     return desc
@@ -100,8 +101,8 @@ def scan_context_distance(a: np.ndarray, b: np.ndarray) -> tuple[float, int]:
     na = np.linalg.norm(a, axis=0)  # (S,)
     nb = np.linalg.norm(B, axis=1)  # (S shifts, S)
     valid = (na[None, :] > 0) & (nb > 0)
-    cos = np.where(valid, num / np.where(valid, na[None, :] * nb, 1.0), 0.0)
-    n_valid = valid.sum(axis=1)
+    cos = np.where(valid, num / np.where(valid, na[None, :] * nb, 1.0), 0.0)  # (S shifts, S)
+    n_valid = valid.sum(axis=1)  # (S shifts,)
     dist = np.where(n_valid > 0, 1.0 - cos.sum(axis=1) / np.maximum(n_valid, 1), 1.0)  # (S,)
     s = int(np.argmin(dist))
     return float(dist[s]), s
@@ -114,9 +115,6 @@ class LoopClosureDetector:
         self.config = config or LoopClosureConfig()
         self._keyframes: dict[int, _Keyframe] = {}
 
-    def __len__(self) -> int:
-        return len(self._keyframes)
-
     def add_keyframe(
         self,
         kf_id: int,
@@ -128,10 +126,10 @@ class LoopClosureDetector:
         """Register a keyframe; only its descriptor is kept, not the points."""
         if kf_id in self._keyframes:
             raise MappingError(f"keyframe {kf_id} was already added")
-        pose = np.asarray(pose, dtype=np.float64)
+        pose = np.asarray(pose, dtype=np.float64)  # (4, 4)
         if pose.shape != (4, 4):
             raise MappingError(f"keyframe pose must be (4, 4), got {pose.shape}")
-        points_local = np.asarray(points_local)
+        points_local = np.asarray(points_local)  # (N, 3)
         if points_local.ndim != 2 or points_local.shape[1] != 3:
             raise MappingError(f"keyframe points must be (N, 3), got {points_local.shape}")
         desc = ring_key = None
@@ -168,8 +166,8 @@ class LoopClosureDetector:
             return []
         p_query = self._pose(query, poses)[:3, 3]
         positions = np.stack([self._pose(kf, poses)[:3, 3] for kf in others])  # (K, 3)
-        dist = np.linalg.norm(positions - p_query, axis=1)
-        order = np.argsort(dist, kind="stable")
+        dist = np.linalg.norm(positions - p_query, axis=1)  # (K,)
+        order = np.argsort(dist, kind="stable")  # (K,)
         return [others[k].kf_id for k in order if dist[k] <= self.config.radius_m][: self.config.max_candidates]
 
     def descriptor_candidates(self, kf_id: int) -> list[DescriptorMatch]:
@@ -183,7 +181,7 @@ class LoopClosureDetector:
             return []
         c = self.config
         keys = np.stack([kf.ring_key for kf in others])  # (K, rings)
-        key_dist = np.linalg.norm(keys - query.ring_key, axis=1)
+        key_dist = np.linalg.norm(keys - query.ring_key, axis=1)  # (K,)
         pre = np.argsort(key_dist, kind="stable")[: c.descriptor_ring_key_candidates]
         matches = []
         for k in pre:
@@ -227,10 +225,6 @@ class LoopClosureDetector:
 
     def _agrees(self, metres: float, degrees: float) -> bool:
         return metres <= self.config.max_consensus_m and degrees <= self.config.max_consensus_deg
-
-    def verify(self, check: LoopCandidateCheck) -> bool:
-        """True when the registration of a candidate pair passes every gate."""
-        return self.reject_reason(check) is None
 
     # ---- internals ------------------------------------------------------------------
 
@@ -280,10 +274,11 @@ class PairCheck:
         return self.trans_m <= self.bound_m and self.rot_deg <= self.bound_deg
 
 
-def cycle_discrepancy(T_i_j: np.ndarray, T_c_d: np.ndarray, T_i_c: np.ndarray, T_d_j: np.ndarray) -> tuple[float, float]:
+def cycle_discrepancy(T_i_j: np.ndarray, T_c_d: np.ndarray, T_i_c: np.ndarray,
+                      T_d_j: np.ndarray) -> tuple[float, float]:
     """(metres, degrees) of inv(T_i_j) @ T_i_c @ T_c_d @ T_d_j: closure i -> j against closure
     c -> d carried to i and j by the odometry T_i_c and T_d_j (each (4, 4))."""
-    E = np.linalg.inv(T_i_j) @ T_i_c @ T_c_d @ T_d_j
+    E = np.linalg.inv(T_i_j) @ T_i_c @ T_c_d @ T_d_j  # (4, 4)
     return float(np.linalg.norm(E[:3, 3])), float(rotation_angle_deg(E[:3, :3]))
 
 
@@ -310,7 +305,7 @@ class ClosureConsistency:
     def add(self, i: int, j: int, T_i_j: np.ndarray, odometry: OdometryLookup) -> set[int]:
         """Check closure i -> j (its id is the number of closures added before it) against the
         comparable earlier ones; the ids of the closures that belong in the graph now."""
-        T_i_j = np.asarray(T_i_j, dtype=np.float64)
+        T_i_j = np.asarray(T_i_j, dtype=np.float64)  # (4, 4)
         if T_i_j.shape != (4, 4) or not np.all(np.isfinite(T_i_j)):
             raise MappingError(f"loop closure {i} -> {j} must be a finite (4, 4) transform")
         k = len(self._closures)
@@ -349,10 +344,6 @@ class ClosureConsistency:
         return PairCheck(k, l, (i, j), (a, b), trans_m, rot_deg,
                          c.consistency_max_m + c.consistency_drift_frac * path + n * float(np.sqrt(var_trans)),
                          c.consistency_max_deg + n * float(np.degrees(np.sqrt(var_rot))), path)
-
-    @property
-    def active(self) -> set[int]:
-        return set(self._active)
 
     def withdrawn(self) -> list[int]:
         """Ids of the closures outside the graph now, ascending."""
@@ -411,10 +402,6 @@ class ClosureConsistency:
             if degree[worst] == 0:
                 return keep
             keep.discard(worst)
-
-
-def get_loop_closure_detector(config: LoopClosureConfig | None = None) -> LoopClosureDetector:
-    return LoopClosureDetector(config or LoopClosureConfig())
 
 
 LOOP_CSV_HEADER = ("frame_a,frame_b,dx_m,dy_m,dz_m,rx_rad,ry_rad,rz_rad,rot_deg,sigma_rot_deg,sigma_trans_m,"

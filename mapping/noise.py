@@ -20,13 +20,13 @@ _MAX_CROSS_CORRELATION = 0.99
 
 def _sym_sqrt(C: np.ndarray, floor: float) -> np.ndarray:
     """Symmetric square root of a symmetric 3x3 matrix, eigenvalues floored at ``floor``."""
-    w, V = np.linalg.eigh(C)
+    w, V = np.linalg.eigh(C)  # (3,), (3, 3)
     return (V * np.sqrt(np.maximum(w, floor))) @ V.T
 
 
 def _clamped_block(C: np.ndarray, lo: float, hi: float) -> np.ndarray:
     """3x3 block with its eigenvalues (per-axis variances) clamped into [lo^2, hi^2]."""
-    w, V = np.linalg.eigh(C)
+    w, V = np.linalg.eigh(C)  # (3,), (3, 3)
     return (V * np.clip(w, lo * lo, hi * hi)) @ V.T
 
 
@@ -37,7 +37,7 @@ def clamp_covariance(covariance: np.ndarray, config: PoseGraphConfig) -> np.ndar
     the cross block keeps its correlation (shrunk if needed so the result is positive
     definite).
     """
-    C = np.asarray(covariance, dtype=np.float64)
+    C = np.asarray(covariance, dtype=np.float64)  # (6, 6)
     if C.shape != (6, 6):
         raise MappingError(f"covariance must be (6, 6), got {C.shape}")
     if not np.all(np.isfinite(C)):
@@ -50,8 +50,8 @@ def clamp_covariance(covariance: np.ndarray, config: PoseGraphConfig) -> np.ndar
     A_old = np.zeros((6, 6))
     A_old[_ROT, _ROT] = _sym_sqrt(C[_ROT, _ROT], tiny)
     A_old[_TRANS, _TRANS] = _sym_sqrt(C[_TRANS, _TRANS], tiny)
-    A_old_inv = np.linalg.inv(A_old)
-    K = (A_old_inv @ C @ A_old_inv.T)[_ROT, _TRANS]
+    A_old_inv = np.linalg.inv(A_old)  # (6, 6)
+    K = (A_old_inv @ C @ A_old_inv.T)[_ROT, _TRANS]  # (3, 3)
     k_max = np.linalg.norm(K, 2)
     if k_max > _MAX_CROSS_CORRELATION:
         K = K * (_MAX_CROSS_CORRELATION / k_max)
@@ -72,7 +72,7 @@ def clamp_covariance(covariance: np.ndarray, config: PoseGraphConfig) -> np.ndar
 
 def axis_sigmas(covariance: np.ndarray) -> tuple[float, float]:
     """(rotation [deg], translation [m]) RMS per-axis sigma of a 6x6 [rot, trans] covariance."""
-    C = np.asarray(covariance, dtype=np.float64)
+    C = np.asarray(covariance, dtype=np.float64)  # (6, 6)
     return float(np.degrees(np.sqrt(np.trace(C[_ROT, _ROT]) / 3))), float(np.sqrt(np.trace(C[_TRANS, _TRANS]) / 3))
 
 
@@ -108,7 +108,7 @@ def between_noise(
 
 def prior_noise(config: PoseGraphConfig) -> gtsam.noiseModel.Base:
     """Diagonal noise model of the anchoring prior, order [rot, trans]."""
-    sigmas = np.array([config.prior_sigma_rot] * 3 + [config.prior_sigma_trans] * 3)
+    sigmas = np.array([config.prior_sigma_rot] * 3 + [config.prior_sigma_trans] * 3)  # (6,)
     return gtsam.noiseModel.Diagonal.Sigmas(sigmas)
 
 
@@ -119,8 +119,8 @@ class CovarianceAverage:
     averaged in log space (a geometric mean, independent of units) and the correlations
     arithmetically (bounded by 1). The newest covariance gets weight max(rate, 1/n) at the n-th
     update, so the first ~1/rate updates form a plain mean instead of all leaning on the first.
-    An arithmetic mean of the matrices let one 4.5 deg start-up sigma on synthetic/08 hold the
-    average at 10x the median for hundreds of frames (docs/results.md).
+    An arithmetic mean of the matrices would let one 4.5 deg start-up sigma on synthetic/08 hold
+    the average at 10x the median for hundreds of frames (docs/results.md).
     """
 
     def __init__(self, rate: float) -> None:
@@ -133,14 +133,14 @@ class CovarianceAverage:
 
     def update(self, covariance: np.ndarray) -> np.ndarray:
         """Add a covariance and return the average (6, 6)."""
-        C = np.asarray(covariance, dtype=np.float64)
+        C = np.asarray(covariance, dtype=np.float64)  # (6, 6)
         if C.shape != (6, 6) or not np.all(np.isfinite(C)):
             raise MappingError(f"covariance must be a finite (6, 6) matrix, got shape {C.shape}")
-        var = np.diag(C)
+        var = np.diag(C)  # (6,)
         if np.any(var <= 0.0):
             raise MappingError(f"covariance has a non-positive variance: {var}")
-        sd = np.sqrt(var)
-        corr = 0.5 * (C + C.T) / np.outer(sd, sd)
+        sd = np.sqrt(var)  # (6,)
+        corr = 0.5 * (C + C.T) / np.outer(sd, sd)  # (6, 6)
         self.count += 1
         w = max(self.rate, 1.0 / self.count)
         if self._log_var is None:
@@ -152,7 +152,8 @@ class CovarianceAverage:
 
     @property
     def value(self) -> np.ndarray:
+        """(6, 6) the current average."""
         if self._log_var is None:
             raise MappingError("no covariance averaged yet")
-        sd = np.exp(0.5 * self._log_var)
+        sd = np.exp(0.5 * self._log_var)  # (6,)
         return self._corr * np.outer(sd, sd)

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from mapping.noise import axis_sigmas
-from mapping.pose_graph import measurement_error
 from mapping.factor_errors import OdometryFactorErrors
+from mapping.measurement import measurement_error
+from mapping.noise import axis_sigmas
 from registration.geometry import relative
 
 ODOMETRY_CSV_HEADER = "frame,sigma_rot_deg,sigma_trans_m,startup,err_rot_deg,err_trans_m,mahalanobis2"

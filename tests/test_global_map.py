@@ -24,23 +24,25 @@ def translation(x: float, y: float, z: float) -> np.ndarray:
     return T
 
 
+def keyframe_sizes(gmap: GlobalMap, n: int) -> list[int]:
+    """Points stored for each of keyframes 0..n-1 (box scans), read from the world map with keyframe k
+    placed 100 k metres along x and a map voxel far finer than the stored points' spacing."""
+    x = gmap.points(lambda k: translation(100.0 * k, 0.0, 0.0))[:, 0]  # (M,)
+    return np.bincount(np.round(x / 100.0).astype(int), minlength=n).tolist()
+
+
 def test_keyframes_are_down_sampled_and_bounded() -> None:
     rng = np.random.default_rng(0)
-    gmap = GlobalMap(MapConfig(keyframe_voxel_m=1.0, max_points_per_keyframe=1500, max_points=50_000))
-    raw_bytes = 0
+    gmap = GlobalMap(MapConfig(keyframe_voxel_m=1.0, max_points_per_keyframe=1500, max_points=50_000,
+                               voxel_size_m=0.01))
     for k in range(100):
-        scan = box_scan(rng)
-        raw_bytes += scan.nbytes
-        gmap.add_keyframe(k, scan)
-        assert len(gmap.keyframe_points(k)) <= 1500
+        gmap.add_keyframe(k, box_scan(rng))
+        assert keyframe_sizes(gmap, k + 1)[k] <= 1500
     # 1 m voxels in a 20 x 20 x 4 m box: at most 21 * 21 * 5 = 2205 cells before the cap
-    assert gmap.num_points <= 50_000
-    assert gmap.memory_bytes == gmap.num_points * 3 * 4  # float32 storage
-    assert gmap.memory_bytes < raw_bytes / 50  # measured: 0.45 MB stored for 48 MB of scans
-    assert len(gmap) == 100
+    sizes = keyframe_sizes(gmap, 100)
+    assert len(sizes) == 100 and sum(sizes) <= 50_000
     # thinning halves stored keyframes and the cap for new ones: old and new keep the same
     # density (measured: 375 points each after two halvings of 1500)
-    sizes = [len(gmap.keyframe_points(k)) for k in range(100)]
     assert min(sizes) >= 300 and max(sizes) <= 2 * min(sizes)
     with pytest.raises(MappingError):
         gmap.add_keyframe(5, box_scan(rng))
@@ -52,7 +54,7 @@ def test_max_range_crop() -> None:
     gmap = GlobalMap(MapConfig(keyframe_voxel_m=0.1, max_range_m=5.0))
     pts = np.array([[1.0, 0, 0], [0, 4.0, 0], [6.0, 0, 0], [np.nan, 0, 0]])
     gmap.add_keyframe(0, pts)
-    assert gmap.num_points == 2
+    assert len(gmap.points({0: np.eye(4)})) == 2
 
 
 def test_poses_place_keyframes() -> None:

@@ -139,13 +139,13 @@ def test_descriptor_finds_revisit_after_drift() -> None:
     assert det.candidates(100) == [3]
 
 
-def test_verify_gates() -> None:
+def test_registration_gates() -> None:
     det = LoopClosureDetector(LoopClosureConfig(min_inlier_ratio=0.3, min_mean_weight=0.4, max_rmse_m=0.5))
-    assert det.verify(LoopCandidateCheck(inlier_ratio=0.6, mean_weight=0.7, rmse_m=0.1))
-    assert not det.verify(LoopCandidateCheck(inlier_ratio=0.2, mean_weight=0.7, rmse_m=0.1))
-    assert not det.verify(LoopCandidateCheck(inlier_ratio=0.6, mean_weight=0.3, rmse_m=0.1))
-    assert not det.verify(LoopCandidateCheck(inlier_ratio=0.6, mean_weight=0.7, rmse_m=0.8))
-    assert not det.verify(LoopCandidateCheck(inlier_ratio=float("nan"), mean_weight=0.7, rmse_m=0.1))
+    assert det.reject_reason(LoopCandidateCheck(inlier_ratio=0.6, mean_weight=0.7, rmse_m=0.1)) is None
+    assert "inlier ratio" in det.reject_reason(LoopCandidateCheck(inlier_ratio=0.2, mean_weight=0.7, rmse_m=0.1))
+    assert "mean weight" in det.reject_reason(LoopCandidateCheck(inlier_ratio=0.6, mean_weight=0.3, rmse_m=0.1))
+    assert "non-finite" in det.reject_reason(LoopCandidateCheck(inlier_ratio=float("nan"), mean_weight=0.7,
+                                                                rmse_m=0.1))
     assert "rmse" in det.reject_reason(LoopCandidateCheck(0.6, 0.7, 0.8))
     assert det.reject_reason(LoopCandidateCheck(0.3, 0.4, 0.5)) is None  # gates are inclusive
 
@@ -199,23 +199,22 @@ def test_guess_consensus_gate() -> None:
                                   correction_m=correction_m, correction_deg=correction_deg, travelled_m=500.0)
 
     rienet_off_icp_at_guess = check(2.5, 8.0, 0.05, 0.2)
-    assert on.verify(rienet_off_icp_at_guess)
-    assert not off.verify(rienet_off_icp_at_guess)
+    assert on.reject_reason(rienet_off_icp_at_guess) is None
     assert "odometry guess" not in off.reject_reason(rienet_off_icp_at_guess)
     assert not on.learned_consensus(rienet_off_icp_at_guess) and on.guess_consensus(rienet_off_icp_at_guess)
     # ICP agreeing with neither start, by translation or by rotation alone
     assert "odometry guess 1.50 m / 0.20 deg" in on.reject_reason(check(2.5, 8.0, 1.5, 0.2))
-    assert not on.verify(check(2.5, 8.0, 0.05, 3.5))
-    assert not on.verify(check(0.5, 3.5, 0.5, 3.5))
+    assert "icp moved" in on.reject_reason(check(2.5, 8.0, 0.05, 3.5))
+    assert "icp moved" in on.reject_reason(check(0.5, 3.5, 0.5, 3.5))
     # agreeing with RIENet passes either way (and the bounds are inclusive)
     for det in (on, off):
-        assert det.verify(check(1.0, 3.0, 4.0, 20.0))
+        assert det.reject_reason(check(1.0, 3.0, 4.0, 20.0)) is None
         assert det.learned_consensus(check(1.0, 3.0, 4.0, 20.0))
     # the drift bound still applies to a closure at the guess: 0.5 m + 3 % of 10 m < 0.9 m
     strict = LoopClosureDetector(LoopClosureConfig(min_correction_bound_m=0.5, max_drift_frac=0.03))
     at_guess = LoopCandidateCheck(0.6, 0.7, 0.1, consensus_m=2.5, consensus_deg=8.0, correction_m=0.9,
                                   correction_deg=0.2, travelled_m=10.0)
-    assert on.verify(at_guess)
+    assert on.reject_reason(at_guess) is None
     assert "drift bound 0.80 m" in strict.reject_reason(at_guess)
 
 
@@ -223,7 +222,7 @@ def test_loop_closures_csv_scores_each_measurement_against_the_ground_truth(tmp_
     from scipy.spatial.transform import Rotation
 
     from mapping.loop_closure import LOOP_CSV_HEADER, write_loop_closures
-    from mapping.pose_graph import LoopClosure
+    from mapping.loop_factors import LoopClosure
 
     gt = np.tile(np.eye(4), (30, 1, 1))
     gt[:, 0, 3] = np.arange(30) * 1.0  # a straight drive, 1 m per frame
@@ -354,8 +353,8 @@ def test_closures_of_different_revisits_are_not_compared_and_the_check_can_be_of
     assert cons.checks == [] and cons.withdrawn() == []
     off = ClosureConsistency(LoopClosureConfig(consistency_check=False))
     for a, o in ((10, 0.0), (14, 0.8), (18, 0.0)):
-        off.add(a, a + LAP, closure(path, a, a + LAP, off_m=o), odo)
-    assert off.checks == [] and off.active == {0, 1, 2}
+        active = off.add(a, a + LAP, closure(path, a, a + LAP, off_m=o), odo)
+    assert off.checks == [] and active == {0, 1, 2} and off.withdrawn() == []
 
 
 def test_the_bound_grows_with_the_odometry_between_the_closures() -> None:

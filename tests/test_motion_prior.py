@@ -162,15 +162,24 @@ def _looped_chain(config: PoseGraphConfig, n: int = 300) -> tuple[PoseGraph, np.
     return graph, online
 
 
-def test_the_prior_enters_the_batch_optimisation_only() -> None:
+def test_the_prior_enters_the_batch_optimisation_only(monkeypatch: pytest.MonkeyPatch) -> None:
     """ISAM2 never holds the motion-prior factors (four-pose factors widen its cliques along every
     loop): its online estimates equal the prior-less run's, and the batch optimisation smooths."""
+    isams: list[gtsam.ISAM2] = []
+
+    class RecordedISAM2(gtsam.ISAM2):
+        def __init__(self, *args) -> None:
+            super().__init__(*args)
+            isams.append(self)
+
+    monkeypatch.setattr(gtsam, "ISAM2", RecordedISAM2)
     with_prior, online = _looped_chain(PoseGraphConfig(motion_prior=MotionPriorConfig(enabled=True)))
+    isam = isams[-1]  # with_prior's, re-seeded by its batch optimisation
     without, online_without = _looped_chain(PoseGraphConfig(motion_prior=MotionPriorConfig(enabled=False)))
     np.testing.assert_array_equal(online, online_without)
     counts = with_prior.factor_counts()
     assert counts.motion_prior == 317 and without.factor_counts().motion_prior == 0
-    assert with_prior.isam.getFactorsUnsafe().nrFactors() == counts.total - counts.motion_prior
+    assert isam.getFactorsUnsafe().nrFactors() == counts.prior + counts.odometry + counts.loop_closure
     truth = np.stack([p.matrix() for p in screw_poses(np.arange(320, dtype=float))])
     _, trans_with = relative_pose_errors(truth, with_prior.estimates())
     _, trans_without = relative_pose_errors(truth, without.estimates())

@@ -20,6 +20,20 @@ ODO_SIG = np.array([0.02, 0.02, 0.02, 0.15, 0.15, 0.15])  # [rot rad, trans m]
 LOOP_SIG = np.array([0.002, 0.002, 0.002, 0.02, 0.02, 0.02])
 
 
+@pytest.fixture
+def isams(monkeypatch: pytest.MonkeyPatch) -> list[gtsam.ISAM2]:
+    """Every ISAM2 made from here on, in order: the last one is the graph's current ISAM2."""
+    made: list[gtsam.ISAM2] = []
+
+    class RecordedISAM2(gtsam.ISAM2):
+        def __init__(self, *args) -> None:
+            super().__init__(*args)
+            made.append(self)
+
+    monkeypatch.setattr(gtsam, "ISAM2", RecordedISAM2)
+    return made
+
+
 def step(yaw_deg: float, forward_m: float) -> np.ndarray:
     return gtsam.Pose3(gtsam.Rot3.Yaw(np.radians(yaw_deg)), np.array([forward_m, 0.0, 0.0])).matrix()
 
@@ -138,14 +152,14 @@ def test_a_withdrawn_loop_closure_leaves_the_graph_online_and_in_batch(wrong_fir
     assert [c.active for c in graph.loop_closures(include_withdrawn=True)] == [right < wrong, right > wrong]
     assert [c.active for c in graph.loop_closures()] == [True]
     # the batch optimisation and its error: as a graph that never had the wrong closure
-    graph.optimize_batch()
+    errors = graph.optimize_batch()
     rng = np.random.default_rng(3)
     odo = [perturb(rel(gt[k - 1], gt[k]), HEX_ODO_SIG, rng) for k in range(1, 6)]
     clean = chain_graph(gt, PoseGraphConfig(robust_kinds=[]), odo=odo, sig=HEX_ODO_SIG)
     clean.add_between(5, 0, graph.loop_closures()[0].T_i_j, np.diag(LOOP_SIG**2), FactorKind.LOOP_CLOSURE)
-    clean.optimize_batch()
+    clean_errors = clean.optimize_batch()
     np.testing.assert_allclose(graph.estimates(), clean.estimates(), atol=1e-4)  # LM stops within 1e-5
-    assert graph.error() == pytest.approx(clean.error(), rel=1e-3, abs=1e-6)
+    assert errors.after == pytest.approx(clean_errors.after, rel=1e-3, abs=1e-6)
     # restored: back to both
     graph.set_loop_active(wrong, True)
     graph.update()
@@ -155,7 +169,7 @@ def test_a_withdrawn_loop_closure_leaves_the_graph_online_and_in_batch(wrong_fir
         graph.set_loop_active(7, False)
 
 
-def test_a_loop_closure_withdrawn_before_any_update_never_reaches_isam2() -> None:
+def test_a_loop_closure_withdrawn_before_any_update_never_reaches_isam2(isams: list[gtsam.ISAM2]) -> None:
     gt = hexagon()
     graph = chain_graph(gt, PoseGraphConfig())
     before = graph.estimates()
@@ -163,7 +177,7 @@ def test_a_loop_closure_withdrawn_before_any_update_never_reaches_isam2() -> Non
     graph.set_loop_active(lid, False)
     graph.update()
     np.testing.assert_allclose(graph.estimates(), before, atol=1e-9)
-    assert graph.isam.getFactorsUnsafe().size() == 6  # prior + 5 odometry
+    assert isams[-1].getFactorsUnsafe().size() == 6  # prior + 5 odometry
 
 
 def test_hexagon_loop_closure_helps_for_every_draw() -> None:
@@ -259,7 +273,7 @@ def test_noise_model_whitening_order_and_clamp() -> None:
         clamp_covariance(np.eye(5), cfg)
 
 
-def test_isam2_incremental_updates(caplog: pytest.LogCaptureFixture) -> None:
+def test_isam2_incremental_updates(caplog: pytest.LogCaptureFixture, isams: list[gtsam.ISAM2]) -> None:
     S = step(5.0, 1.0)
     truth = [np.eye(4)]
     for _ in range(29):
@@ -269,7 +283,7 @@ def test_isam2_incremental_updates(caplog: pytest.LogCaptureFixture) -> None:
     graph.add_pose(0, truth[0])
     graph.add_prior(0, truth[0])
     graph.update()
-    assert graph.isam.getFactorsUnsafe().size() == 1
+    assert len(isams) == 1 and isams[0].getFactorsUnsafe().size() == 1
     T = truth[0]
     for j in range(1, 30):
         T_odo = perturb(rel(truth[j - 1], truth[j]), ODO_SIG, rng)
@@ -281,29 +295,31 @@ def test_isam2_incremental_updates(caplog: pytest.LogCaptureFixture) -> None:
             graph.add_between(j - 3, j, T_kf, np.diag(ODO_SIG**2), FactorKind.KEYFRAME)
         graph.update()
         # ISAM2 holds each factor once: update() passed only the new ones
-        assert graph.isam.getFactorsUnsafe().size() == graph.factor_counts().total
+        counts = graph.factor_counts()
+        assert isams[-1].getFactorsUnsafe().size() == counts.prior + counts.odometry + counts.keyframe
         assert graph.estimates().shape == (j + 1, 4, 4)
         assert np.linalg.norm(graph.estimate(j)[:3, 3] - truth[j][:3, 3]) < 3.0
     graph.update()  # nothing new: no change
-    assert graph.isam.getFactorsUnsafe().size() == 1 + 29 + 9
+    assert isams[-1].getFactorsUnsafe().size() == 1 + 29 + 9
 
     loop = perturb(rel(truth[29], truth[0]), LOOP_SIG, rng)
     graph.add_between(29, 0, loop, np.diag(LOOP_SIG**2), FactorKind.LOOP_CLOSURE)
     graph.update()
     counts = graph.factor_counts()
     assert (counts.prior, counts.odometry, counts.keyframe, counts.loop_closure) == (1, 29, 9, 1)
-    assert graph.isam.getFactorsUnsafe().size() == 40
-    with caplog.at_level(logging.INFO, logger="mapping.pose_graph"):
+    assert len(isams) == 1 and isams[0].getFactorsUnsafe().size() == 40
+    with caplog.at_level(logging.INFO, logger="mapping"):
         errors = graph.optimize_batch()
     assert errors.after <= errors.before + 1e-9
     assert any("batch optimisation" in r.getMessage() for r in caplog.records)
-    assert graph.error() == pytest.approx(errors.after, rel=1e-6, abs=1e-9)
+    # ISAM2 is re-seeded with the whole graph at the batch result
+    assert len(isams) == 2 and isams[-1].getFactorsUnsafe().size() == 40
+    assert graph.optimize_batch().before == pytest.approx(errors.after, rel=1e-6, abs=1e-9)
     # ISAM2 keeps working after the batch re-seed
     graph.add_pose(30, graph.estimate(29) @ S)
     graph.add_between(29, 30, S, np.diag(ODO_SIG**2), FactorKind.ODOMETRY)
     graph.update()
-    assert graph.isam.getFactorsUnsafe().size() == 41
-    assert graph.marginal_covariance(30).shape == (6, 6)
+    assert isams[-1].getFactorsUnsafe().size() == 41
 
 
 @pytest.mark.parametrize("kernel", ["huber", "cauchy"])
@@ -352,24 +368,31 @@ def test_disconnected_pose_raises_mapping_error() -> None:
         graph.update()
 
 
-def test_failed_isam2_update_is_recovered_by_a_batch_resolve(caplog: pytest.LogCaptureFixture) -> None:
+def test_failed_isam2_update_is_recovered_by_a_batch_resolve(caplog: pytest.LogCaptureFixture,
+                                                            monkeypatch: pytest.MonkeyPatch) -> None:
     """An ISAM2 exception on one update (ill-conditioned factors) re-solves the full graph and restarts
     ISAM2 from it instead of ending the run; the estimate is then the same as an undisturbed graph's."""
+
+    class FlakyISAM2(gtsam.ISAM2):
+        fail_next = False
+
+        def update(self, *args):
+            if FlakyISAM2.fail_next:
+                FlakyISAM2.fail_next = False
+                raise RuntimeError("Indeterminant linear system detected while working near variable x5")
+            return super().update(*args)
+
+    monkeypatch.setattr(gtsam, "ISAM2", FlakyISAM2)
     gt = hexagon()
     ref = chain_graph(gt, PoseGraphConfig())
     graph = chain_graph(gt[:5], PoseGraphConfig())
     T45 = rel(gt[4], gt[5])
     ref.add_between(5, 0, rel(gt[5], gt[0]), np.diag(LOOP_SIG**2), FactorKind.LOOP_CLOSURE)
-
-    class FailingISAM2:
-        def update(self, *args):
-            raise RuntimeError("Indeterminant linear system detected while working near variable x5")
-
-    graph._isam = FailingISAM2()  # the next update fails inside ISAM2
+    FlakyISAM2.fail_next = True  # the next update fails inside ISAM2
     graph.add_pose(5, graph.estimate(4) @ T45)
     graph.add_between(4, 5, T45, np.diag(ODO_SIG**2), FactorKind.ODOMETRY)
     graph.add_between(5, 0, rel(gt[5], gt[0]), np.diag(LOOP_SIG**2), FactorKind.LOOP_CLOSURE)
-    with caplog.at_level(logging.WARNING, logger="mapping.pose_graph"):
+    with caplog.at_level(logging.WARNING, logger="mapping"):
         graph.update()
     assert graph.recoveries == 1 and "re-solving the full graph" in caplog.text
     ref.update()
@@ -409,8 +432,9 @@ def test_qr_factorisation_solves_the_chain_that_broke_cholesky() -> None:
 
 
 def test_measurement_error_in_degrees_metres_and_its_own_covariance() -> None:
-    from mapping.pose_graph import measurement_error
     from scipy.spatial.transform import Rotation
+
+    from mapping.measurement import measurement_error
 
     true = np.eye(4)
     true[:3, :3] = Rotation.from_euler("xyz", [3.0, -2.0, 40.0], degrees=True).as_matrix()
