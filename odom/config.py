@@ -50,20 +50,12 @@ class KeyframeConfig(StrictModel):
     rotation_deg: float = 10.0
     min_inlier_ratio: float = 0.25  # a new keyframe when the keyframe match degrades below this
     voxel_size_m: float = 0.5  # stored down-sampled scan
-    refine: bool = True
-    # kiss: kiss-icp's point-to-point on the keyframe's points; point_to_plane: open3d
-    # point-to-plane ICP of the scan's 0.3 m voxels on them (normals once per keyframe), as loop
-    # closures do. See docs/results.md: neither, added as a factor, improved the graph.
-    refine_method: Literal["point_to_plane", "kiss"] = "kiss"
+    refine: bool = True  # kiss-icp's point-to-point ICP of the scan on the keyframe's points
     max_icp_dev_m: float = 0.3  # refinement moving the odometry guess by more: no factor
     max_icp_dev_deg: float = 1.0
     # Register to the keyframe every n-th frame after it, and always on the frame that becomes
     # the next keyframe (the keyframe-to-keyframe factor); 1 = every frame.
     match_every: int = Field(4, ge=1)
-    # When RIENet fails the checks, still add the ICP result (from the odometry guess) as a
-    # keyframe factor, down-weighted by fallback.icp_downweight. Off by default: these factors
-    # made the trajectory worse on a calibration town (docs/results.md).
-    icp_fallback: bool = False
 
 
 class FallbackConfig(StrictModel):

@@ -213,7 +213,7 @@ def test_the_seeding_gate_is_kiss_icps_model_error_in_thresholds(kitti_root: Pat
     for along, departs in ((2.9, False), (3.1, True)):
         estimate = predicted.copy()
         estimate[:3, 3] += along * sigma * np.array([0.6, 0.8, 0.0])  # a unit direction
-        assert fe._departs_from_prediction(estimate, predicted) is departs
+        assert fe.frame_to_frame.departs_from_prediction(estimate, predicted) is departs
     # a rotation counts by the chord it sweeps at max range
     max_range = fe.kiss.config.data.max_range
     for chords, departs in ((2.9, False), (3.1, True)):
@@ -221,7 +221,7 @@ def test_the_seeding_gate_is_kiss_icps_model_error_in_thresholds(kitti_root: Pat
         turned = predicted.copy()
         turned[:3, :3] = [[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]]
         assert fe.kiss.model_error(np.linalg.inv(predicted) @ turned) == pytest.approx(chords * sigma, rel=1e-9)
-        assert fe._departs_from_prediction(turned, predicted) is departs
+        assert fe.frame_to_frame.departs_from_prediction(turned, predicted) is departs
 
 
 def test_icp_beyond_the_bounds_stands_only_where_the_scan_fits_it(kitti_root: Path) -> None:
@@ -234,11 +234,11 @@ def test_icp_beyond_the_bounds_stands_only_where_the_scan_fits_it(kitti_root: Pa
     scan = fe.registrar.prepare(seq[3].points)
     noise = np.random.default_rng(0).uniform(-40, 40, (30000, 3))
     garbage = fe.registrar.prepare(noise)
-    assert fe._fits_better(true_rel, np.eye(4), scan)  # the true motion against a zero-motion guess
-    assert not fe._fits_better(np.eye(4), true_rel, scan)  # and not the other way round
-    assert not fe._fits_better(true_rel, np.eye(4), garbage)  # uniform noise fits neither
+    assert fe.frame_to_frame.fits_better(true_rel, np.eye(4), scan, fe._prev)  # the true motion against a zero-motion guess
+    assert not fe.frame_to_frame.fits_better(np.eye(4), true_rel, scan, fe._prev)  # and not the other way round
+    assert not fe.frame_to_frame.fits_better(true_rel, np.eye(4), garbage, fe._prev)  # uniform noise fits neither
     fe.config.odometry.fallback.icp_beyond_bounds_fit_ratio = None
-    assert not fe._fits_better(true_rel, np.eye(4), scan)  # switched off
+    assert not fe.frame_to_frame.fits_better(true_rel, np.eye(4), scan, fe._prev)  # switched off
 
 
 def test_the_odometry_chain_stays_on_so3(kitti_root: Path) -> None:
@@ -248,16 +248,16 @@ def test_the_odometry_chain_stays_on_so3(kitti_root: Path) -> None:
     fe, seq = _odometry_only_frontend(kitti_root, refine=False, better_fit_ratio=1e-9)
     for k in range(3):
         fe.process(seq[k])
-    seeded = fe._odom[-1].copy()
+    seeded = fe.backend.odom[-1].copy()
     seeded[:3, :3] *= 1 + 1e-7  # off SO(3) by 2e-7, as a composed float32 estimate can be
-    fe._odom[-1] = seeded
+    fe.backend.odom[-1] = seeded
     estimates = [fe.process(seq[k]).pose for k in range(3, 15)]
 
     def off_so3(T: np.ndarray) -> float:
         return float(np.abs(T[:3, :3].T @ T[:3, :3] - np.eye(3)).max())
 
     # without the projection: 2e-7 * 2^12 = 8e-4 after these 12 frames
-    assert max(off_so3(T) for T in fe._odom[3:]) < 1e-12
+    assert max(off_so3(T) for T in fe.backend.odom[3:]) < 1e-12
     assert max(off_so3(T) for T in estimates) < 1e-9
     assert max(off_so3(T) for T in fe.finalize()) < 1e-9
 
@@ -328,6 +328,13 @@ def test_loop_closure_lowers_the_end_error(tmp_path: Path) -> None:
     assert (without / "loop_closures.csv").read_text().splitlines()[1:] == [] and m_no["loop_closure_errors"] is None
 
 
+def with_loops(frontend, cls):
+    """`frontend` with its loop closer replaced by an instance of `cls` (a LoopCloser subclass)."""
+    kf = frontend.keyframes
+    frontend.loops = cls(frontend.config, frontend.registrar, frontend.kiss, frontend.backend, kf, kf.detector)
+    return frontend
+
+
 @pytest.mark.slow
 def test_loop_closure_recovers_from_a_wrong_learned_estimate(tmp_path: Path) -> None:
     """Every loop candidate's RIENet estimate is moved 2.5 m and 8 deg off. ICP started from it
@@ -338,14 +345,15 @@ def test_loop_closure_recovers_from_a_wrong_learned_estimate(tmp_path: Path) -> 
     from odom.config import load_config
     from odom.datasets import get_sequence
     from odom.learned import LearnedFrontend
+    from odom.loops import LoopCloser
     from odom.trajectory import relative, rotation_angle_deg
 
     offset = np.eye(4)
     offset[:3, :3] = Rotation.from_euler("z", 8.0, degrees=True).as_matrix()
     offset[:3, 3] = [2.5, 0.0, 0.0]
 
-    class MisledFrontend(LearnedFrontend):
-        def _close_loops(self, j: int):
+    class MisledLoops(LoopCloser):
+        def close(self, j: int):
             register = self.registrar.register
 
             def wrong(*args, **kwargs):
@@ -355,7 +363,7 @@ def test_loop_closure_recovers_from_a_wrong_learned_estimate(tmp_path: Path) -> 
 
             self.registrar.register = wrong
             try:
-                return super()._close_loops(j)
+                return super().close(j)
             finally:
                 self.registrar.register = register
 
@@ -368,10 +376,10 @@ def test_loop_closure_recovers_from_a_wrong_learned_estimate(tmp_path: Path) -> 
     closures = {}
     for guess_consensus in (True, False):
         cfg.mapping.loop_closure.guess_consensus = guess_consensus
-        frontend = MisledFrontend(cfg)
+        frontend = with_loops(LearnedFrontend(cfg), MisledLoops)
         for i in range(len(seq)):
             frontend.process(seq[i])
-        closures[guess_consensus] = frontend.graph.loop_closures()
+        closures[guess_consensus] = frontend.backend.graph.loop_closures()
     assert len(closures[False]) == 0
     assert len(closures[True]) >= 8  # 11 measured
     for c in closures[True]:
@@ -387,16 +395,17 @@ def test_a_wrong_closure_that_passes_the_gates_is_withdrawn_by_the_consistency_c
     from odom.config import load_config
     from odom.datasets import get_sequence
     from odom.learned import LearnedFrontend
+    from odom.loops import LoopCloser
 
     offset = np.eye(4)
     offset[1, 3] = 0.5
 
-    class OneWrongClosure(LearnedFrontend):
+    class OneWrongClosure(LoopCloser):
         added = 0
 
-        def _add_loop_closure(self, i, j, T_i_j, covariance):
+        def _add(self, i, j, T_i_j, covariance):
             self.added += 1
-            return super()._add_loop_closure(i, j, T_i_j @ offset if self.added == 3 else T_i_j, covariance)
+            return super()._add(i, j, T_i_j @ offset if self.added == 3 else T_i_j, covariance)
 
     cfg = load_config(None)
     syn = cfg.data.synthetic  # the circuit of test_loop_closure_lowers_the_end_error
@@ -404,19 +413,19 @@ def test_a_wrong_closure_that_passes_the_gates_is_withdrawn_by_the_consistency_c
     syn.azimuth_steps, syn.beams = 1000, 16
     seq = get_sequence("synthetic/loop", None, synthetic_config=syn, cache_dir=tmp_path / "cache")
     runs = {}
-    for cls in (LearnedFrontend, OneWrongClosure):
-        frontend = cls(cfg)
+    for cls in (LoopCloser, OneWrongClosure):
+        frontend = with_loops(LearnedFrontend(cfg), cls)
         for i in range(len(seq)):
             frontend.process(seq[i])
         runs[cls] = (frontend, frontend.finalize())
-    clean, clean_poses = runs[LearnedFrontend]
+    clean, clean_poses = runs[LoopCloser]
     misled, misled_poses = runs[OneWrongClosure]
-    assert clean.consistency.withdrawn() == []  # no right closure is lost (11 measured)
-    assert misled.consistency.withdrawn() == [2]
-    assert misled.consistency.conflicts(2)  # it disagreed with its neighbours
-    closures = misled.graph.loop_closures(include_withdrawn=True)
+    assert clean.loops.consistency.withdrawn() == []  # no right closure is lost (11 measured)
+    assert misled.loops.consistency.withdrawn() == [2]
+    assert misled.loops.consistency.conflicts(2)  # it disagreed with its neighbours
+    closures = misled.backend.graph.loop_closures(include_withdrawn=True)
     assert [c.active for c in closures] == [k != 2 for k in range(len(closures))]
-    assert len(closures) == len(clean.graph.loop_closures()) >= 8
+    assert len(closures) == len(clean.backend.graph.loop_closures()) >= 8
     assert misled.summary().loop_closures_withdrawn == 1
     # Without its pull the trajectory is as good as the clean run's (measured RMS position error
     # 0.4618 against 0.4629 m; the later closures start from other guesses, so poses differ by cm).
@@ -441,13 +450,16 @@ def test_stage_times_add_up_to_the_frame_time(kitti_runs: dict[str, Path]) -> No
     assert m["graph_recoveries"] == 0 and metrics(kitti_runs["kiss-icp"])["graph_recoveries"] is None
 
 
-def _keyframe_factor_count(kitti_root: Path, frames: int, **keyframes) -> tuple[int, int]:
+def _keyframe_factor_count(kitti_root: Path, frames: int, weights: str = "default", fit_ratio: float | None = None,
+                           **keyframes) -> tuple[int, int]:
     from odom.config import load_config
     from odom.datasets import get_sequence
     from odom.learned import LearnedFrontend
 
     cfg = load_config(None)
-    cfg.odometry.rienet_weights = "none"  # random init: every RIENet estimate fails the checks
+    cfg.odometry.rienet_weights = weights  # "none": random init, every RIENet estimate fails the checks
+    # None: no fit check against the odometry guess (which ICP already fitted)
+    cfg.odometry.fallback.better_fit_ratio = fit_ratio
     cfg.mapping.loop_closure.enabled = False
     for key, value in keyframes.items():
         setattr(cfg.odometry.keyframes, key, value)
@@ -456,22 +468,21 @@ def _keyframe_factor_count(kitti_root: Path, frames: int, **keyframes) -> tuple[
     for k in range(frames):
         fe.process(seq[k])
     summary = fe.summary()
-    assert summary.keyframe_factors == fe.graph.factor_counts().keyframe  # what metrics.json reports
+    assert summary.keyframe_factors == fe.backend.graph.factor_counts().keyframe  # what metrics.json reports
     return summary.keyframe_factors, summary.keyframes
 
 
-def test_keyframe_factors_cadence_and_icp_fallback(kitti_root: Path) -> None:
-    every, kfs = _keyframe_factor_count(kitti_root, 14, match_every=1, icp_fallback=True)
-    sparse, kfs_sparse = _keyframe_factor_count(kitti_root, 14, match_every=3, icp_fallback=True)
-    plane, _ = _keyframe_factor_count(kitti_root, 14, match_every=1, icp_fallback=True, refine_method="point_to_plane")
-    none, _ = _keyframe_factor_count(kitti_root, 14, match_every=1, icp_fallback=False)
+def test_keyframe_factors_cadence(kitti_root: Path) -> None:
+    every, kfs = _keyframe_factor_count(kitti_root, 14, match_every=1)
+    sparse, kfs_sparse = _keyframe_factor_count(kitti_root, 14, match_every=3)
+    unrefined, _ = _keyframe_factor_count(kitti_root, 14, match_every=1, refine=False)
+    none, _ = _keyframe_factor_count(kitti_root, 14, weights="none", fit_ratio=0.8, match_every=1)
     # ~1.3 m per frame, a keyframe every 4 m: every non-keyframe frame matches its keyframe
-    assert kfs >= 3 and every == 13
+    assert kfs == 4 and every == 13
     # every third frame, plus each frame that becomes a keyframe (the keyframe-to-keyframe factor)
-    assert kfs_sparse == kfs and kfs - 1 <= sparse < every
-    # point-to-plane ICP from the odometry guess converges on real scans: all but a few kept
-    assert every - 2 <= plane <= every
-    assert none == 0  # RIENet failed everywhere and ICP-only factors were turned off
+    assert kfs_sparse == kfs and sparse == 6
+    assert unrefined == every  # ICP on the keyframe never moved an estimate beyond its bounds here
+    assert none == 0  # random weights never fit the keyframe better than the odometry guess
 
 
 def test_motion_model_fallback_gets_the_motion_model_covariance(kitti_root: Path) -> None:
@@ -490,8 +501,8 @@ def test_motion_model_fallback_gets_the_motion_model_covariance(kitti_root: Path
     seq = get_sequence("kitti/01", kitti_root)
     fe = LearnedFrontend(cfg)
     factors = []
-    add = fe.graph.add_between
-    fe.graph.add_between = lambda i, j, T, cov, kind, scale=1.0: (factors.append((cov, scale)), add(i, j, T, cov, kind, scale))
+    add = fe.backend.graph.add_between
+    fe.backend.graph.add_between = lambda i, j, T, cov, kind, scale=1.0: (factors.append((cov, scale)), add(i, j, T, cov, kind, scale))
     for k in range(6):
         fe.process(seq[k])
     assert fe.summary().fallbacks == 5 == fe.summary().fallback_reasons.icp_rejected and len(factors) == 5
@@ -518,7 +529,8 @@ def _box_scan(rng: np.random.Generator, n: int = 6000) -> np.ndarray:
 
 def test_loop_verification_targets_are_cached_least_recent_out() -> None:
     from odom.config import load_config
-    from odom.learned import Keyframe, LearnedFrontend
+    from odom.keyframes import Keyframe
+    from odom.learned import LearnedFrontend
 
     rng = np.random.default_rng(21)
     kfs = [Keyframe(i, 150 * i, np.eye(4), _box_scan(rng), None, None) for i in range(3)]
@@ -526,12 +538,12 @@ def test_loop_verification_targets_are_cached_least_recent_out() -> None:
     cfg.odometry.rienet_weights = "none"
     cfg.mapping.loop_closure.verification_cache = 2
     fe = LearnedFrontend(cfg)
-    first = fe._verification_target(kfs[0])
-    second = fe._verification_target(kfs[1])
-    assert fe._verification_target(kfs[0]) is first  # a hit, now the most recent
-    fe._verification_target(kfs[2])  # evicts keyframe 1, the least recent
-    assert list(fe._targets) == [0, 2]
-    assert fe._verification_target(kfs[1]) is not second
+    first = fe.loops.target(kfs[0])
+    second = fe.loops.target(kfs[1])
+    assert fe.loops.target(kfs[0]) is first  # a hit, now the most recent
+    fe.loops.target(kfs[2])  # evicts keyframe 1, the least recent
+    assert list(fe.loops.targets) == [0, 2]
+    assert fe.loops.target(kfs[1]) is not second
     # the cached target is the keyframe's: its own points align onto it at the identity
     T, rmse = first.plane.align(kfs[0].points.astype(np.float64), np.eye(4))
     np.testing.assert_allclose(T, np.eye(4), atol=1e-6)
@@ -541,8 +553,8 @@ def test_loop_verification_targets_are_cached_least_recent_out() -> None:
 
     cfg.mapping.loop_closure.verification_cache = 0
     uncached = LearnedFrontend(cfg)
-    assert uncached._verification_target(kfs[0]) is not uncached._verification_target(kfs[0])
-    assert len(uncached._targets) == 0
+    assert uncached.loops.target(kfs[0]) is not uncached.loops.target(kfs[0])
+    assert len(uncached.loops.targets) == 0
 
 
 @pytest.mark.parametrize("model", ["velocity", "acceleration"])
@@ -556,12 +568,12 @@ def test_motion_prior_smooths_kitti01_steps(kitti_root: Path, model: str) -> Non
 
     def run(enabled: bool) -> tuple[np.ndarray, int]:
         fe, seq = _odometry_only_frontend(kitti_root)
-        fe.graph.config.motion_prior.enabled = enabled
-        fe.graph.config.motion_prior.model = model
+        fe.backend.graph.config.motion_prior.enabled = enabled
+        fe.backend.graph.config.motion_prior.model = model
         for k in range(20):
             fe.process(seq[k])
         _, trans = relative_pose_errors(seq.gt_poses[:20], fe.finalize())
-        return trans, fe.graph.factor_counts().motion_prior
+        return trans, fe.backend.graph.factor_counts().motion_prior
 
     trans_off, n_off = run(False)
     trans_on, n_on = run(True)
@@ -582,9 +594,9 @@ def test_motion_prior_averages_the_odometry_covariances(kitti_root: Path) -> Non
         fe, seq = _odometry_only_frontend(kitti_root, startup=False)
         fe.config.mapping.pose_graph.motion_prior.enabled = enabled
         raw, used = [], []
-        cov_at, add = fe.registrar.covariance_at, fe.graph.add_between
+        cov_at, add = fe.registrar.covariance_at, fe.backend.graph.add_between
         fe.registrar.covariance_at = lambda *a, **k: raw.append(cov_at(*a, **k)) or raw[-1]
-        fe.graph.add_between = lambda i, j, T, cov, kind, scale=1.0: (used.append(np.array(cov)), add(i, j, T, cov, kind, scale))
+        fe.backend.graph.add_between = lambda i, j, T, cov, kind, scale=1.0: (used.append(np.array(cov)), add(i, j, T, cov, kind, scale))
         for k in range(6):
             fe.process(seq[k])
         return raw, used, fe
@@ -598,7 +610,7 @@ def test_motion_prior_averages_the_odometry_covariances(kitti_root: Path) -> Non
     rate = fe.config.mapping.pose_graph.motion_prior.odometry_covariance_average
     log_var, corr = np.zeros(6), np.zeros((6, 6))
     for n, (r, u) in enumerate(zip(raw, used), start=1):
-        c = clamp_covariance(r, fe.graph.config)
+        c = clamp_covariance(r, fe.backend.graph.config)
         sd = np.sqrt(np.diag(c))
         w = max(rate, 1.0 / n)
         log_var = (1.0 - w) * log_var + w * np.log(np.diag(c))
@@ -666,7 +678,7 @@ def test_a_dropped_frame_scales_the_prediction(kitti_root: Path) -> None:
             f = seq[old]
             fe.process(Frame(new, float(seq.timestamps[old]), f.points, f.intensity, f.path))
         fe._set_prediction_scale(float(seq.timestamps[8]))
-        predicted = relative(fe._odom[-1], fe.kiss.prediction)
+        predicted = relative(fe.backend.odom[-1], fe.kiss.prediction)
         err = relative(predicted, relative(seq.gt_poses[4], seq.gt_poses[8]))
         return float(np.linalg.norm(err[:3, 3])), fe.kiss.prediction_scale
 
@@ -780,23 +792,23 @@ def test_odometry_legs_carry_the_summed_variance_of_their_factors(kitti_root: Pa
 
     fe, seq = _odometry_only_frontend(kitti_root)
     factors = {}
-    add = fe.graph.add_between
+    add = fe.backend.graph.add_between
 
     def spy(i, j, T, cov, kind, scale=1.0):
         if kind is FactorKind.ODOMETRY:
-            factors[j] = clamp_covariance(cov, fe.graph.config) * scale
+            factors[j] = clamp_covariance(cov, fe.backend.graph.config) * scale
         return add(i, j, T, cov, kind, scale=scale)
 
-    fe.graph.add_between = spy
+    fe.backend.graph.add_between = spy
     for k in range(12):
         fe.process(seq[k])
     assert sorted(factors) == list(range(1, 12))
     for a, b in ((0, 11), (9, 3), (4, 4)):
-        leg = fe._odometry_leg(a, b)
+        leg = fe.backend.odometry_leg(a, b)
         lo, hi = min(a, b), max(a, b)
-        np.testing.assert_allclose(leg.T, relative(fe._odom[a], fe._odom[b]), atol=1e-12)
-        steps = [np.linalg.norm(fe._odom[k + 1][:3, 3] - fe._odom[k][:3, 3]) for k in range(lo, hi)]
+        np.testing.assert_allclose(leg.T, relative(fe.backend.odom[a], fe.backend.odom[b]), atol=1e-12)
+        steps = [np.linalg.norm(fe.backend.odom[k + 1][:3, 3] - fe.backend.odom[k][:3, 3]) for k in range(lo, hi)]
         assert leg.path_m == pytest.approx(sum(steps))
         assert leg.var_rot_rad2 == pytest.approx(sum(np.trace(factors[k][:3, :3]) for k in range(lo + 1, hi + 1)), abs=1e-15)
         assert leg.var_trans_m2 == pytest.approx(sum(np.trace(factors[k][3:, 3:]) for k in range(lo + 1, hi + 1)), abs=1e-15)
-    assert fe._odometry_leg(0, 11).var_trans_m2 > 0.0
+    assert fe.backend.odometry_leg(0, 11).var_trans_m2 > 0.0

@@ -51,7 +51,7 @@ def _fast_start(tmp_path: Path, enabled: bool) -> tuple[np.ndarray, np.ndarray, 
 
     fe, seq = start_at_speed(tmp_path / "cache", "start", (10, 12), configure)
     poses = np.array([fe.process(seq[k]).pose for k in range(25)])
-    variance = np.diff(np.array(fe._odom_var), axis=0)[:, 1]  # (24,)
+    variance = np.array([np.trace(f.covariance[3:, 3:]) for f in fe.backend.odometry_factors])  # (24,)
     return poses, seq.gt_poses[:25], variance, fe.summary().startup_frames
 
 
