@@ -15,16 +15,17 @@ import open3d as o3d
 
 from mapping.config import MapConfig
 from mapping.errors import MappingError
+from registration.preprocess import voxel_centroids
 
 PoseLookup = Mapping[int, np.ndarray] | Callable[[int], np.ndarray]
 
 
 def voxel_down_sample(points: np.ndarray, voxel_m: float) -> np.ndarray:
-    """(M, 3) float64 voxel centroids of (N, 3) points (open3d)."""
+    """(M, 3) float64 voxel centroids of (N, 3) points, on open3d's grid (the project's one
+    centroid voxeliser, registration.preprocess.voxel_centroids)."""
     if len(points) == 0:
         return np.zeros((0, 3))
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
-    return np.asarray(pcd.voxel_down_sample(voxel_m).points)
+    return voxel_centroids(np.asarray(points, dtype=np.float64), voxel_m)
 
 
 class GlobalMap:

@@ -8,7 +8,6 @@ from pathlib import Path
 from typing import Callable
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_CONFIG = REPO_ROOT / "configs" / "default.yaml"  # the pipeline the tools run without --config
 
 
 def main_guard(main: Callable[[], int | None]) -> None:

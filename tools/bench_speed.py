@@ -12,7 +12,7 @@ import json
 from dataclasses import asdict
 from pathlib import Path
 
-from tools._common import DEFAULT_CONFIG, main_guard
+from tools._common import main_guard
 
 DEFAULT_FRAMES = 200
 
@@ -23,7 +23,7 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--method", choices=["rienet", "rienet-only"], default="rienet", help="the method timed against kiss-icp")
     p.add_argument("--data-root", type=Path, default=None)
     p.add_argument("--frames", default=None, help=f"A:B or A:B:STEP, the frames (default the first {DEFAULT_FRAMES}; every scan is held in memory)")
-    p.add_argument("--config", type=Path, default=None, help="pipeline YAML for the learned method (default configs/default.yaml)")
+    p.add_argument("--config", type=Path, default=None, help="pipeline YAML for the learned method (default: the defaults in odom/config.py)")
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--no-keyframes", action="store_true")
     p.add_argument("--json", type=Path, default=None)
@@ -37,7 +37,7 @@ def main() -> int:
 
     args = parse_args()
     # the pipeline run_sequence runs with the same switches
-    candidate = apply_run_options(load_config(args.config or DEFAULT_CONFIG), args.method, keyframes=not args.no_keyframes)
+    candidate = apply_run_options(load_config(args.config), args.method, keyframes=not args.no_keyframes)
     baseline = candidate.model_copy(deep=True)
     baseline.odometry.method = "kiss-icp"
     seq = get_sequence(args.spec, args.data_root, synthetic_config=candidate.data.synthetic,

@@ -9,7 +9,7 @@ import re
 import time
 from pathlib import Path
 
-from tools._common import DEFAULT_CONFIG, REPO_ROOT, main_guard
+from tools._common import REPO_ROOT, main_guard
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -22,7 +22,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--drop-frames", type=float, default=0.0, metavar="FRACTION",
                    help="drop each frame but the first with this probability, as a lossy sensor link would")
     p.add_argument("--drop-seed", type=int, default=0, help="seed of --drop-frames")
-    p.add_argument("--config", type=Path, default=None, help="pipeline YAML (default configs/default.yaml)")
+    p.add_argument("--config", type=Path, default=None, help="pipeline YAML (default: the defaults in odom/config.py)")
     p.add_argument("--output", type=Path, default=None,
                    help="results folder (default results/<spec>/<timestamp>/ plus a 'latest' link)")
     p.add_argument("--path-from", type=Path, default=None,
@@ -42,7 +42,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def resolve_config(args: argparse.Namespace):
     from odom.config import apply_run_options, load_config
 
-    config = load_config(args.config or DEFAULT_CONFIG)
+    config = load_config(args.config)
     apply_run_options(config, args.method, refine=not args.no_refine, keyframes=not args.no_keyframes,
                       loop_closure=not args.no_loop_closure)
     vis = config.visualization
