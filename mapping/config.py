@@ -15,35 +15,23 @@ FactorKindName = Literal["odometry", "keyframe", "loop_closure", "motion_prior"]
 
 class MotionPriorConfig(BaseModel):
     """The smooth-motion factor on consecutive poses (mapping.motion_prior), in the final batch
-    optimisation only: ISAM2's online estimates are without it.
-
-    On two calibration towns (docs/results.md) the acceleration model cut the per-frame rotation
-    and translation errors by 15-27 % and 34-48 % and left t_rel and r_rel within 0.2 %, with the
-    odometry covariances averaged over time. With each frame's own covariance r_rel rose 12-31 %.
-    On KITTI 01 it takes the per-frame translation error from 3.8 to 1.6 cm, but on synthetic/08
-    (the KITTI 08 path) it raises t_rel from 0.163 to 0.192 % and ATE from 0.29 to 0.42 m, so it
-    is opt-in.
-    """
+    optimisation only: ISAM2's online estimates are without it. Opt-in: it lowers the per-frame
+    errors but raises the drift on long paths (docs/decisions.md)."""
 
     model_config = ConfigDict(extra="forbid")
 
-    enabled: bool = False  # opt-in: see the synthetic/08 result above
+    enabled: bool = False  # opt-in (docs/decisions.md)
     # velocity: penalise velocity changes (three poses); acceleration: penalise acceleration
     # changes (four poses), which leaves a steady acceleration free.
     model: Literal["velocity", "acceleration"] = "acceleration"
-    # Isotropic per-axis sigmas, set a priori from the KITTI ground-truth paths of sequences 00
-    # and 02-10 (not 01, whose first 40 frames are the evaluation sample): the 90th percentile over
-    # sequences of the largest per-axis std of the change of the frame-to-frame body velocity
-    # (velocity model) or of acceleration (acceleration model), at 10 Hz. Those paths carry the
-    # ground truth's own noise, so these are loose bounds on the vehicle's motion.
+    # Isotropic per-axis sigmas from the KITTI ground-truth paths 00 and 02-10 at 10 Hz: the 90th percentile
+    # over sequences of the largest per-axis std of the change of velocity (or of acceleration).
     accel_sigma_mps2: float = Field(1.7, gt=0.0)  # velocity model
     angular_accel_sigma_dps2: float = Field(18.0, gt=0.0)
     jerk_sigma_mps3: float = Field(29.0, gt=0.0)  # acceleration model
     angular_jerk_sigma_dps3: float = Field(216.0, gt=0.0)
-    # With the prior on, each odometry factor gets the running average of the registration
-    # covariances (mapping.noise.CovarianceAverage, this weight on the newest; 1: each frame's
-    # own). Their frame-to-frame variation is mostly sampling noise, and the prior, which weighs
-    # each frame against its neighbours, turned it into rotation drift in turns (docs/results.md).
+    # With the prior on, odometry factors carry a running average of the registration covariances
+    # (mapping.noise.CovarianceAverage), this weight on the latest; 1: each frame's own (docs/decisions.md).
     odometry_covariance_average: float = Field(0.01, gt=0.0, le=1.0)
     # No factor across an interval this many times longer or shorter than its neighbour
     # (dropped scans): the smooth-motion assumption does not span a gap.
@@ -54,25 +42,21 @@ class PoseGraphConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     robust_kernel: Literal["huber", "cauchy", "none"] = "huber"
-    # Threshold on the whitened residual norm (Mahalanobis distance). A correct 6-DoF factor
-    # has an expected norm of about sqrt(6) = 2.45, so k=3 leaves inliers quadratic.
+    # Threshold on the whitened residual norm: a right 6-DoF factor's is about sqrt(6) = 2.45,
+    # so k=3 leaves it quadratic.
     robust_k: float = Field(3.0, gt=0.0)
-    # Which factor kinds get the robust kernel; priors never do. Odometry stays quadratic:
-    # with every factor robust, an L1-like cost would rather spread a gross loop-closure
-    # error over several odometry factors than reject the one bad factor.
+    # The factor kinds with the robust kernel (priors never); odometry stays quadratic (docs/decisions.md).
     robust_kinds: list[FactorKindName] = Field(default_factory=lambda: ["keyframe", "loop_closure", "motion_prior"])
     prior_sigma_rot: float = Field(1e-4, gt=0.0)  # rad, anchors the first pose
     prior_sigma_trans: float = Field(1e-4, gt=0.0)  # m
-    # Clamps on the per-axis sigmas (eigenvalues of each 3x3 block) of measured covariances:
-    # registration covariances from many inliers can be over-confident, a degenerate
-    # (tunnel, highway) one can be near singular or huge.
+    # Clamps on the per-axis sigmas (eigenvalues of each 3x3 block) of measured covariances, which
+    # can be over-confident (many inliers) or near singular (a tunnel, a highway).
     min_sigma_rot: float = Field(1e-4, gt=0.0)  # rad (~0.006 deg)
     max_sigma_rot: float = Field(0.5, gt=0.0)  # rad (~29 deg)
     min_sigma_trans: float = Field(1e-3, gt=0.0)  # m
     max_sigma_trans: float = Field(5.0, gt=0.0)  # m
-    # QR (not ISAM2's default Cholesky): a 395-frame chain of RIENet point-to-plane factors on
-    # synthetic/08 (Hessian condition ~7e13) made Cholesky report an indeterminate system at
-    # zero error; QR solved it and 2000-frame chains at the same speed.
+    # QR, not ISAM2's default Cholesky, which declares long well-posed chains indeterminate
+    # (docs/decisions.md).
     factorization: Literal["qr", "cholesky"] = "qr"
     isam_relinearize_threshold: float = Field(0.01, gt=0.0)
     isam_relinearize_skip: int = Field(1, ge=1)
@@ -115,23 +99,17 @@ class LoopClosureConfig(BaseModel):
     # RIENet and the ICP that refines it must agree; repetitive streets fool either one alone.
     max_consensus_m: float = Field(1.0, gt=0.0)
     max_consensus_deg: float = Field(3.0, gt=0.0)
-    # ICP may instead agree with the odometry guess (the pose graph's current relative pose):
-    # ICP started from RIENet's estimate and converged back to the guess, so two different starts
-    # reach one alignment. On the town and synthetic/08 most rejected revisits were of this kind:
-    # dense RIENet metres or degrees off, ICP from it ending within 0.6 m of the guess
-    # (docs/results.md).
+    # ICP, started from RIENet's estimate, may instead end within those bounds of the odometry
+    # guess: two starts reaching one alignment (docs/decisions.md).
     guess_consensus: bool = True
     # A closure may correct the estimate by at most this + drift_frac * path since the candidate.
     min_correction_bound_m: float = Field(1.0, ge=0.0)
     max_drift_frac: float = Field(0.03, ge=0.0)
-    # Pairwise consistency: two closures whose old ends and new ends are each within
-    # consistency_window_frames of each other measure one revisit twice and, composed with the
-    # odometry between their ends, must agree within max_m / max_deg plus
-    # consistency_odometry_sigmas standard deviations of that odometry (from its factors'
-    # covariances) plus drift_frac of its path. Of closures that disagree, the largest agreeing
-    # set stays in the graph; a tie withdraws them all until a further closure decides it.
-    # Closures measured 9 cm / 0.22 deg off at worst where right, 25-49 cm or 0.84 deg where
-    # wrong (docs/results.md, session 20).
+    # Pairwise consistency: two closures whose old ends and whose recent ends are each within
+    # consistency_window_frames, composed with the odometry between them, must agree within
+    # consistency_max_m / _deg + consistency_odometry_sigmas standard deviations of that odometry +
+    # consistency_drift_frac of its path. Of closures that disagree the largest agreeing set stays;
+    # a tie withdraws them all until a later closure decides (docs/decisions.md).
     consistency_check: bool = True
     consistency_window_frames: int = Field(40, ge=1)
     consistency_max_m: float = Field(0.15, gt=0.0)

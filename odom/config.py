@@ -34,9 +34,8 @@ class KissIcpConfig(StrictModel):
 
     max_range_m: float = 100.0
     min_range_m: float = 0.0
-    # kiss-icp deskews only scans with per-point times: .pcd/.ply scans with a t/timestamp/time field
-    # (as kiss-icp's generic loader reads them) and synthetic sequences with data.synthetic.sweep_distortion.
-    # KITTI .bin scans carry none (kiss-icp's own KITTI loader passes none either).
+    # Deskew scans with per-point times (.pcd/.ply with a t/timestamp/time field, synthetic scans
+    # with data.synthetic.sweep_distortion) by the constant-velocity motion; KITTI .bin scans have none.
     deskew: bool = True
     voxel_size_m: float | None = None  # None: max_range / 100, as kiss-icp does
     max_points_per_voxel: int = 20
@@ -48,52 +47,40 @@ class KeyframeConfig(StrictModel):
     enabled: bool = True
     distance_m: float = 4.0
     rotation_deg: float = 10.0
-    min_inlier_ratio: float = 0.25  # a new keyframe when the keyframe match degrades below this
+    min_inlier_ratio: float = 0.25  # the next keyframe begins when the keyframe match's inlier ratio drops below this
     voxel_size_m: float = 0.5  # stored down-sampled scan
     refine: bool = True  # kiss-icp's point-to-point ICP of the scan on the keyframe's points
     max_icp_dev_m: float = 0.3  # refinement moving the odometry guess by more: no factor
     max_icp_dev_deg: float = 1.0
-    # Register to the keyframe every n-th frame after it, and always on the frame that becomes
-    # the next keyframe (the keyframe-to-keyframe factor); 1 = every frame.
+    # Register to the keyframe every n-th frame after it, and always on the frame that becomes the
+    # next keyframe (the keyframe-to-keyframe factor); 1 = every frame (docs/decisions.md).
     match_every: int = Field(4, ge=1)
 
 
 class FallbackConfig(StrictModel):
-    min_mean_weight: float = 0.15
-    # Weighted RMS of RIENet's own residuals ||T p_i - q'_i||: a sanity bound. Guided pseudo-targets
-    # average a point's 8 nearest sampled target points, so the residual is about the sample spacing
-    # (1.1-1.8 m on KITTI 01 and the synthetic town); 0.6 m rejected every guided estimate.
+    """When RIENet's estimate, or ICP's result, may replace the constant-velocity prediction."""
+
+    min_mean_weight: float = 0.15  # RIENet's mean inlier weight below this: fallback
+    # Bound on the weighted RMS of RIENet's residuals ||T p_i - q'_i||, a sanity bound: guided, the
+    # residual is about the sample spacing, 1.1-1.8 m (docs/decisions.md).
     max_rmse_m: float = 2.5
     # Use RIENet's estimate only when its point-to-plane fit to the target scan's voxels
-    # (Registrar.fit_error) is below this fraction of the fit of the guess it started from: on
-    # smooth motion ICP keeps starting from the motion model, and RIENet replaces the guess where
-    # the motion model breaks. 0.8 was set a priori, not tuned on a benchmark. None: no fit check.
+    # (Registrar.fit_error) is below this fraction of its guess's; None: no fit check (docs/decisions.md).
     better_fit_ratio: float | None = Field(0.8, gt=0.0)
-    # A gate on ICP's start: RIENet's accepted estimate seeds ICP only where it departs from the
-    # constant-velocity prediction by more than this many kiss-icp adaptive thresholds (kiss-icp's
-    # model error: translation plus the rotation's chord at max range; the threshold is kiss-icp's
-    # running estimate of its motion model's error). The factor keeps RIENet's inlier weights either
-    # way. 3: ICP's correspondences reach 3 thresholds, so within that ICP from the prediction finds
-    # the same match. On 912 such seeded frames of nine held-out synthetic runs, ICP from RIENet's
-    # start ended +0.027 +- 0.010 cm further from the truth (translation) than ICP from the
-    # prediction, and no different in rotation; the 27 beyond 3 kept their rescues (docs/results.md,
-    # session 22). None: every accepted estimate seeds ICP.
+    # RIENet's accepted estimate seeds ICP only where it departs from the prediction by more than this
+    # many kiss-icp adaptive thresholds (in kiss-icp's model error); otherwise ICP starts from the
+    # prediction. The factor keeps RIENet's inlier weights either way. None: every accepted estimate
+    # seeds ICP (docs/decisions.md).
     seed_icp_beyond_thresholds: float | None = Field(3.0, ge=0.0)
-    max_prediction_dev_m: float = 1.5  # RIENet vs constant-velocity prediction
+    max_prediction_dev_m: float = 1.5  # bounds of RIENet's estimate and ICP's result around the prediction
     max_prediction_dev_deg: float = 5.0
-    # ICP beyond the bounds above (from the prediction) still stands when its point-to-plane fit to
-    # the previous scan (Registrar.fit_error) is below this fraction of the prediction's: the scan
-    # itself then says the motion changed (a start while moving, a dropped frame, a hard brake).
-    # Without it a start at 2 m per frame (KITTI 01 at every second frame) kept the zero-velocity
-    # prediction for good: 4.7 deg / 2.0 m per frame against kiss-icp's 0.063 deg / 3.2 cm
-    # (docs/results.md, session 16). None: ICP beyond the bounds is always rejected.
+    # ICP beyond those bounds still stands when its point-to-plane fit to the previous scan is below
+    # this fraction of the prediction's; None: it is always rejected (docs/decisions.md).
     icp_beyond_bounds_fit_ratio: float | None = Field(0.8, gt=0.0)
-    max_icp_dev_m: float = 0.5  # ICP refinement moving the RIENet estimate by more than this
+    max_icp_dev_m: float = 0.5  # ICP moving RIENet's estimate by more: the factor is trusted less
     max_icp_dev_deg: float = 2.0
-    # A motion-model fallback factor gets the constant-velocity model's own per-frame
-    # uncertainty, not a scaled registration covariance: scaling an already clamped
-    # covariance by 100 gave radians of rotation sigma and an indeterminate ISAM2 system
-    # (synthetic/08, frame 26).
+    # Sigmas of a motion-model fallback factor: the constant-velocity model's own per-frame
+    # uncertainty, not a scaled registration covariance (docs/decisions.md).
     motion_sigma_rot_rad: float = 0.05
     motion_sigma_trans_m: float = 0.5
     icp_downweight: float = 4.0  # covariance scale when RIENet failed but ICP from the prediction held
@@ -104,11 +91,8 @@ class StartupConfig(StrictModel):
 
     # Off: every factor carries its registration covariance from the first frame on.
     enabled: bool = True
-    # The constant-velocity model has settled once ICP moved its prediction by at most settle_m on
-    # settle_frames frames in a row; until then each odometry factor's covariance is raised by that
-    # correction squared per axis (angle and length). 0.1 m is above the 95th percentile of the
-    # steady-state corrections on synthetic/05 and 06 (0.058, 0.063 m) and KITTI 01 (0.084 m)
-    # (docs/results.md, session 21).
+    # Settled once ICP moved the prediction by at most settle_m on settle_frames frames in a row; until
+    # then each odometry factor's covariance is raised by that correction squared per axis (docs/decisions.md).
     settle_m: float = Field(0.1, gt=0.0)
     settle_frames: int = Field(5, ge=1)
 
@@ -118,15 +102,11 @@ class OdometryConfig(StrictModel):
     refine: bool = True
     # "default": the shipped registration/weights/<preset>.pt; a path; or "none" (random init, tests only)
     rienet_weights: str = "default"
-    # Frame-to-frame and frame-to-keyframe RIENet matches each point among only its this many
-    # nearest target points once the motion-model guess is applied (guided matching; None: all
-    # 2048). On validation pairs from a 0.25 m / 0.8 deg guess: 0.21 m / 0.40 deg against the dense
-    # map's 2.5 m / 2.3 deg, at 16 against 44 ms (registration/weights/MODEL_CARD.md).
+    # Frame-to-frame and frame-to-keyframe RIENet matches each point among only its this many nearest
+    # target points once the guess is applied (guided matching); None: all 2048 (docs/decisions.md).
     guided_candidates: int | None = Field(8, ge=1)
-    # Predict the motion since the last scan over as many sensor periods as the timestamps say have
-    # passed (odom.kiss.FrameIntervals), not one scan's: a dropped frame doubles it. KITTI 01 with 3
-    # of every 10 frames dropped: 0.0595 -> 0.0550 deg per frame (docs/results.md, session 16).
-    # The kiss-icp baseline keeps kiss-icp's per-scan model.
+    # Predict over as many sensor periods as the timestamps say have passed (odom.kiss.FrameIntervals),
+    # not one scan's; the kiss-icp baseline keeps kiss-icp's per-scan model (docs/decisions.md).
     interval_aware_prediction: bool = True
     kiss_icp: KissIcpConfig = Field(default_factory=KissIcpConfig)
     keyframes: KeyframeConfig = Field(default_factory=KeyframeConfig)

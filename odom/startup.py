@@ -1,13 +1,10 @@
 """Odometry covariances that stay honest while a start from a zero-velocity motion model settles.
 
-A sequence that starts while moving gives kiss-icp a zero-motion first prediction, and its adaptive
-threshold then starts inflated. Its first frames are off by far more than their registration
-covariances say: on synthetic/05, frames 0-15 are up to 0.6 m off against 0.05-0.12 m sigmas. Later,
-the factors' sigmas are conservative instead (docs/results.md, session 21). The correction
-ICP makes to the constant-velocity prediction is the evidence the front end has. So, until the
-prediction has held for `settle_frames` frames in a row, each odometry factor's covariance is
-raised by that correction squared on every axis (its angle on the rotation axes, its length on the
-translation axes).
+A sequence that starts while moving gives kiss-icp a zero-motion first prediction, and its first
+frames are off by far more than their registration covariances say. Until the prediction has held
+for `settle_frames` frames in a row, each odometry factor's covariance is raised by ICP's correction
+to the prediction squared on every axis: its angle on the rotation axes, its length on the
+translation axes (docs/decisions.md).
 """
 
 from __future__ import annotations
@@ -45,9 +42,8 @@ class StartupUncertainty:
         angle squared on each rotation axis [rad^2] and its length squared on each translation axis
         [m^2] while the model is unsettled, zero after.
 
-        Whether the model has settled is judged on the translation alone: the rotation's corrections
-        stay at 0.13-0.31 deg RMS in steady state on synthetic/05, 06 and 08 (against 0.036-0.051 deg
-        errors), so they measure the motion model's lag in turns, not the registration."""
+        Whether the model has settled is judged on the translation alone: in steady state the
+        rotation's corrections measure the motion model's lag in turns, not the registration."""
         extra = np.zeros((6, 6))
         if self.settled:
             return extra

@@ -27,7 +27,7 @@ class VisualizationConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     mode: VisualizationMode = "none"
-    save_path: Path | None = None  # .rrd file for mode 'save'; None: <results>/run.rrd set by the run loop
+    save_path: Path | None = None  # .rrd file, required for mode 'save' (run_sequence.py --rerun-save)
     connect_url: str = "rerun+http://127.0.0.1:9876/proxy"  # mode 'connect'
     grpc_port: int | None = None  # mode 'web' (rerun default 9876)
     web_port: int | None = None  # mode 'web' (rerun default 9090)
@@ -35,7 +35,7 @@ class VisualizationConfig(BaseModel):
     application_id: str = "lidar-rienet-odom"
     scan_max_points: int = Field(20000, ge=1)  # scans are strided down to this before sending
     map_max_points: int = Field(200000, ge=1)
-    map_every_n_keyframes: int = Field(5, ge=1)  # map refresh throttle (loop closures also refresh)
+    map_every_n_keyframes: int = Field(5, ge=1)  # map refresh throttle (a loop closure also refreshes it)
     top_correspondences: int = Field(200, ge=0)  # segments drawn to the pseudo-targets
     trajectory_every_n: int = Field(10, ge=1)  # full strip re-sent every n frames; a short tail in between
     point_radius: float = Field(0.05, gt=0)  # metres, scan and map points

@@ -42,8 +42,8 @@ class RIENetConfig(BaseModel):
     # input
     num_points: int = Field(2048, ge=16)
     voxel_size: float = Field(0.3, ge=0.0)  # metres; 0 disables down-sampling
-    # centroid: each voxel's mean on open3d's grid (3.7 ms per KITTI scan here; both presets and the shipped
-    # weights); first: its first point (kiss-icp's C++ voxeliser, 3 ms), which needs weights trained on it
+    # centroid: each voxel's mean on open3d's grid (both presets, the shipped weights); first: its
+    # first point (kiss-icp's voxeliser), which needs weights trained on it (docs/decisions.md)
     voxel_method: Literal["centroid", "first"] = "centroid"
     coord_scale: float = Field(1.0, gt=0.0)  # metres per network unit (clouds are centred on the target)
     min_points: int = Field(32, ge=3)  # fewer valid input points -> RegistrationError
@@ -54,10 +54,8 @@ class RIENetConfig(BaseModel):
     theta: float = 1.0
     # inference
     inlier_threshold: float = 0.5  # fitness.inlier_ratio = mean(w > threshold)
-    # The DGCNN sees only edge vectors x_j - x_i, so a source's features do not change with the
-    # translation of the guess, and barely with a small rotation: up to this angle the first
-    # iteration reuses the source's cached features instead of re-extracting them at the guess.
-    # On validation pairs: the same errors at 2 deg, +2 % rotation error at 5 deg, +9 % at 10 deg.
+    # Up to this guess rotation the first iteration reuses the source's cached features instead of
+    # re-extracting them at the guess (the DGCNN sees only edge vectors; docs/decisions.md).
     feature_reuse_max_deg: float = Field(2.0, ge=0.0)
     covariance_model: Literal["point_to_plane", "point_to_point"] = "point_to_plane"
     sigma_floor: float = Field(0.01 / 3**0.5, gt=0.0)  # metres; residual std floor of the covariance
