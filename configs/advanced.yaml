@@ -11,6 +11,7 @@
 #| odometry:
 #|   interval_aware_prediction: false  # kiss-icp's per-scan motion model across dropped frames
 #|   guided_candidates: null           # dense matching over all 2048 target points
+#|   rienet_schedule: triggers         # RIENet only on re-initialisations and keyframes
 #|   refine: false                     # no kiss-icp refinement (what --method rienet-only sets)
 #|   kiss_icp:
 #|     deskew: false                   # no deskewing of scans with per-point times
@@ -21,6 +22,8 @@
 #|     better_fit_ratio: null          # accept RIENet's estimate without the fit check
 #|     seed_icp_beyond_thresholds: null  # every accepted RIENet estimate seeds ICP
 #|     icp_beyond_bounds_fit_ratio: null # ICP beyond the motion model's bounds always rejected
+#|   reinit:
+#|     enabled: false                  # never re-initialise from no guess
 #|   startup:
 #|     enabled: false                  # no raised covariances while a start settles
 #| registration:

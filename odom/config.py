@@ -16,7 +16,7 @@ from odom.visualize import VisualizationConfig
 from registration.config import RIENetConfig, load_rienet_config
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-Method = Literal["rienet", "rienet-only", "kiss-icp"]
+Method = Literal["rienet", "rienet-only", "kiss-icp", "kiss-icp+fpfh"]
 
 
 class StrictModel(BaseModel):
@@ -97,6 +97,24 @@ class StartupConfig(StrictModel):
     settle_frames: int = Field(5, ge=1)
 
 
+class ReinitConfig(StrictModel):
+    """Re-initialisation where the constant-velocity prediction cannot be trusted (odom.reinit):
+    the scan is registered to the previous one from no guess (RIENet's global regime, or
+    FPFH+RANSAC for kiss-icp+fpfh), and ICP on the local map refines each hypothesis (zero motion,
+    the prediction, the global estimate); the best fit to the previous scan decides."""
+
+    enabled: bool = True
+    start_frames: int = Field(1, ge=0)  # the first frames after the first scan (zero-velocity prediction)
+    low_rate_period_s: float = Field(0.15, gt=0.0)  # a sensor period above this is a low rate,
+    low_rate_start_frames: int = Field(3, ge=0)  # where the start lasts this many frames
+    gap_periods: int = Field(2, ge=2)  # a timestamp gap of at least this many sensor periods
+    # ICP's health: a correction of its start beyond this many kiss-icp adaptive thresholds
+    # (kiss-icp's model error); None: not checked
+    max_correction_thresholds: float | None = Field(3.0, gt=0.0)
+    max_fit_m: float | None = Field(None, gt=0.0)  # ICP's mean truncated residual to the previous scan
+    fit_max_distance_m: float = Field(2.0, gt=0.0)  # residual truncation of the fit [m]
+
+
 class OdometryConfig(StrictModel):
     method: Method = "rienet"
     refine: bool = True
@@ -112,6 +130,10 @@ class OdometryConfig(StrictModel):
     keyframes: KeyframeConfig = Field(default_factory=KeyframeConfig)
     fallback: FallbackConfig = Field(default_factory=FallbackConfig)
     startup: StartupConfig = Field(default_factory=StartupConfig)
+    reinit: ReinitConfig = Field(default_factory=ReinitConfig)
+    # Where RIENet's frame-to-frame estimate runs: every frame, or only on re-initialisations
+    # (the ICP from the prediction stands elsewhere) and keyframes.
+    rienet_schedule: Literal["every_frame", "triggers"] = "every_frame"
 
 
 class PipelineConfig(StrictModel):

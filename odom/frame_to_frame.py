@@ -8,10 +8,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from odom.checks import Check, EstimateCheck, failed, motion_deviation
+from odom.checks import PASSED, Check, EstimateCheck, failed, motion_deviation
 from odom.config import PipelineConfig
 from odom.kiss import KissOdometry
-from odom.metrics import FallbackReason
+from odom.metrics import FallbackReason, Trigger
+from odom.reinit import Reinit, Reinitialiser, RienetGlobal, ScanPair, Triggers
 from odom.stages import StageClock
 from odom.trajectory import relative
 from registration.api import PreparedCloud, RegistrationResult, Registrar
@@ -24,13 +25,14 @@ class FrameStep:
     """One frame-to-frame estimate and how it was reached."""
 
     pose: np.ndarray  # (4, 4) the new pose in the odometry chain (kiss-icp map frame)
-    result: RegistrationResult  # RIENet's estimate T_{j-1, j} with its inlier weights
+    result: RegistrationResult | None  # RIENet's estimate T_{j-1, j} with its inlier weights; None: not run
     check: Check  # the deciding check; a failure names the fallback
     scale: float = 1.0  # the odometry factor's covariance scale
     motion_only: bool = False  # the pose is the constant-velocity prediction alone
     weights_fit: bool = True  # the inlier weights describe the final pose's fit
     seeded: bool = False  # ICP started from RIENet's estimate
     beyond: bool = False  # ICP left the motion model's bounds and stood on its fit
+    reinit: Reinit | None = None  # the frame was re-initialised from no guess
 
     @property
     def fallback(self) -> bool:
@@ -38,21 +40,32 @@ class FrameStep:
 
 
 class FrameToFrame:
-    """RIENet's frame-to-frame estimate with its fallbacks, refined by kiss-icp when refining."""
+    """RIENet's frame-to-frame estimate with its fallbacks, refined by kiss-icp when refining, and
+    re-initialisation from no guess where the prediction cannot be trusted (odom.reinit)."""
 
     def __init__(self, config: PipelineConfig, registrar: Registrar, kiss: KissOdometry, clock: StageClock) -> None:
-        self.fallback = config.odometry.fallback
-        self.refine = config.odometry.refine
-        self.candidates = config.odometry.guided_candidates
+        odo = config.odometry
+        self.fallback = odo.fallback
+        self.refine = odo.refine
+        self.candidates = odo.guided_candidates
+        self.every_frame = odo.rienet_schedule == "every_frame"
         self.registrar = registrar
         self.kiss = kiss
         self.check = EstimateCheck(self.fallback, registrar)
         self.clock = clock
+        self.triggers = Triggers(odo.reinit)
+        self.global_rienet = RienetGlobal(registrar)
+        self.reinitialiser = Reinitialiser(odo.reinit, kiss, self.global_rienet)
 
-    def estimate(self, prev_pose: np.ndarray, predicted_rel: np.ndarray, scan: np.ndarray, source: np.ndarray,
-                 current: PreparedCloud, previous: PreparedCloud) -> FrameStep:
-        """The pose of the scan `current` after `previous` (at prev_pose), from the prediction
-        T_{j-1, j} = predicted_rel. scan: kiss-icp's map points; source: its registration points."""
+    def estimate(self, prev_pose: np.ndarray, predicted_rel: np.ndarray, pair: ScanPair,
+                 trigger: Trigger | None = None) -> FrameStep:
+        """The pose of the scan pair.current after pair.previous (at prev_pose), from the prediction
+        T_{j-1, j} = predicted_rel, or re-initialised on `trigger`."""
+        if trigger is not None and self.refine:
+            return self._reinitialise(trigger, prev_pose, predicted_rel, pair)
+        if not self.every_frame and self.refine:
+            return self._icp_only(prev_pose, predicted_rel, pair)
+        scan, source, current, previous = pair.points, pair.source, pair.current, pair.previous
         with self.clock.timed("rienet_ms"):
             res = self.registrar.register(current, previous, init=predicted_rel, candidates=self.candidates)
             check = self.check(res, predicted_rel, current, previous)
@@ -63,9 +76,11 @@ class FrameToFrame:
             self.kiss.commit(scan, estimate)
             return step
         step.seeded = check.ok and self.departs_from_prediction(res.transform, predicted_rel)
+        start = estimate if step.seeded else prev_pose @ predicted_rel
         with self.clock.timed("refine_ms"):
-            icp = self._refine(source, estimate if step.seeded else prev_pose @ predicted_rel, prev_pose,
-                               predicted_rel, current, previous)
+            icp = self._refine(source, start, prev_pose, predicted_rel, current, previous)
+        if icp is not None and self.triggers.icp_unhealthy(self.kiss, start, icp.pose, None):
+            return self._reinitialise(Trigger.ICP_HEALTH, prev_pose, predicted_rel, pair, icp.pose)
         if icp is None:  # ICP left the motion model's bounds: keep RIENet's estimate or the prediction
             self._icp_rejected(step)
         else:
@@ -73,6 +88,28 @@ class FrameToFrame:
             self._icp_kept(step, icp.pose)
         self.kiss.commit(scan, step.pose)
         return step
+
+    def _icp_only(self, prev_pose: np.ndarray, predicted_rel: np.ndarray, pair: ScanPair) -> FrameStep:
+        """kiss-icp from the prediction alone (rienet_schedule: triggers), re-initialised when its
+        health fails."""
+        start = prev_pose @ predicted_rel
+        with self.clock.timed("refine_ms"):
+            icp = self.kiss.align(pair.source, start)
+        if self.triggers.icp_unhealthy(self.kiss, start, icp, None):
+            return self._reinitialise(Trigger.ICP_HEALTH, prev_pose, predicted_rel, pair, icp)
+        self.kiss.commit(pair.points, icp)
+        return FrameStep(icp, None, PASSED, weights_fit=False)
+
+    def _reinitialise(self, trigger: Trigger, prev_pose: np.ndarray, predicted_rel: np.ndarray, pair: ScanPair,
+                      icp_pose: np.ndarray | None = None) -> FrameStep:
+        """The best of the hypotheses (odom.reinit), RIENet's global estimate among them; its
+        inlier weights describe the pose only where that hypothesis won."""
+        with self.clock.timed("reinit_ms"):
+            reinit = self.reinitialiser.run(trigger, prev_pose, predicted_rel, pair, icp_pose)
+            self.kiss.commit(pair.points, reinit.best.pose, reference=prev_pose @ reinit.best.start)
+        log.info("re-initialised (%s): the %s hypothesis, fit %.3f m", trigger.value, reinit.best.name, reinit.best.fit_m)
+        return FrameStep(reinit.best.pose, self.global_rienet.last, PASSED, weights_fit=reinit.kept_global,
+                         reinit=reinit)
 
     def _icp_rejected(self, step: FrameStep) -> None:
         if step.check.ok:  # RIENet's estimate stands, trusted less

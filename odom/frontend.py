@@ -11,7 +11,7 @@ import numpy as np
 from odom.config import PipelineConfig
 from odom.datasets.base import Frame
 from odom.kiss import KissOdometry
-from odom.metrics import FallbackCounts, FallbackReason, StageTimes
+from odom.metrics import FallbackCounts, FallbackReason, ReinitCounts, StageTimes, Trigger
 
 if TYPE_CHECKING:  # gtsam is imported by the learned front end only
     from mapping.loop_closure import PairCheck
@@ -38,6 +38,7 @@ class FrameEstimate:
     inlier_ratio: float | None = None
     loop_closure: tuple[int, int] | None = None  # frame indices (old, new) closed at this frame
     map_changed: bool = False  # keyframe added or graph corrected: the map view is stale
+    reinit: Trigger | None = None  # the frame was re-initialised from no guess, and why
 
     @property
     def fallback(self) -> bool:
@@ -71,6 +72,7 @@ class FrontendSummary:
     graph_error_after: float | None = None
     stage_ms: StageTimes | None = None
     graph_recoveries: int | None = None
+    reinitialisations: ReinitCounts | None = None  # None: the method never re-initialises
 
 
 class Frontend(Protocol):
@@ -127,6 +129,10 @@ class KissIcpFrontend:
 def get_frontend(config: PipelineConfig) -> Frontend:
     if config.odometry.method == "kiss-icp":
         return KissIcpFrontend(config)
+    if config.odometry.method == "kiss-icp+fpfh":
+        from odom.kiss_reinit import KissIcpReinitFrontend
+
+        return KissIcpReinitFrontend(config)
     from odom.learned import LearnedFrontend
 
     return LearnedFrontend(config)

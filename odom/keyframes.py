@@ -37,6 +37,8 @@ class Keyframes:
                  detector: LoopClosureDetector) -> None:
         self.config = config.odometry.keyframes
         self.candidates = config.odometry.guided_candidates
+        # rienet_schedule triggers: a frame matches its keyframe only when it becomes the next one
+        self.every_frame = config.odometry.rienet_schedule == "every_frame"
         self.registrar = registrar
         self.kiss = kiss
         self.backend = backend
@@ -55,7 +57,7 @@ class Keyframes:
         guess = relative(kf.odom_pose, self.backend.odom[-1])  # T_kf_j from odometry
         dist_m, rot_deg = np.linalg.norm(guess[:3, 3]), float(rotation_angle_deg(guess[:3, :3]))
         moved_on = dist_m > kcfg.distance_m or rot_deg > kcfg.rotation_deg
-        if not moved_on and (j - kf.frame_index) % kcfg.match_every != 0:
+        if not moved_on and (not self.every_frame or (j - kf.frame_index) % kcfg.match_every != 0):
             return False
         res = self.registrar.register(current, kf.prepared, init=guess, candidates=self.candidates)
         T = res.transform if self.check(res, guess, current, kf.prepared).ok else None

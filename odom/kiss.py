@@ -96,9 +96,11 @@ class KissOdometry:
         """ICP against the local map only; call commit() to accept the result."""
         return self._align(source, initial_guess)
 
-    def commit(self, frame: np.ndarray, pose: np.ndarray) -> None:
-        """Accept a pose for this scan: update the local map, threshold and motion model."""
-        self._commit(frame, pose)
+    def commit(self, frame: np.ndarray, pose: np.ndarray, reference: np.ndarray | None = None) -> None:
+        """Accept a pose for this scan: update the local map, threshold and motion model. The
+        threshold learns the deviation of `pose` from `reference` (default the prediction): after
+        a re-initialisation, from the hypothesis ICP started at, not from the prediction it replaced."""
+        self._commit(frame, pose, reference)
 
     @property
     def threshold(self) -> float:
@@ -128,11 +130,12 @@ class KissOdometry:
             kernel=sigma,
         )
 
-    def _commit(self, frame: np.ndarray, pose: np.ndarray) -> None:
+    def _commit(self, frame: np.ndarray, pose: np.ndarray, reference: np.ndarray | None = None) -> None:
         k = self._kiss
         pose = orthonormalize(pose)  # Sophus aborts the process on a non-orthonormal rotation
         # The threshold models deviation from kiss-icp's own prediction, not from ours.
-        k.adaptive_threshold.update_model_deviation(np.linalg.inv(self.prediction) @ pose)
+        reference = self.prediction if reference is None else reference
+        k.adaptive_threshold.update_model_deviation(np.linalg.inv(reference) @ pose)
         k.local_map.update(frame, pose)
         k.last_delta = np.linalg.inv(k.last_pose) @ pose
         k.last_pose = pose

@@ -21,7 +21,8 @@ from odom.frontend import BAD_SCAN_DETAIL, FrameEstimate, FrontendSummary
 from odom.keyframes import Keyframes
 from odom.kiss import FrameIntervals, KissOdometry, Preprocessed
 from odom.loops import LoopCloser
-from odom.metrics import FallbackCounts, FallbackReason, StageTimes
+from odom.reinit import ScanPair
+from odom.metrics import FallbackCounts, FallbackReason, ReinitCounts, StageTimes
 from odom.stages import StageClock
 from odom.startup import StartupUncertainty
 from odom.trajectory import orthonormalize, relative
@@ -46,6 +47,10 @@ class LearnedFrontend:
         self._intervals = FrameIntervals() if odo.interval_aware_prediction else None
         self._startup = StartupUncertainty(odo.startup)
         self._prev: PreparedCloud | None = None  # the previous scan's RIENet input
+        self._prev_points: np.ndarray | None = None  # (m, 3) its kiss-icp map points
+        self._reinits = ReinitCounts()
+        # on the every-frame schedule the target features of each scan are needed at once
+        self._features = odo.rienet_schedule == "every_frame"
         self._fallbacks = FallbackCounts()
         self._seeds = 0  # frames whose ICP started from RIENet's estimate
         self._beyond = 0  # frames whose ICP left the motion model's bounds and stood on its fit
@@ -57,12 +62,12 @@ class LearnedFrontend:
         self._set_prediction_scale(frame.timestamp)
         pre = self.kiss.preprocess(frame.points, frame.point_times)
         with self.clock.timed("prepare_ms"):
-            current = self.registrar.prepare(pre.full)  # RIENet's own 0.3 m voxels, as in training
+            current = self.registrar.prepare(pre.full, features=self._features)  # RIENet's own 0.3 m voxels
         if self._prev is None:
             est = self._first_scan(frame, pre, current)
         else:
             est = self._next_frame(frame, pre, current)
-        self._prev = current
+        self._prev, self._prev_points = current, pre.map_points
         est.runtime_ms = (time.perf_counter() - t0) * 1e3
         self.clock.frame_done(est.runtime_ms / 1e3)
         return est
@@ -85,7 +90,9 @@ class LearnedFrontend:
         j = frame.index
         prev_pose = self.backend.odom[-1]
         predicted_rel = relative(prev_pose, self.kiss.prediction)  # T_{j-1, j}
-        step = self.frame_to_frame.estimate(prev_pose, predicted_rel, pre.map_points, pre.source, current, self._prev)
+        pair = ScanPair(pre.source, pre.map_points, self._prev_points, current, self._prev)
+        trigger = self.frame_to_frame.triggers.before_icp(len(self.backend.odom) - 1, self._intervals)
+        step = self.frame_to_frame.estimate(prev_pose, predicted_rel, pair, trigger)
         self._count(j, step)
         # The chain composes with rigid inverses (R^T): a rotation off SO(3) by e is off by 2e a frame
         # later. synthetic/08 rienet-only reached a singular rotation at frame 121.
@@ -101,7 +108,10 @@ class LearnedFrontend:
     def _count(self, j: int, step: FrameStep) -> None:
         self._seeds += step.seeded
         self._beyond += step.beyond
-        self._weights.append(step.result.fitness.mean_weight)
+        if step.reinit is not None:
+            self._reinits.add(step.reinit.trigger, step.reinit.kept_global)
+        if step.result is not None:
+            self._weights.append(step.result.fitness.mean_weight)
         if step.fallback:
             self._fallbacks.add(step.check.kind)
             log.info("frame %d: fallback (%s)", j, step.check.reason)
@@ -112,8 +122,13 @@ class LearnedFrontend:
         if step.motion_only:
             return self.backend.motion_model_covariance(), 1.0, False
         # a failed RIENet match says nothing about the ICP fit: then every correspondence counts alike
-        cov = self.backend.odometry_covariance(
-            self.registrar.covariance_at(step.result, rel, current, self._prev, trust_weights=step.weights_fit))
+        if step.result is not None:
+            cov = self.registrar.covariance_at(step.result, rel, current, self._prev, trust_weights=step.weights_fit)
+        else:
+            cov = self.registrar.fit_covariance(rel, current, self._prev)
+            if cov is None:
+                return self.backend.motion_model_covariance(), 1.0, False
+        cov = self.backend.odometry_covariance(cov)
         if self._startup.settled:
             return cov, step.scale, False
         # While a start settles (a motion-only frame is no evidence that the prediction holds).
@@ -136,17 +151,19 @@ class LearnedFrontend:
 
     def _estimate(self, frame: Frame, source: np.ndarray, step: FrameStep, is_keyframe: bool,
                   loop: tuple[int, int] | None) -> FrameEstimate:
-        res = step.result
-        return FrameEstimate(
+        est = FrameEstimate(
             index=frame.index, timestamp=frame.timestamp, pose=self.backend.graph.estimate(frame.index),
             scan_local=source, runtime_ms=0.0,
             fallback_reason=step.check.kind if step.fallback else None,
             fallback_detail=step.check.reason if step.fallback else None,
-            is_keyframe=is_keyframe, inlier_points=res.source_points, inlier_weights=res.inlier_weights,
-            pseudo_targets=res.pseudo_targets, mean_inlier_weight=res.fitness.mean_weight,
-            inlier_ratio=res.fitness.inlier_ratio, loop_closure=loop,
-            map_changed=is_keyframe or loop is not None,
+            is_keyframe=is_keyframe, loop_closure=loop, map_changed=is_keyframe or loop is not None,
+            reinit=step.reinit.trigger if step.reinit is not None else None,
         )
+        res = step.result
+        if res is not None:
+            est.inlier_points, est.inlier_weights, est.pseudo_targets = res.source_points, res.inlier_weights, res.pseudo_targets
+            est.mean_inlier_weight, est.inlier_ratio = res.fitness.mean_weight, res.fitness.inlier_ratio
+        return est
 
     def skip(self, index: int, timestamp: float) -> FrameEstimate:
         """Bad scan: the motion model gives the pose, with a weak factor so the graph stays connected."""
@@ -194,6 +211,7 @@ class LearnedFrontend:
             graph_error_after=after,
             stage_ms=self.stage_times(),
             graph_recoveries=graph.recoveries,
+            reinitialisations=self._reinits,
         )
 
     def stage_times(self) -> StageTimes:

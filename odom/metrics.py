@@ -431,6 +431,7 @@ class StageTimes:
     keyframe_ms: float = 0.0  # frame-to-keyframe registration and keyframe creation
     loop_closure_ms: float = 0.0  # candidate search and verification
     graph_ms: float = 0.0  # ISAM2 updates
+    reinit_ms: float = 0.0  # re-initialisations: the global registration and its hypotheses' ICP
     other_ms: float = 0.0  # kiss-icp preprocessing, checks, bookkeeping
 
 
@@ -475,10 +476,44 @@ class FallbackCounts:
         return ", ".join(f"{name} {n}" for n, name in counts if n) or "none"
 
 
+class Trigger(StrEnum):
+    """Why a frame was re-initialised from no guess (odom.reinit)."""
+
+    START = "start"  # one of the first frames: the prediction has no velocity yet
+    LOW_RATE = "low_rate"  # the longer start at a low sensor rate (reinit.low_rate_*)
+    GAP = "gap"  # a timestamp gap of reinit.gap_periods sensor periods or more
+    ICP_HEALTH = "icp_health"  # ICP from the prediction corrected it too far or fitted poorly
+
+
+@dataclass
+class ReinitCounts:
+    """Re-initialised frames by trigger (Trigger's values); `kept_global`: those whose pose came
+    from the global estimate's hypothesis."""
+
+    start: int = 0
+    low_rate: int = 0
+    gap: int = 0
+    icp_health: int = 0
+    kept_global: int = 0
+
+    def add(self, trigger: Trigger, kept_global: bool) -> None:
+        setattr(self, trigger.value, getattr(self, trigger.value) + 1)
+        self.kept_global += kept_global
+
+    @property
+    def total(self) -> int:
+        return self.start + self.low_rate + self.gap + self.icp_health
+
+    def summary(self) -> str:
+        """'start 1, gap 2 (global kept 3)'; 'none' without re-initialisations."""
+        parts = [f"{t.value} {getattr(self, t.value)}" for t in Trigger if getattr(self, t.value)]
+        return f"{', '.join(parts)} (global kept {self.kept_global})" if parts else "none"
+
+
 # The front end's counts that metrics.json carries, each under its FrontendSummary field's name.
 SUMMARY_KEYS = ("keyframes", "keyframe_factors", "loop_closures", "loop_closures_withdrawn", "startup_frames",
                 "fallbacks", "fallback_reasons", "icp_seeded_by_rienet", "icp_beyond_motion_model",
-                "graph_recoveries", "stage_ms")
+                "graph_recoveries", "stage_ms", "reinitialisations")
 
 
 @dataclass
@@ -598,6 +633,8 @@ def _summary_from_json(data: dict) -> FrontendSummary | None:
         counts["fallback_reasons"] = FallbackCounts(**counts["fallback_reasons"])
     if counts["stage_ms"] is not None:
         counts["stage_ms"] = StageTimes(**counts["stage_ms"])
+    if counts["reinitialisations"] is not None:
+        counts["reinitialisations"] = ReinitCounts(**counts["reinitialisations"])
     return FrontendSummary(**counts)
 
 
@@ -631,6 +668,7 @@ def format_metrics_table(run: RunMetrics) -> str:
         ("start-up frames (covariance raised)", f and f.startup_frames, "d"),
         ("fallbacks", f and f.fallbacks, "d"),
         ("fallback reasons", f and f.fallback_reasons and f.fallback_reasons.summary(), "s"),
+        ("re-initialisations", f and f.reinitialisations and f.reinitialisations.summary(), "s"),
         ("ICP seeded by RIENet", f and f.icp_seeded_by_rienet, "d"),
         ("ICP beyond the motion model", f and f.icp_beyond_motion_model, "d"),
         ("pose graph recoveries", f and f.graph_recoveries, "d"),

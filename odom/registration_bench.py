@@ -14,6 +14,7 @@ import numpy as np
 
 from odom.config import OdometryConfig
 from odom.errors import ConfigError, DatasetError
+from odom.global_registration import FpfhRansac, FpfhSettings
 from registration.api import Registrar, RegistrationResult
 from registration.config import RIENetConfig, load_rienet_config
 from registration.metrics import InlierMetrics, correspondence_right, inlier_metrics, registration_metrics
@@ -206,6 +207,20 @@ class RefinedMethod:
         return ScanMatcher(self._kiss, target_map).align(source_icp, T0, self.max_distance_m)
 
 
+class FPFHRansacMethod:
+    """open3d FPFH + RANSAC (global: no initial guess), odom.global_registration's settings."""
+
+    def __init__(self, name: str = "fpfh-ransac", voxel: float = 0.5, feature_radius: float = 2.5,
+                 max_iterations: int = 100000, confidence: float = 0.999, seed: int = 0) -> None:
+        self.name = name
+        self._fpfh = FpfhRansac(FpfhSettings(voxel_m=voxel, feature_radius_m=feature_radius,
+                                             max_iterations=max_iterations, confidence=confidence, seed=seed))
+
+    def register(self, source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None) -> np.ndarray:
+        """Global: `init` is not used."""
+        return self._fpfh.register(source, target)
+
+
 def _o3d_cloud(xyz: np.ndarray, voxel: float, normal_radius: float):
     import open3d as o3d
 
@@ -213,47 +228,6 @@ def _o3d_cloud(xyz: np.ndarray, voxel: float, normal_radius: float):
     pcd = pcd.voxel_down_sample(voxel)
     pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=normal_radius, max_nn=30))
     return pcd
-
-
-class FPFHRansacMethod:
-    """open3d FPFH + RANSAC (global: no initial guess), mutual feature matches.
-
-    KITTI settings: 0.5 m voxels (0.3 m measured 29 s/pair here for the same accuracy on a
-    KITTI 01 pair: 0.52 vs 0.68 deg, 0.44 vs 0.32 m), normals over 1.5 m, FPFH over 2.5 m,
-    inlier distance 2 voxels.
-    """
-
-    def __init__(self, name: str = "fpfh-ransac", voxel: float = 0.5, feature_radius: float = 2.5,
-                 max_iterations: int = 100000, confidence: float = 0.999, seed: int = 0) -> None:
-        self.name, self.voxel, self.feature_radius = name, voxel, feature_radius
-        self.max_iterations, self.confidence, self.seed = max_iterations, confidence, seed
-        self.mutual = True
-        self.normal_radius = 1.5
-
-    def _features(self, xyz: np.ndarray):
-        import open3d as o3d
-
-        pcd = _o3d_cloud(xyz, self.voxel, self.normal_radius)
-        fpfh = o3d.pipelines.registration.compute_fpfh_feature(
-            pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=self.feature_radius, max_nn=100))
-        return pcd, fpfh
-
-    def register(self, source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None) -> np.ndarray:
-        """Global: `init` is not used."""
-        import open3d as o3d
-
-        reg = o3d.pipelines.registration
-        o3d.utility.random.seed(self.seed)
-        src, f_src = self._features(source)
-        tgt, f_tgt = self._features(target)
-        dist = 2.0 * self.voxel
-        result = reg.registration_ransac_based_on_feature_matching(
-            src, tgt, f_src, f_tgt, self.mutual, dist,
-            reg.TransformationEstimationPointToPoint(False), 3,
-            [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(dist)],
-            reg.RANSACConvergenceCriteria(self.max_iterations, self.confidence),
-        )
-        return np.asarray(result.transformation, dtype=np.float64).copy()
 
 
 class ICPMethod:

@@ -37,6 +37,7 @@ from odom.metrics import FallbackReason
 from odom.visualize import FrameView, VisualizationConfig
 
 FALLBACK_LOG = "log/fallbacks"
+REINIT_LOG = "log/reinitialisations"
 _ESTIMATE_COLOR = (255, 140, 0)
 _GT_COLOR = (60, 160, 255)
 _SCAN_COLOR = (170, 170, 170)
@@ -191,6 +192,10 @@ class RerunVisualizer:
             detail = f" ({est.fallback_detail})" if est.fallback_detail else ""
             text = f"frame {est.index}: {est.fallback_reason.value}{detail}"
             rec.log(FALLBACK_LOG, rr.TextLog(text, level=rr.TextLogLevel.WARN if failed else rr.TextLogLevel.INFO))
+        self._scalar("reinit", 1.0 if est.reinit is not None else 0.0)
+        if est.reinit is not None:
+            rec.log(REINIT_LOG, rr.TextLog(f"frame {est.index}: re-initialised ({est.reinit.value})",
+                                           level=rr.TextLogLevel.INFO))
         self._scalar("trans_err_m", view.trans_err_m)
         self._scalar("rot_err_deg", view.rot_err_deg)
 

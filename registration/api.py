@@ -296,10 +296,19 @@ class Registrar:
     ) -> np.ndarray:
         """Covariance of a refined `transform` (e.g. after ICP) from the same inlier weights, with the
         residuals taken to the nearest target voxel points; pairs beyond max_distance_m are dropped."""
+        weights = result.inlier_weights if trust_weights else None
+        cov = self.fit_covariance(transform, source, target, weights, max_distance_m)
+        return result.covariance if cov is None else cov
+
+    def fit_covariance(self, transform: np.ndarray, source: PreparedCloud, target: PreparedCloud,
+                       weights: np.ndarray | None = None, max_distance_m: float = 1.0) -> np.ndarray | None:
+        """(6, 6) covariance of `transform` from the source's sampled points and their nearest
+        target voxels, weighted by `weights` (n,) (None: all alike), without a network pass; None
+        when fewer than 6 pairs lie within max_distance_m."""
         moved, close, nearest = _nearest_voxels(source.points, transform, target, max_distance_m)
         if close.sum() < 6:
-            return result.covariance
-        w = (result.inlier_weights if trust_weights else np.ones(len(close))) * close
+            return None
+        w = (np.ones(len(close)) if weights is None else weights) * close
         normals = self._normals(source)
         if normals is not None:
             # Point-to-plane: only the residual along the normal is error; the rest is sampling spacing.

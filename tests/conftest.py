@@ -29,6 +29,8 @@ ISSUE_ENTITY_PATHS = [
     "metrics/inlier_ratio",
     "metrics/runtime_ms",
     "metrics/fallback",
+    "metrics/reinit",
+    "log/reinitialisations",
     "metrics/trans_err_m",
     "metrics/rot_err_deg",
 ]

@@ -12,7 +12,7 @@ import pytest
 
 from odom.errors import ConfigError
 from odom.frontend import FrameEstimate
-from odom.metrics import FallbackReason
+from odom.metrics import FallbackReason, Trigger
 from odom.visualize import FrameView, NoopVisualizer, VisualizationConfig, get_visualizer
 from conftest import ISSUE_ENTITY_PATHS as EXPECTED_PATHS
 
@@ -49,6 +49,7 @@ def _views(n: int = N_FRAMES) -> list[FrameView]:
             fallback_reason={3: FallbackReason.OFF_MOTION_MODEL, 5: FallbackReason.NO_BETTER_FIT}.get(i),
             fallback_detail="disagrees with the motion model by 2.00 m / 0.10 deg" if i == 3 else None,
             is_keyframe=i % 3 == 0,
+            reinit=Trigger.START if i == 1 else None,
         )
         views.append(FrameView(estimate=est, gt_pose=gt, trans_err_m=0.1, rot_err_deg=0.05 * i))
     return views

@@ -23,6 +23,7 @@ from tools._common import REPO_ROOT, main_guard
 
 VARIANTS: dict[str, list[str]] = {
     "kiss-icp": ["--method", "kiss-icp"],
+    "kiss-icp+fpfh": ["--method", "kiss-icp+fpfh"],
     "rienet": ["--method", "rienet"],
     "rienet-only": ["--method", "rienet-only"],
     "rienet-no-loop-closure": ["--method", "rienet", "--no-loop-closure"],

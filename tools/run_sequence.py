@@ -15,7 +15,7 @@ from tools._common import REPO_ROOT, main_guard
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("spec", help="kitti/NN, synthetic/NAME or a folder of .bin/.pcd/.ply scans")
-    p.add_argument("--method", choices=["rienet", "rienet-only", "kiss-icp"], default=None,
+    p.add_argument("--method", choices=["rienet", "rienet-only", "kiss-icp", "kiss-icp+fpfh"], default=None,
                    help="default: rienet (from the config)")
     p.add_argument("--data-root", type=Path, default=None, help="KITTI root (default $KITTI_ROOT)")
     p.add_argument("--frames", default=None, help="A:B or A:B:STEP, the frames to run (a step above 1 drops frames)")

@@ -1,0 +1,92 @@
+"""kiss-icp with re-initialisation by FPFH+RANSAC (method kiss-icp+fpfh): the classical peer of
+the learned front end's re-initialisation. Without a trigger each frame is kiss-icp's own step."""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from odom.config import PipelineConfig
+from odom.datasets.base import Frame
+from odom.frontend import BAD_SCAN_DETAIL, FrameEstimate, FrontendSummary
+from odom.kiss import FrameIntervals, KissOdometry, Preprocessed
+from odom.metrics import FallbackCounts, FallbackReason, ReinitCounts, StageTimes, Trigger
+from odom.reinit import FpfhGlobal, Reinitialiser, ScanPair, Triggers
+from odom.trajectory import relative
+
+log = logging.getLogger(__name__)
+
+
+class KissIcpReinitFrontend:
+    """kiss-icp's pipeline; on a trigger (odom.reinit) the scan is re-initialised from FPFH+RANSAC."""
+
+    def __init__(self, config: PipelineConfig) -> None:
+        self.kiss = KissOdometry(config.odometry.kiss_icp)
+        self.triggers = Triggers(config.odometry.reinit)
+        self.reinitialiser = Reinitialiser(config.odometry.reinit, self.kiss, FpfhGlobal())
+        self._intervals = FrameIntervals()  # for the triggers only: the prediction stays kiss-icp's
+        self._poses: list[np.ndarray] = []
+        self._prev_points: np.ndarray | None = None  # (m, 3) the previous scan's map points
+        self._fallbacks = FallbackCounts()
+        self._reinits = ReinitCounts()
+        self._seconds = {"total": 0.0, "reinit": 0.0}
+
+    def process(self, frame: Frame) -> FrameEstimate:
+        t0 = time.perf_counter()
+        self._intervals.scale(frame.timestamp)
+        pre = self.kiss.preprocess(frame.points, frame.point_times)
+        trigger = None
+        if self._prev_points is None:
+            pose = self.kiss.register(pre.map_points, pre.source).pose
+        else:
+            pose, trigger = self._next_pose(frame.index, pre)
+        self._prev_points = pre.map_points
+        self._poses.append(pose.copy())
+        ms = (time.perf_counter() - t0) * 1e3
+        self._seconds["total"] += ms / 1e3
+        return FrameEstimate(frame.index, frame.timestamp, pose.copy(), pre.source, ms, reinit=trigger)
+
+    def _next_pose(self, j: int, pre: Preprocessed) -> tuple[np.ndarray, Trigger | None]:
+        prediction = self.kiss.prediction
+        trigger = self.triggers.before_icp(len(self._poses) - 1, self._intervals)
+        icp = None
+        if trigger is None:
+            icp = self.kiss.align(pre.source, prediction)
+            if not self.triggers.icp_unhealthy(self.kiss, prediction, icp, None):
+                self.kiss.commit(pre.map_points, icp)
+                return icp, None
+            trigger = Trigger.ICP_HEALTH
+        t0 = time.perf_counter()
+        prev_pose = self.kiss.last_pose
+        scan = ScanPair(pre.source, pre.map_points, self._prev_points)
+        reinit = self.reinitialiser.run(trigger, prev_pose, relative(prev_pose, prediction), scan, icp)
+        self.kiss.commit(pre.map_points, reinit.best.pose, reference=prev_pose @ reinit.best.start)
+        self._reinits.add(trigger, reinit.kept_global)
+        self._seconds["reinit"] += time.perf_counter() - t0
+        log.info("frame %d: re-initialised (%s), %s hypothesis kept, fit %.3f m", j, trigger.value,
+                 reinit.best.name, reinit.best.fit_m)
+        return reinit.best.pose, trigger
+
+    def skip(self, index: int, timestamp: float) -> FrameEstimate:
+        self._intervals.scale(timestamp)
+        pose = self.kiss.prediction
+        self.kiss.skip(pose)
+        self._poses.append(pose.copy())
+        self._fallbacks.add(FallbackReason.BAD_SCAN)
+        return FrameEstimate(index, timestamp, pose.copy(), np.empty((0, 3)), 0.0, fallback_reason=FallbackReason.BAD_SCAN,
+                             fallback_detail=BAD_SCAN_DETAIL)
+
+    def finalize(self) -> np.ndarray:
+        return np.asarray(self._poses)
+
+    def summary(self) -> FrontendSummary:
+        n = max(len(self._poses), 1)
+        reinit_ms = self._seconds["reinit"] * 1e3 / n
+        stages = StageTimes(reinit_ms=reinit_ms, other_ms=max(self._seconds["total"] * 1e3 / n - reinit_ms, 0.0))
+        return FrontendSummary(fallbacks=self._fallbacks.total, fallback_reasons=self._fallbacks,
+                               reinitialisations=self._reinits, stage_ms=stages)
+
+    def map_points(self) -> np.ndarray | None:
+        return None

@@ -1,0 +1,153 @@
+"""Re-initialisation where the constant-velocity prediction cannot be trusted: a start (zero
+velocity), a low sensor rate, a timestamp gap, or ICP's health failing. The scan is registered to
+the previous scan from no guess (a GlobalRegistration: RIENet's global regime or FPFH+RANSAC), ICP
+on kiss-icp's local map refines each hypothesis (zero motion, the prediction, the global estimate,
+ICP's own result), and the best fit to the previous scan decides."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from odom.config import ReinitConfig
+from odom.kiss import FrameIntervals, KissOdometry
+from odom.metrics import Trigger
+from odom.trajectory import relative
+from registration.api import PreparedCloud, Registrar, RegistrationResult
+
+
+class ScanFit:
+    """How well a scan fits the previous one: the mean truncated nearest-neighbour distance."""
+
+    def __init__(self, previous: np.ndarray, max_distance_m: float) -> None:
+        self._tree = cKDTree(np.asarray(previous, dtype=np.float64))  # (m, 3) previous scan, its sensor frame
+        self.max_distance_m = max_distance_m
+
+    def error(self, T_prev_cur: np.ndarray, points: np.ndarray) -> float:
+        """Mean of min(d, max_distance_m) over `points` (n, 3) moved into the previous scan's frame [m]."""
+        moved = points @ T_prev_cur[:3, :3].T + T_prev_cur[:3, 3]  # (n, 3)
+        d, _ = self._tree.query(moved, k=1, distance_upper_bound=self.max_distance_m)
+        return float(np.minimum(d, self.max_distance_m).mean())
+
+
+class Triggers:
+    """Which frames are re-initialised (odom.config.ReinitConfig)."""
+
+    def __init__(self, config: ReinitConfig) -> None:
+        self.config = config
+
+    def before_icp(self, motions_so_far: int, intervals: FrameIntervals | None) -> Trigger | None:
+        """The trigger known before ICP runs; motions_so_far: frame-to-frame motions estimated
+        before this one (0 for the second scan)."""
+        c = self.config
+        if not c.enabled:
+            return None
+        if motions_so_far < c.start_frames:
+            return Trigger.START
+        if intervals is None:
+            return None
+        if intervals.steps >= c.gap_periods:
+            return Trigger.GAP
+        if motions_so_far < c.low_rate_start_frames and intervals.period > c.low_rate_period_s:
+            return Trigger.LOW_RATE
+        return None
+
+    def icp_unhealthy(self, kiss: KissOdometry, start: np.ndarray, icp: np.ndarray, fit_m: float | None) -> bool:
+        """Whether ICP from `start` (both (4, 4) poses in kiss-icp's map frame) failed its health
+        checks: a correction beyond max_correction_thresholds kiss-icp thresholds, or a fit (when
+        given) above max_fit_m."""
+        c = self.config
+        if not c.enabled:
+            return False
+        if c.max_correction_thresholds is not None:
+            if kiss.model_error(relative(start, icp)) > c.max_correction_thresholds * kiss.threshold:
+                return True
+        return c.max_fit_m is not None and fit_m is not None and fit_m > c.max_fit_m
+
+
+class GlobalRegistration(Protocol):
+    def estimate(self, scan: ScanPair) -> np.ndarray:
+        """(4, 4) T_{j-1, j} from no guess."""
+        ...
+
+
+@dataclass
+class ScanPair:
+    """The scan to re-initialise and the previous one, as each registration wants them."""
+
+    source: np.ndarray  # (n, 3) the scan's kiss-icp registration points, sensor frame
+    points: np.ndarray  # (m, 3) the scan's kiss-icp map points (voxel / 2), sensor frame
+    previous_points: np.ndarray  # (k, 3) the previous scan's map points, its sensor frame
+    current: PreparedCloud | None = None  # RIENet's input of the scan
+    previous: PreparedCloud | None = None  # and of the previous scan
+
+
+@dataclass
+class Hypothesis:
+    name: str  # "zero", "prediction", "icp", "global"
+    start: np.ndarray  # (4, 4) T_{j-1, j} ICP started from
+    pose: np.ndarray  # (4, 4) the pose ICP reached, kiss-icp's map frame
+    fit_m: float  # its fit to the previous scan
+
+
+@dataclass
+class Reinit:
+    trigger: Trigger
+    best: Hypothesis
+    hypotheses: list[Hypothesis]
+
+    @property
+    def kept_global(self) -> bool:
+        return self.best.name == "global"
+
+
+class Reinitialiser:
+    """Hypotheses refined by kiss-icp on its local map; the best fit to the previous scan wins."""
+
+    def __init__(self, config: ReinitConfig, kiss: KissOdometry, global_registration: GlobalRegistration) -> None:
+        self.config = config
+        self.kiss = kiss
+        self.global_registration = global_registration
+
+    def run(self, trigger: Trigger, prev_pose: np.ndarray, predicted_rel: np.ndarray, scan: ScanPair,
+            icp_pose: np.ndarray | None = None) -> Reinit:
+        """The re-initialised pose of the scan after the one at prev_pose; icp_pose: ICP's result
+        from the prediction when it has run (an ICP-health trigger), kept as a hypothesis."""
+        fit = ScanFit(scan.previous_points, self.config.fit_max_distance_m)
+        starts = {"zero": np.eye(4), "prediction": predicted_rel, "global": self.global_registration.estimate(scan)}
+        hypotheses = [self._refined(name, T, prev_pose, scan.source, fit) for name, T in starts.items()]
+        if icp_pose is not None:
+            hypotheses.append(Hypothesis("icp", predicted_rel, icp_pose, fit.error(relative(prev_pose, icp_pose), scan.source)))
+        best = min(hypotheses, key=lambda h: h.fit_m)
+        return Reinit(trigger, best, hypotheses)
+
+    def _refined(self, name: str, start: np.ndarray, prev_pose: np.ndarray, source: np.ndarray, fit: ScanFit) -> Hypothesis:
+        pose = self.kiss.align(source, prev_pose @ start)
+        return Hypothesis(name, start, pose, fit.error(relative(prev_pose, pose), source))
+
+
+class RienetGlobal:
+    """RIENet from no guess (its paper regime) on the two scans' prepared clouds."""
+
+    def __init__(self, registrar: Registrar) -> None:
+        self.registrar = registrar
+        self.last: RegistrationResult | None = None  # the last estimate's result, for the inlier maps and the covariance
+
+    def estimate(self, scan: ScanPair) -> np.ndarray:
+        self.last = self.registrar.register(scan.current, scan.previous)
+        return self.last.transform
+
+
+class FpfhGlobal:
+    """FPFH + RANSAC (open3d) on the two scans' kiss-icp map points."""
+
+    def __init__(self, fpfh=None) -> None:
+        from odom.global_registration import FpfhRansac
+
+        self.fpfh = fpfh or FpfhRansac()
+
+    def estimate(self, scan: ScanPair) -> np.ndarray:
+        return self.fpfh.register(scan.points, scan.previous_points)
