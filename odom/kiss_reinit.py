@@ -1,5 +1,7 @@
 """kiss-icp with re-initialisation by FPFH+RANSAC (method kiss-icp+fpfh): the classical peer of
-the learned front end's re-initialisation. Without a trigger each frame is kiss-icp's own step."""
+the learned front end's re-initialisation. Without a trigger each frame is kiss-icp's own ICP from
+the constant-velocity prediction, spanning the timestamps' sensor periods as the learned front end's
+does (odometry.interval_aware_prediction)."""
 
 from __future__ import annotations
 
@@ -26,7 +28,10 @@ class KissIcpReinitFrontend:
         self.kiss = KissOdometry(config.odometry.kiss_icp)
         self.triggers = Triggers(config.odometry.reinit)
         self.reinitialiser = Reinitialiser(config.odometry.reinit, self.kiss, FpfhGlobal())
-        self._intervals = FrameIntervals()  # for the triggers only: the prediction stays kiss-icp's
+        self._intervals = FrameIntervals()  # the gap and low-rate triggers
+        # as in the learned front end: across a gap the prediction spans its sensor periods, and the
+        # motion model learns one period's motion from a re-initialised gap
+        self._interval_aware = config.odometry.interval_aware_prediction
         self._poses: list[np.ndarray] = []
         self._prev_points: np.ndarray | None = None  # (m, 3) the previous scan's map points
         self._fallbacks = FallbackCounts()
@@ -35,7 +40,7 @@ class KissIcpReinitFrontend:
 
     def process(self, frame: Frame) -> FrameEstimate:
         t0 = time.perf_counter()
-        self._intervals.scale(frame.timestamp)
+        self._set_prediction_scale(frame.timestamp)
         pre = self.kiss.preprocess(frame.points, frame.point_times)
         trigger = None
         if self._prev_points is None:
@@ -69,8 +74,14 @@ class KissIcpReinitFrontend:
                  reinit.best.name, reinit.best.fit_m)
         return reinit.best.pose, trigger
 
+    def _set_prediction_scale(self, stamp: float) -> None:
+        scale = self._intervals.scale(stamp)
+        if self._interval_aware:
+            self.kiss.delta_periods = self._intervals.steps
+            self.kiss.prediction_scale = scale
+
     def skip(self, index: int, timestamp: float) -> FrameEstimate:
-        self._intervals.scale(timestamp)
+        self._set_prediction_scale(timestamp)
         pose = self.kiss.prediction
         self.kiss.skip(pose)
         self._poses.append(pose.copy())

@@ -1,0 +1,107 @@
+"""Re-initialisation where the prediction cannot be trusted (odom.reinit): a start at speed taken
+at a low rate, a gap in mid-sequence, and the per-frame schedule of RIENet."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from odom.config import load_config
+from odom.datasets import FrameSelection, get_sequence
+from odom.datasets.synthetic import SyntheticConfig
+from odom.frontend import get_frontend
+from odom.metrics import Trigger
+from odom.trajectory import relative
+
+WEIGHTS = Path(__file__).resolve().parents[1] / "registration" / "weights"
+
+
+def _run(selection: FrameSelection, method: str, weights: str = "default", keyframes: bool = False,
+         schedule: str = "every_frame"):
+    """(per-step translation errors [m], end error [m], estimates, front end) of `method`."""
+    cfg = load_config(None)
+    cfg.odometry.method = method
+    cfg.odometry.rienet_weights = weights
+    cfg.odometry.rienet_schedule = schedule
+    cfg.odometry.keyframes.enabled = keyframes
+    cfg.mapping.loop_closure.enabled = False
+    fe = get_frontend(cfg)
+    est = [fe.process(selection[k]) for k in range(len(selection))]
+    gt, poses = selection.gt_poses, np.array([e.pose for e in est])
+    steps = np.array([np.linalg.norm(relative(relative(gt[i], gt[i + 1]), relative(poses[i], poses[i + 1]))[:3, 3])
+                      for i in range(len(est) - 1)])
+    return steps, float(np.linalg.norm(relative(gt[-1], poses[-1])[:3, 3])), est, fe
+
+
+@pytest.fixture(scope="module")
+def fast_start_every_4th(tmp_path_factory) -> FrameSelection:
+    """150 m at 15 m/s from the first scan, every 4th scan (2.5 Hz, 6 m apart)."""
+    syn = SyntheticConfig(length_m=150, speed_min_mps=15, speed_max_mps=15, azimuth_steps=1000)
+    seq = get_sequence("synthetic/fast15", synthetic_config=syn, cache_dir=tmp_path_factory.mktemp("cache"))
+    return FrameSelection(seq, range(0, len(seq), 4))
+
+
+@pytest.mark.slow
+def test_a_start_at_speed_at_a_low_rate_recovers_where_kiss_icp_does_not(fast_start_every_4th) -> None:
+    sel = fast_start_every_4th
+    assert len(sel) == 26
+    kiss, kiss_end, _, _ = _run(sel, "kiss-icp")
+    # zero velocity to start with, and ICP never leaves it: each 6 m step is lost (5.92-6.08 m measured)
+    assert np.median(kiss) > 5.5 and kiss_end > 100.0
+    fpfh, fpfh_end, fpfh_est, _ = _run(sel, "kiss-icp+fpfh")
+    assert fpfh.max() < 0.15 and fpfh_end < 1.5  # 0.09 m and 0.47 m measured
+    assert [e.reinit for e in fpfh_est[1:4]] == [Trigger.START, Trigger.LOW_RATE, Trigger.LOW_RATE]
+    # RIENet's global regime with the teacher-trained weights: lost the first two steps, then tracked
+    learned, learned_end, _, fe = _run(sel, "rienet", weights=str(WEIGHTS / "fast_teacher.pt"))
+    assert learned[2:].max() < 0.15 and learned_end < 15.0  # 0.05 m and 12.2 m measured
+    assert fe.summary().reinitialisations.start == 1 and fe.summary().reinitialisations.low_rate == 2
+
+
+@pytest.fixture(scope="module")
+def gap_of_ten(tmp_path_factory) -> FrameSelection:
+    """80 m at 8-12 m/s with frames 30-39 dropped: a ~10 m jump between two scans."""
+    syn = SyntheticConfig(length_m=80, speed_min_mps=8, speed_max_mps=12, azimuth_steps=1000)
+    seq = get_sequence("synthetic/gapped", synthetic_config=syn, cache_dir=tmp_path_factory.mktemp("cache"))
+    return FrameSelection(seq, [i for i in range(len(seq)) if not 30 <= i < 40])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["rienet", "kiss-icp+fpfh"])
+def test_a_gap_triggers_reinitialisation_and_the_pose_after_it_holds(gap_of_ten, method: str) -> None:
+    steps, _, est, _ = _run(gap_of_ten, method)
+    assert (30, Trigger.GAP) in [(e.index, e.reinit) for e in est]
+    assert steps[29] < 0.1  # the step across the gap: 0.027-0.029 m measured
+    assert np.delete(steps, 29).max() < 0.25  # and every other step (0.17 m measured)
+
+
+@pytest.mark.slow
+def test_kiss_icp_alone_loses_the_gap(gap_of_ten) -> None:
+    steps, _, _, _ = _run(gap_of_ten, "kiss-icp")
+    assert steps[29] > 5.0  # 8.6 m measured: one period's motion predicted across ten
+
+
+@pytest.mark.parametrize("schedule", ["triggers", "every_frame"])
+def test_the_schedule_runs_rienet_on_triggers_and_keyframes_only(tmp_path: Path, schedule: str) -> None:
+    syn = SyntheticConfig(length_m=40, speed_min_mps=8, speed_max_mps=10, azimuth_steps=1000)
+    seq = get_sequence("synthetic/sched", synthetic_config=syn, cache_dir=tmp_path / "cache")
+    cfg = load_config(None)
+    cfg.odometry.rienet_schedule = schedule
+    cfg.mapping.loop_closure.enabled = False
+    fe = get_frontend(cfg)
+    calls: list[int] = []
+    register = fe.registrar.register
+    fe.registrar.register = lambda *a, **k: (calls.append(frame), register(*a, **k))[1]
+    est = []
+    for frame in range(len(seq)):
+        est.append(fe.process(seq[frame]))
+    triggered = {e.index for e in est if e.reinit is not None}
+    keyframes = {e.index for e in est if e.is_keyframe} - {0}
+    assert triggered == {1} and len(keyframes) >= 5
+    if schedule == "triggers":
+        assert set(calls) == triggered | keyframes
+        assert len(calls) == len(triggered) + len(keyframes)  # one RIENet pass each
+    else:
+        assert set(range(1, len(seq))) <= set(calls)  # every frame after the first
+        assert len(calls) > len(seq)  # and the keyframe matches besides
