@@ -108,7 +108,7 @@ class NoopVisualizer:
 
 
 def get_visualizer(config: VisualizationConfig) -> Visualizer:
-    """NoopVisualizer for mode 'none'; otherwise the rerun one (imported only now)."""
+    """NoopVisualizer for mode 'none'; otherwise the rerun one (rerun is imported only then)."""
     if config.mode == "none":
         return NoopVisualizer()
     if config.mode == "save" and config.save_path is None:

@@ -105,9 +105,9 @@ def test_rienet_no_worse_than_kiss_icp_on_kitti01(kitti_runs: dict[str, Path]) -
 
 
 def test_rienet_tracks_kitti01_at_every_second_frame(kitti_root: Path, tmp_path: Path) -> None:
-    # 2 m per frame from a zero-motion first prediction, with the frames' real timestamps. Measured
-    # (session 16): rienet 0.0633 deg / 3.18 cm, ATE 0.043 m; kiss-icp 0.0634 deg / 3.24 cm. Before ICP
-    # beyond the motion bounds could stand on its fit: 4.67 deg / 1.98 m per frame, ATE 10.6 m.
+    # 2 m per frame from a zero-motion first prediction, with the frames' real timestamps. Measured:
+    # rienet 0.0633 deg / 3.18 cm, ATE 0.043 m; kiss-icp 0.0634 deg / 3.24 cm. Without ICP beyond
+    # the motion bounds standing on its fit: 4.67 deg / 1.98 m per frame, ATE 10.6 m.
     outs = {}
     for method in ("kiss-icp", "rienet"):
         outs[method] = tmp_path / method
@@ -561,8 +561,8 @@ def test_loop_verification_targets_are_cached_least_recent_out() -> None:
 def test_motion_prior_smooths_kitti01_steps(kitti_root: Path, model: str) -> None:
     """mapping.pose_graph.motion_prior: on KITTI 01's highway kiss-icp's forward
     steps jitter by +-5 cm; the prior on every 3 (4) consecutive poses lowers the per-frame
-    translation error against the ground truth. Measured on frames 0-19 (odometry only, session
-    15's covariance average): 4.79 -> 1.58 cm (velocity), 1.87 cm (acceleration); the rotation
+    translation error against the ground truth. Measured on frames 0-19 (odometry only, with the
+    covariance average): 4.79 -> 1.58 cm (velocity), 1.87 cm (acceleration); the rotation
     error rises there, 0.0538 -> 0.0584 and 0.0578 deg (docs/results.md)."""
     from odom.metrics import relative_pose_errors
 
@@ -708,8 +708,8 @@ def test_after_a_gap_the_next_scan_is_deskewed_by_one_period(kitti_root: Path) -
 @pytest.mark.slow
 def test_dropped_frames_at_speed_do_not_derail_the_learned_front_end(tmp_path: Path) -> None:
     """150 m at 12-15 m/s with 30 % of the frames dropped: kiss-icp predicts one frame's motion across
-    each gap and, its adaptive threshold tight after smooth driving, locks on short. Measured (session
-    16): kiss-icp ATE 1.55 m and 10.1 cm per motion; the learned front end 0.12 m and 3.1 cm, and
+    each gap and, its adaptive threshold tight after smooth driving, locks on short. Measured:
+    kiss-icp ATE 1.55 m and 10.1 cm per motion; the learned front end 0.12 m and 3.1 cm, and
     with interval_aware_prediction off exactly kiss-icp's chain again."""
     from odom.config import load_config
     from odom.datasets import FrameSelection, drop_frames, get_sequence
