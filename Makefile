@@ -13,3 +13,9 @@ demo: setup
 
 test: setup
 	$(PY) -m pytest -q tests
+
+# Every benchmark of docs/results.md, rerun, and the page rewritten (hours on 2 cores):
+# `tools/results_page.py --list` prints the commands, `--run SECTION` runs one section.
+.PHONY: bench
+bench: setup
+	$(PY) tools/results_page.py --run
