@@ -2,7 +2,7 @@
 
 A vehicle's velocity changes slowly from one scan to the next, while scan-to-map ICP on a
 feature-poor road jitters along its weak direction (KITTI 01: kiss-icp's forward steps
-alternate by ±5 cm where the ground truth's change by < 1 cm; docs/results.md).
+alternate by ±5 cm where the ground truth's change by < 1 cm; docs/decisions.md).
 
 With xi_n = Log(inv(X_n) X_{n+1}) the body twist of interval n (dt_n seconds), v_n = xi_n / dt_n:
 

@@ -120,7 +120,7 @@ class CovarianceAverage:
     arithmetically (bounded by 1). The newest covariance gets weight max(rate, 1/n) at the n-th
     update, so the first ~1/rate updates form a plain mean instead of all leaning on the first.
     An arithmetic mean of the matrices would let one 4.5 deg start-up sigma on synthetic/08 hold
-    the average at 10x the median for hundreds of frames (docs/results.md).
+    the average at 10x the median for hundreds of frames (docs/decisions.md, the motion prior).
     """
 
     def __init__(self, rate: float) -> None:

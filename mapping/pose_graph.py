@@ -88,7 +88,7 @@ class PoseGraph:
         intervals are comparable. Returns whether a factor was added.
 
         The batch optimisation only: in ISAM2, four-pose factors widen the cliques along every
-        loop, and each later frame re-eliminates them (docs/results.md)."""
+        loop, and each later frame re-eliminates them."""
         window = motion_prior_window(self.config.motion_prior, indices, stamps)
         if window is None:
             return False

@@ -563,7 +563,7 @@ def test_motion_prior_smooths_kitti01_steps(kitti_root: Path, model: str) -> Non
     steps jitter by +-5 cm; the prior on every 3 (4) consecutive poses lowers the per-frame
     translation error against the ground truth. Measured on frames 0-19 (odometry only, with the
     covariance average): 4.79 -> 1.58 cm (velocity), 1.87 cm (acceleration); the rotation
-    error rises there, 0.0538 -> 0.0584 and 0.0578 deg (docs/results.md)."""
+    error rises there, 0.0538 -> 0.0584 and 0.0578 deg (docs/decisions.md)."""
     from odom.metrics import relative_pose_errors
 
     def run(enabled: bool) -> tuple[np.ndarray, int]:
