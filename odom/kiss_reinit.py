@@ -12,29 +12,28 @@ import numpy as np
 
 from odom.config import PipelineConfig
 from odom.datasets.base import Frame
-from odom.frontend import BAD_SCAN_DETAIL, FrameEstimate, FrontendSummary
-from odom.kiss import FrameIntervals, KissOdometry, Preprocessed
-from odom.metrics import FallbackCounts, FallbackReason, ReinitCounts, StageTimes, Trigger
+from odom.frontend import FrameEstimate, FrontendSummary, KissIcpFrontend
+from odom.kiss import FrameIntervals, Preprocessed
+from odom.metrics import ReinitCounts, StageTimes, Trigger
 from odom.reinit import FpfhGlobal, Reinitialiser, ScanPair, Triggers
 from odom.trajectory import relative
 
 log = logging.getLogger(__name__)
 
 
-class KissIcpReinitFrontend:
+class KissIcpReinitFrontend(KissIcpFrontend):
     """kiss-icp's pipeline; on a trigger (odom.reinit) the scan is re-initialised from FPFH+RANSAC."""
 
     def __init__(self, config: PipelineConfig) -> None:
-        self.kiss = KissOdometry(config.odometry.kiss_icp)
+        super().__init__(config)
+        self.kiss = self._kiss
         self.triggers = Triggers(config.odometry.reinit)
         self.reinitialiser = Reinitialiser(config.odometry.reinit, self.kiss, FpfhGlobal())
         self._intervals = FrameIntervals()  # the gap and low-rate triggers
         # as in the learned front end: across a gap the prediction spans its sensor periods, and the
         # motion model learns one period's motion from a re-initialised gap
         self._interval_aware = config.odometry.interval_aware_prediction
-        self._poses: list[np.ndarray] = []
         self._prev_points: np.ndarray | None = None  # (m, 3) the previous scan's map points
-        self._fallbacks = FallbackCounts()
         self._reinits = ReinitCounts()
         self._seconds = {"total": 0.0, "reinit": 0.0}
 
@@ -82,15 +81,7 @@ class KissIcpReinitFrontend:
 
     def skip(self, index: int, timestamp: float) -> FrameEstimate:
         self._set_prediction_scale(timestamp)
-        pose = self.kiss.prediction
-        self.kiss.skip(pose)
-        self._poses.append(pose.copy())
-        self._fallbacks.add(FallbackReason.BAD_SCAN)
-        return FrameEstimate(index, timestamp, pose.copy(), np.empty((0, 3)), 0.0, fallback_reason=FallbackReason.BAD_SCAN,
-                             fallback_detail=BAD_SCAN_DETAIL)
-
-    def finalize(self) -> np.ndarray:
-        return np.asarray(self._poses)
+        return super().skip(index, timestamp)
 
     def summary(self) -> FrontendSummary:
         n = max(len(self._poses), 1)
@@ -98,6 +89,3 @@ class KissIcpReinitFrontend:
         stages = StageTimes(reinit_ms=reinit_ms, other_ms=max(self._seconds["total"] * 1e3 / n - reinit_ms, 0.0))
         return FrontendSummary(fallbacks=self._fallbacks.total, fallback_reasons=self._fallbacks,
                                reinitialisations=self._reinits, stage_ms=stages)
-
-    def map_points(self) -> np.ndarray | None:
-        return None
