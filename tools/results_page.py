@@ -116,6 +116,20 @@ def _pick_run(items: list, row: Row, path: Path) -> Any:
     return found[0]
 
 
+def _reinit_fields(reinit: dict, data: dict, path: Path) -> dict:
+    from odom.metrics import ReinitCounts
+
+    try:
+        counts = ReinitCounts(**reinit)
+    except TypeError as exc:
+        raise ResultsPageError(f"{path}: reinitialisations: {exc}") from exc
+    stage = data.get("stage_ms") or {}
+    per = None
+    if counts.total and _is_number(stage.get("reinit_ms")) and _is_number(data.get("frames")):
+        per = stage["reinit_ms"] * data["frames"] / counts.total
+    return {"reinit_summary": counts.summary(), "ms_per_reinit": per}
+
+
 @dataclass(frozen=True)
 class OdometryRecord:
     """One run: a row of bench_odometry's odometry.json or run_sequence's metrics.json."""
@@ -144,6 +158,10 @@ class OdometryRecord:
     closure_max_rot_deg: float | None = None
     closure_max_trans_m: float | None = None
     closure_mean_mahalanobis2: float | None = None
+    # metrics.json's reinitialisations: by trigger ("start 1, gap 6 (global kept 3)"), and the mean
+    # wall time of one (its stage_ms.reinit_ms over the frames)
+    reinit_summary: str | None = None
+    ms_per_reinit: float | None = None
 
     @classmethod
     def load(cls, path: Path, row: Row) -> OdometryRecord:
@@ -156,7 +174,11 @@ class OdometryRecord:
             data = dict(data, closure_max_rot_deg=closures.get("max_rot_deg"),
                         closure_max_trans_m=closures.get("max_trans_m"),
                         closure_mean_mahalanobis2=closures.get("mean_mahalanobis2"))
+        reinit = data.get("reinitialisations") if isinstance(data, dict) else None
+        if isinstance(reinit, dict):
+            data = dict(data, **_reinit_fields(reinit, data, path))
         return take_fields(cls, data, path)
+
 
     @property
     def path_km(self) -> float | None:
