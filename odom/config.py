@@ -113,6 +113,13 @@ class ReinitConfig(StrictModel):
     max_correction_thresholds: float | None = Field(3.0, gt=0.0)
     max_fit_m: float | None = Field(None, gt=0.0)  # ICP's mean truncated residual to the previous scan
     fit_max_distance_m: float = Field(2.0, gt=0.0)  # residual truncation of the fit [m]
+    # Another hypothesis replaces the default one (ICP's own result on an ICP-health trigger, else
+    # the prediction) only with a fit below this fraction of the default's: where the scene is
+    # degenerate, fits barely differ and the default stands
+    switch_fit_ratio: float = Field(0.8, gt=0.0, le=1.0)
+    # A hypothesis that turns more than this from the prediction is implausible for a vehicle between
+    # two scans, however well it fits: a symmetric street fits a scan turned ~160 deg
+    max_turn_deg: float = Field(30.0, gt=0.0)
 
 
 class OdometryConfig(StrictModel):

@@ -2,7 +2,8 @@
 velocity), a low sensor rate, a timestamp gap, or ICP's health failing. The scan is registered to
 the previous scan from no guess (a GlobalRegistration: RIENet's global regime or FPFH+RANSAC), ICP
 on kiss-icp's local map refines each hypothesis (zero motion, the prediction, the global estimate,
-ICP's own result), and the best fit to the previous scan decides."""
+ICP's own result), and the best fit to the previous scan decides where it is clearly better than
+the default hypothesis's (ICP's own result, else the prediction)."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from scipy.spatial import cKDTree
 from odom.config import ReinitConfig
 from odom.kiss import FrameIntervals, KissOdometry
 from odom.metrics import Trigger
-from odom.trajectory import relative
+from odom.trajectory import relative, rotation_angle_deg
 from registration.api import PreparedCloud, Registrar, RegistrationResult
 
 
@@ -121,8 +122,17 @@ class Reinitialiser:
         hypotheses = [self._refined(name, T, prev_pose, scan.source, fit) for name, T in starts.items()]
         if icp_pose is not None:
             hypotheses.append(Hypothesis("icp", predicted_rel, icp_pose, fit.error(relative(prev_pose, icp_pose), scan.source)))
-        best = min(hypotheses, key=lambda h: h.fit_m)
+        default = hypotheses[-1] if icp_pose is not None else hypotheses[1]  # ICP's own, else the prediction
+        plausible = [h for h in hypotheses if h is default or self._turn_deg(h, prev_pose, predicted_rel) <= self.config.max_turn_deg]
+        best = min(plausible, key=lambda h: h.fit_m)
+        if best.fit_m >= self.config.switch_fit_ratio * default.fit_m:
+            best = default
         return Reinit(trigger, best, hypotheses)
+
+    @staticmethod
+    def _turn_deg(h: Hypothesis, prev_pose: np.ndarray, predicted_rel: np.ndarray) -> float:
+        """How far the hypothesis's motion turns from the prediction [deg]."""
+        return float(rotation_angle_deg(relative(predicted_rel, relative(prev_pose, h.pose))[:3, :3]))
 
     def _refined(self, name: str, start: np.ndarray, prev_pose: np.ndarray, source: np.ndarray, fit: ScanFit) -> Hypothesis:
         pose = self.kiss.align(source, prev_pose @ start)

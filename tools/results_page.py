@@ -189,6 +189,10 @@ class OdometryRecord:
         return None if self.rpe_trans_m is None else self.rpe_trans_m * 100
 
     @property
+    def ms_per_frame(self) -> float | None:
+        return None if self.seconds_per_frame is None else self.seconds_per_frame * 1000
+
+    @property
     def closure_max_trans_cm(self) -> float | None:
         return None if self.closure_max_trans_m is None else self.closure_max_trans_m * 100
 
