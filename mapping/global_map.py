@@ -67,10 +67,6 @@ class GlobalMap:
             return np.zeros((0, 3))
         return voxel_down_sample(np.concatenate(chunks), self.config.voxel_size_m)
 
-    def to_ply(self, path: str | Path, poses: PoseLookup) -> int:
-        """Write the world map to a .ply file; returns the number of points written."""
-        return write_ply(path, self.points(poses))
-
     def _thin(self) -> bool:
         """Halve every stored keyframe (keep every other point) and the cap for later ones,
         so that old and new keyframes keep the same density; False when nothing is left

@@ -9,7 +9,7 @@ import open3d as o3d
 import pytest
 
 from mapping.config import MapConfig
-from mapping.global_map import GlobalMap
+from mapping.global_map import GlobalMap, write_ply
 from odom.errors import MappingError
 
 
@@ -84,7 +84,7 @@ def test_ply_round_trip(tmp_path: Path) -> None:
         gmap.add_keyframe(k, box_scan(rng, 3000))
     poses = {k: translation(5.0 * k, 0.0, 0.0) for k in range(3)}
     path = tmp_path / "out" / "map.ply"
-    n = gmap.to_ply(path, poses)
+    n = write_ply(path, gmap.points(poses))
     back = np.asarray(o3d.io.read_point_cloud(str(path)).points)
     assert n == len(back) > 1000
     np.testing.assert_allclose(back, gmap.points(poses), atol=1e-4)
