@@ -433,6 +433,89 @@ groups:
           −0.004 ± 0.24 mm). The front end deskews once, by the previous frame's motion, as
           kiss-icp does.
 
+  - title: Where the motion model breaks
+    intro: |
+      Low frame rates, dropped frames and starts at speed, where kiss-icp's constant-velocity
+      prediction is wrong (`odom/reinit.py`; the triggers and the choice of hypothesis:
+      docs/decisions.md). `kiss-icp+fpfh` is kiss-icp re-initialised by FPFH+RANSAC (open3d), the
+      classical peer; `rienet` re-initialises with RIENet's global regime. Other jobs shared the
+      CPU: times are pessimistic, and the ratios are per run against kiss-icp in the same
+      condition.
+    sections:
+      - name: robustness
+        title: Frame steps and dropped frames
+        intro: |
+          Every method at frame steps 1, 2, 4 and 8 and with 30 % of the frames dropped (seed 0),
+          on KITTI 01's first 40 frames and on the first 400 scans of the synthetic sensor along
+          the KITTI 08 path. RIENet's weights: `registration/weights/fast_teacher_s16000.pt`, the
+          training run's best on its validation packs.
+        commands:
+          - >-
+            python tools/bench_robustness.py kitti/01 synthetic/08 --data-root ../shared/data/kitti
+            --path-from ../shared/data/kitti-gt-poses --frames 0:40 --max-frames 400
+            --weights registration/weights/fast_teacher_s16000.pt --output {out}
+        table:
+          source: odometry
+          labels: [sequence, condition, method]
+          columns:
+            - {header: frames, cell: "{frames}"}
+            - {header: "t_rel [%]", cell: "{kitti_t_rel_pct:.2f}"}
+            - {header: "RPE rot [deg]", cell: "{rpe_rot_deg:.4f}"}
+            - {header: "RPE trans [cm]", cell: "{rpe_trans_cm:.2f}"}
+            - {header: "ATE [m]", cell: "{ate_rmse_m:.3f}"}
+            - {header: "end error [m]", cell: "{end_error_m:.2f}"}
+            - {header: "ms/frame", cell: "{ms_per_frame:.0f}"}
+            - {header: re-initialisations, cell: "{reinit_summary}"}
+            - {header: "ms per re-initialisation", cell: "{ms_per_reinit:.0f}"}
+          rows:
+            - {labels: ["KITTI 01, frames 0–39", "step 1", kiss-icp], file: kitti_01/step1/kiss-icp/metrics.json, method: kiss-icp}
+            - {labels: ["KITTI 01, frames 0–39", "step 1", kiss-icp+fpfh], file: kitti_01/step1/kiss-icp+fpfh/metrics.json, method: kiss-icp+fpfh}
+            - {labels: ["KITTI 01, frames 0–39", "step 1", rienet], file: kitti_01/step1/rienet/metrics.json, method: rienet}
+            - {labels: ["KITTI 01, frames 0–39", "step 2", kiss-icp], file: kitti_01/step2/kiss-icp/metrics.json, method: kiss-icp}
+            - {labels: ["KITTI 01, frames 0–39", "step 2", kiss-icp+fpfh], file: kitti_01/step2/kiss-icp+fpfh/metrics.json, method: kiss-icp+fpfh}
+            - {labels: ["KITTI 01, frames 0–39", "step 2", rienet], file: kitti_01/step2/rienet/metrics.json, method: rienet}
+            - {labels: ["KITTI 01, frames 0–39", "step 4", kiss-icp], file: kitti_01/step4/kiss-icp/metrics.json, method: kiss-icp}
+            - {labels: ["KITTI 01, frames 0–39", "step 4", kiss-icp+fpfh], file: kitti_01/step4/kiss-icp+fpfh/metrics.json, method: kiss-icp+fpfh}
+            - {labels: ["KITTI 01, frames 0–39", "step 4", rienet], file: kitti_01/step4/rienet/metrics.json, method: rienet}
+            - {labels: ["KITTI 01, frames 0–39", "step 8", kiss-icp], file: kitti_01/step8/kiss-icp/metrics.json, method: kiss-icp}
+            - {labels: ["KITTI 01, frames 0–39", "step 8", kiss-icp+fpfh], file: kitti_01/step8/kiss-icp+fpfh/metrics.json, method: kiss-icp+fpfh}
+            - {labels: ["KITTI 01, frames 0–39", "step 8", rienet], file: kitti_01/step8/rienet/metrics.json, method: rienet}
+            - {labels: ["KITTI 01, frames 0–39", "drop 30 %", kiss-icp], file: kitti_01/drop30pct/kiss-icp/metrics.json, method: kiss-icp}
+            - {labels: ["KITTI 01, frames 0–39", "drop 30 %", kiss-icp+fpfh], file: kitti_01/drop30pct/kiss-icp+fpfh/metrics.json, method: kiss-icp+fpfh}
+            - {labels: ["KITTI 01, frames 0–39", "drop 30 %", rienet], file: kitti_01/drop30pct/rienet/metrics.json, method: rienet}
+            - {labels: ["synthetic/08, 400 scans", "step 1", kiss-icp], file: synthetic_08/step1/kiss-icp/metrics.json, method: kiss-icp}
+            - {labels: ["synthetic/08, 400 scans", "step 1", kiss-icp+fpfh], file: synthetic_08/step1/kiss-icp+fpfh/metrics.json, method: kiss-icp+fpfh}
+            - {labels: ["synthetic/08, 400 scans", "step 1", rienet], file: synthetic_08/step1/rienet/metrics.json, method: rienet}
+            - {labels: ["synthetic/08, 400 scans", "step 2", kiss-icp], file: synthetic_08/step2/kiss-icp/metrics.json, method: kiss-icp}
+            - {labels: ["synthetic/08, 400 scans", "step 2", kiss-icp+fpfh], file: synthetic_08/step2/kiss-icp+fpfh/metrics.json, method: kiss-icp+fpfh}
+            - {labels: ["synthetic/08, 400 scans", "step 2", rienet], file: synthetic_08/step2/rienet/metrics.json, method: rienet}
+            - {labels: ["synthetic/08, 400 scans", "step 4", kiss-icp], file: synthetic_08/step4/kiss-icp/metrics.json, method: kiss-icp}
+            - {labels: ["synthetic/08, 400 scans", "step 4", kiss-icp+fpfh], file: synthetic_08/step4/kiss-icp+fpfh/metrics.json, method: kiss-icp+fpfh}
+            - {labels: ["synthetic/08, 400 scans", "step 4", rienet], file: synthetic_08/step4/rienet/metrics.json, method: rienet}
+            - {labels: ["synthetic/08, 400 scans", "step 8", kiss-icp], file: synthetic_08/step8/kiss-icp/metrics.json, method: kiss-icp}
+            - {labels: ["synthetic/08, 400 scans", "step 8", kiss-icp+fpfh], file: synthetic_08/step8/kiss-icp+fpfh/metrics.json, method: kiss-icp+fpfh}
+            - {labels: ["synthetic/08, 400 scans", "step 8", rienet], file: synthetic_08/step8/rienet/metrics.json, method: rienet}
+            - {labels: ["synthetic/08, 400 scans", "drop 30 %", kiss-icp], file: synthetic_08/drop30pct/kiss-icp/metrics.json, method: kiss-icp}
+            - {labels: ["synthetic/08, 400 scans", "drop 30 %", kiss-icp+fpfh], file: synthetic_08/drop30pct/kiss-icp+fpfh/metrics.json, method: kiss-icp+fpfh}
+            - {labels: ["synthetic/08, 400 scans", "drop 30 %", rienet], file: synthetic_08/drop30pct/rienet/metrics.json, method: rienet}
+        notes: |
+          - kiss-icp alone loses KITTI 01 at every 8th frame (about 8 m apart: 8.97° / 4.83 m per motion);
+          FPFH+RANSAC's re-initialisation keeps it at 0.084° / 6.5 cm. RIENet's global estimate
+          never wins a re-initialisation there, so `rienet` is lost as kiss-icp is: its global regime
+          does not register scans 8 m apart (MODEL_CARD).
+          - Along the KITTI 08 path `rienet` has the lowest t_rel at every 4th frame (9.84 % against
+          19.18 % and 28.79 %) and with 30 % of the frames dropped (1.20 % against 1.48 % and
+          4.58 %), but with no global estimate kept: the gains are the learned front end's motion
+          bounds and interval-aware prediction. At every 8th frame it is lost (102.8 %) where
+          kiss-icp+fpfh equals kiss-icp (37.7 %).
+          - Time per re-initialisation: RIENet 1.5–3.9 s on KITTI 01 against FPFH's 5.2–7.3 s (2–4.5×
+          less), about equal on the sparser synthetic scans (0.3–1.3 s each). Both include the ICP of
+          every hypothesis and the fit.
+          - At full rate on KITTI 01 every method gives kiss-icp's figures; the first 400 scans along
+          the KITTI 08 path are the start that docs/decisions.md describes, where `rienet` without
+          its loop closures drifts more than kiss-icp (1.61 % against 0.57 %), with or without
+          re-initialisation.
+
   - title: Speed
     intro: |
       The target is a learned front end within 1.5× kiss-icp's time per frame, and a fast-preset

@@ -262,4 +262,4 @@ def test_the_page_describes_the_present_and_gives_every_table_its_command() -> N
         assert block.count("```") == 2
         for command in section.commands:
             assert display_command(command, f"results/bench/{section.name}") in block
-    assert len(text.splitlines()) < 700
+    assert len(text.splitlines()) < 800
