@@ -118,7 +118,9 @@ def test_rienet_tracks_kitti01_at_every_second_frame(kitti_root: Path, tmp_path:
     assert read_kitti_poses(outs["rienet"] / "gt_poses_kitti.txt").shape == (20, 4, 4)
     assert ours["rpe_rot_deg"] <= kiss["rpe_rot_deg"] * 1.02 and ours["rpe_trans_m"] <= kiss["rpe_trans_m"] * 1.02
     assert ours["ate_rmse_m"] < 0.06
-    assert ours["icp_beyond_motion_model"] >= 1 and kiss["icp_beyond_motion_model"] is None
+    # the start is re-initialised: the first motion, and the next two at this 5 Hz rate
+    assert ours["reinitialisations"]["start"] == 1 and ours["reinitialisations"]["low_rate"] == 2
+    assert kiss["icp_beyond_motion_model"] is None
 
 
 def test_rienet_only_tracks_kitti01_with_guided_matching(kitti_runs: dict[str, Path]) -> None:
@@ -147,6 +149,7 @@ def _odometry_only_frontend(kitti_root: Path, refine: bool = True, interval_awar
     cfg.odometry.keyframes.enabled = False
     cfg.mapping.loop_closure.enabled = False
     cfg.mapping.pose_graph.motion_prior.enabled = False
+    cfg.odometry.reinit.enabled = False  # the fallback path alone (re-initialisation: test_reinit.py)
     return LearnedFrontend(cfg), get_sequence("kitti/01", kitti_root)
 
 
@@ -439,7 +442,7 @@ def test_stage_times_add_up_to_the_frame_time(kitti_runs: dict[str, Path]) -> No
     m = metrics(kitti_runs["rienet"])
     stages = m["stage_ms"]
     assert set(stages) == {"prepare_ms", "rienet_ms", "refine_ms", "covariance_ms", "keyframe_ms",
-                           "loop_closure_ms", "graph_ms", "other_ms"}
+                           "loop_closure_ms", "graph_ms", "reinit_ms", "other_ms"}
     assert stages["rienet_ms"] > 0 and stages["refine_ms"] > 0 and stages["prepare_ms"] > 0
     assert metrics(kitti_runs["rienet-only"])["stage_ms"]["refine_ms"] == 0.0  # no ICP refinement
     total = sum(stages.values())
@@ -497,6 +500,7 @@ def test_motion_model_fallback_gets_the_motion_model_covariance(kitti_root: Path
     cfg.odometry.rienet_weights = "none"  # random init: RIENet fails the checks
     cfg.odometry.fallback.max_prediction_dev_m = 0.0  # and every ICP result is "too far" from the prediction,
     cfg.odometry.fallback.icp_beyond_bounds_fit_ratio = None  # with no exception for a better fit
+    cfg.odometry.reinit.enabled = False  # and no re-initialisation (test_reinit.py)
     cfg.odometry.keyframes.enabled = False
     seq = get_sequence("kitti/01", kitti_root)
     fe = LearnedFrontend(cfg)
@@ -626,6 +630,7 @@ def _fast_start_runs(tmp_path: Path, ratio: float | None) -> tuple[float, float,
 
     def configure(cfg) -> None:
         cfg.odometry.fallback.icp_beyond_bounds_fit_ratio = ratio
+        cfg.odometry.reinit.enabled = False  # the motion-bounds path alone (re-initialisation: test_reinit.py)
 
     fe, seq = start_at_speed(tmp_path / "cache", "fast-start", (20, 22), configure)
     for k in range(25):
