@@ -12,7 +12,7 @@ from odom.checks import PASSED, Check, EstimateCheck, failed, motion_deviation
 from odom.config import PipelineConfig
 from odom.kiss import KissOdometry
 from odom.metrics import FallbackReason, Trigger
-from odom.reinit import Reinit, Reinitialiser, RienetGlobal, ScanPair, Triggers
+from odom.reinit import IcpRun, Reinit, Reinitialiser, RienetGlobal, ScanPair, Triggers
 from odom.stages import StageClock
 from odom.trajectory import relative
 from registration.api import PreparedCloud, RegistrationResult, Registrar
@@ -80,7 +80,7 @@ class FrameToFrame:
         with self.clock.timed("refine_ms"):
             icp = self._refine(source, start, prev_pose, predicted_rel, current, previous)
         if icp is not None and self.triggers.icp_unhealthy(self.kiss, start, icp.pose, None):
-            return self._reinitialise(Trigger.ICP_HEALTH, prev_pose, predicted_rel, pair, icp.pose)
+            return self._reinitialise(Trigger.ICP_HEALTH, prev_pose, predicted_rel, pair, IcpRun(start, icp.pose))
         if icp is None:  # ICP left the motion model's bounds: keep RIENet's estimate or the prediction
             self._icp_rejected(step)
         else:
@@ -96,16 +96,16 @@ class FrameToFrame:
         with self.clock.timed("refine_ms"):
             icp = self.kiss.align(pair.source, start)
         if self.triggers.icp_unhealthy(self.kiss, start, icp, None):
-            return self._reinitialise(Trigger.ICP_HEALTH, prev_pose, predicted_rel, pair, icp)
+            return self._reinitialise(Trigger.ICP_HEALTH, prev_pose, predicted_rel, pair, IcpRun(start, icp))
         self.kiss.commit(pair.points, icp)
         return FrameStep(icp, None, PASSED, weights_fit=False)
 
     def _reinitialise(self, trigger: Trigger, prev_pose: np.ndarray, predicted_rel: np.ndarray, pair: ScanPair,
-                      icp_pose: np.ndarray | None = None) -> FrameStep:
+                      icp: IcpRun | None = None) -> FrameStep:
         """The best of the hypotheses (odom.reinit), RIENet's global estimate among them; its
         inlier weights describe the pose only where that hypothesis won."""
         with self.clock.timed("reinit_ms"):
-            reinit = self.reinitialiser.run(trigger, prev_pose, predicted_rel, pair, icp_pose)
+            reinit = self.reinitialiser.run(trigger, prev_pose, predicted_rel, pair, icp)
             self.kiss.commit(pair.points, reinit.best.pose, reference=prev_pose @ reinit.best.start)
         log.info("re-initialised (%s): the %s hypothesis, fit %.3f m", trigger.value, reinit.best.name, reinit.best.fit_m)
         return FrameStep(reinit.best.pose, self.global_rienet.last, PASSED, weights_fit=reinit.kept_global,

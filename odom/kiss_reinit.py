@@ -15,7 +15,7 @@ from odom.datasets.base import Frame
 from odom.frontend import FrameEstimate, FrontendSummary, KissIcpFrontend
 from odom.kiss import FrameIntervals, Preprocessed
 from odom.metrics import ReinitCounts, StageTimes, Trigger
-from odom.reinit import FpfhGlobal, Reinitialiser, ScanPair, Triggers
+from odom.reinit import FpfhGlobal, IcpRun, Reinitialiser, ScanPair, Triggers
 from odom.trajectory import relative
 
 log = logging.getLogger(__name__)
@@ -35,7 +35,8 @@ class KissIcpReinitFrontend(KissIcpFrontend):
         self._interval_aware = config.odometry.interval_aware_prediction
         self._prev_points: np.ndarray | None = None  # (m, 3) the previous scan's map points
         self._reinits = ReinitCounts()
-        self._seconds = {"total": 0.0, "reinit": 0.0}
+        self._total_s = 0.0  # wall time of all frames
+        self._reinit_s = 0.0  # of the re-initialisations
 
     def process(self, frame: Frame) -> FrameEstimate:
         t0 = time.perf_counter()
@@ -49,7 +50,7 @@ class KissIcpReinitFrontend(KissIcpFrontend):
         self._prev_points = pre.map_points
         self._poses.append(pose.copy())
         ms = (time.perf_counter() - t0) * 1e3
-        self._seconds["total"] += ms / 1e3
+        self._total_s += ms / 1e3
         return FrameEstimate(frame.index, frame.timestamp, pose.copy(), pre.source, ms, reinit=trigger)
 
     def _next_pose(self, j: int, pre: Preprocessed) -> tuple[np.ndarray, Trigger | None]:
@@ -65,10 +66,11 @@ class KissIcpReinitFrontend(KissIcpFrontend):
         t0 = time.perf_counter()
         prev_pose = self.kiss.last_pose
         scan = ScanPair(pre.source, pre.map_points, self._prev_points)
-        reinit = self.reinitialiser.run(trigger, prev_pose, relative(prev_pose, prediction), scan, icp)
+        ran = None if icp is None else IcpRun(prediction, icp)
+        reinit = self.reinitialiser.run(trigger, prev_pose, relative(prev_pose, prediction), scan, ran)
         self.kiss.commit(pre.map_points, reinit.best.pose, reference=prev_pose @ reinit.best.start)
         self._reinits.add(trigger, reinit.kept_global)
-        self._seconds["reinit"] += time.perf_counter() - t0
+        self._reinit_s += time.perf_counter() - t0
         log.info("frame %d: re-initialised (%s), %s hypothesis kept, fit %.3f m", j, trigger.value,
                  reinit.best.name, reinit.best.fit_m)
         return reinit.best.pose, trigger
@@ -85,7 +87,7 @@ class KissIcpReinitFrontend(KissIcpFrontend):
 
     def summary(self) -> FrontendSummary:
         n = max(len(self._poses), 1)
-        reinit_ms = self._seconds["reinit"] * 1e3 / n
-        stages = StageTimes(reinit_ms=reinit_ms, other_ms=max(self._seconds["total"] * 1e3 / n - reinit_ms, 0.0))
+        reinit_ms = self._reinit_s * 1e3 / n
+        stages = StageTimes(reinit_ms=reinit_ms, other_ms=max(self._total_s * 1e3 / n - reinit_ms, 0.0))
         return FrontendSummary(fallbacks=self._fallbacks.total, fallback_reasons=self._fallbacks,
                                reinitialisations=self._reinits, stage_ms=stages)

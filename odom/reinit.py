@@ -14,6 +14,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from odom.config import ReinitConfig
+from odom.global_registration import FpfhRansac
 from odom.kiss import FrameIntervals, KissOdometry
 from odom.metrics import Trigger
 from odom.trajectory import relative, rotation_angle_deg
@@ -87,6 +88,12 @@ class ScanPair:
 
 
 @dataclass
+class IcpRun:
+    start: np.ndarray  # (4, 4) the pose ICP started from, kiss-icp's map frame
+    pose: np.ndarray  # (4, 4) the pose it reached
+
+
+@dataclass
 class Hypothesis:
     name: str  # "zero", "prediction", "icp", "global"
     start: np.ndarray  # (4, 4) T_{j-1, j} ICP started from
@@ -114,15 +121,19 @@ class Reinitialiser:
         self.global_registration = global_registration
 
     def run(self, trigger: Trigger, prev_pose: np.ndarray, predicted_rel: np.ndarray, scan: ScanPair,
-            icp_pose: np.ndarray | None = None) -> Reinit:
-        """The re-initialised pose of the scan after the one at prev_pose; icp_pose: ICP's result
-        from the prediction when it has run (an ICP-health trigger), kept as a hypothesis."""
+            icp: IcpRun | None = None) -> Reinit:
+        """The re-initialised pose of the scan after the one at prev_pose; `icp`: the ICP that has
+        already run (an ICP-health trigger), kept as the default hypothesis and not run again."""
         fit = ScanFit(scan.previous_points, self.config.fit_max_distance_m)
-        starts = {"zero": np.eye(4), "prediction": predicted_rel, "global": self.global_registration.estimate(scan)}
-        hypotheses = [self._refined(name, T, prev_pose, scan.source, fit) for name, T in starts.items()]
-        if icp_pose is not None:
-            hypotheses.append(Hypothesis("icp", predicted_rel, icp_pose, fit.error(relative(prev_pose, icp_pose), scan.source)))
-        default = hypotheses[-1] if icp_pose is not None else hypotheses[1]  # ICP's own, else the prediction
+        hypotheses: list[Hypothesis] = []
+        if icp is not None:
+            start = relative(prev_pose, icp.start)
+            hypotheses.append(Hypothesis("icp", start, icp.pose, fit.error(relative(prev_pose, icp.pose), scan.source)))
+        starts = {"prediction": predicted_rel, "zero": np.eye(4), "global": self.global_registration.estimate(scan)}
+        for name, T in starts.items():
+            if not any(np.allclose(T, h.start, atol=1e-9) for h in hypotheses):  # ICP from there has run
+                hypotheses.append(self._refined(name, T, prev_pose, scan.source, fit))
+        default = hypotheses[0]  # ICP's own result, else the prediction's
         plausible = [h for h in hypotheses if h is default or self._turn_deg(h, prev_pose, predicted_rel) <= self.config.max_turn_deg]
         best = min(plausible, key=lambda h: h.fit_m)
         if best.fit_m >= self.config.switch_fit_ratio * default.fit_m:
@@ -154,9 +165,7 @@ class RienetGlobal:
 class FpfhGlobal:
     """FPFH + RANSAC (open3d) on the two scans' kiss-icp map points."""
 
-    def __init__(self, fpfh=None) -> None:
-        from odom.global_registration import FpfhRansac
-
+    def __init__(self, fpfh: FpfhRansac | None = None) -> None:
         self.fpfh = fpfh or FpfhRansac()
 
     def estimate(self, scan: ScanPair) -> np.ndarray:
