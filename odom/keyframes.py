@@ -13,6 +13,7 @@ from odom.backend import Backend
 from odom.checks import EstimateCheck, motion_deviation
 from odom.config import PipelineConfig
 from odom.kiss import KissOdometry, ScanMatcher
+from odom.scan_input import ScanInput
 from odom.trajectory import relative, rotation_angle_deg
 from registration.api import PreparedCloud, Registrar
 from registration.preprocess import voxel_downsample
@@ -50,15 +51,16 @@ class Keyframes:
     def current(self) -> Keyframe:
         return self.all[-1]
 
-    def step(self, j: int, source: np.ndarray, current: PreparedCloud) -> bool:
+    def step(self, j: int, source: np.ndarray, scan: ScanInput) -> bool:
         """Frame j against the current keyframe: a factor when due, and whether j should become
         the next keyframe (it moved on, or the match degraded)."""
         kf, kcfg = self.current, self.config
-        guess = relative(kf.odom_pose, self.backend.odom[-1])  # T_kf_j from odometry
+        guess = self.guess()
         dist_m, rot_deg = np.linalg.norm(guess[:3, 3]), float(rotation_angle_deg(guess[:3, :3]))
         moved_on = dist_m > kcfg.distance_m or rot_deg > kcfg.rotation_deg
         if not moved_on and (not self.every_frame or (j - kf.frame_index) % kcfg.match_every != 0):
             return False
+        current = scan.get()
         res = self.registrar.register(current, kf.prepared, init=guess, candidates=self.candidates)
         T = res.transform if self.check(res, guess, current, kf.prepared).ok else None
         if T is not None and kcfg.refine:
@@ -67,6 +69,15 @@ class Keyframes:
             cov = self.registrar.covariance_at(res, T, current, kf.prepared)
             self.backend.graph.add_between(kf.frame_index, j, T, cov, FactorKind.KEYFRAME)
         return moved_on or res.fitness.inlier_ratio < kcfg.min_inlier_ratio
+
+    def guess(self) -> np.ndarray:
+        """(4, 4) T_kf_j of the newest frame j from odometry."""
+        return relative(self.current.odom_pose, self.backend.odom[-1])
+
+    def fit_covariance(self, current: PreparedCloud) -> np.ndarray | None:
+        """(6, 6) network-free covariance of the newest frame's odometry pose against the current
+        keyframe (Registrar.fit_covariance), or None where too few points lie close."""
+        return self.registrar.fit_covariance(self.guess(), current, self.current.prepared)
 
     def _refine(self, kf: Keyframe, source: np.ndarray, T: np.ndarray) -> np.ndarray | None:
         """T_kf_j refined by kiss-icp from T; None when ICP moves the guess beyond the bounds."""

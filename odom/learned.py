@@ -22,11 +22,12 @@ from odom.keyframes import Keyframes
 from odom.kiss import FrameIntervals, KissOdometry, Preprocessed
 from odom.loops import LoopCloser
 from odom.reinit import ScanPair
+from odom.scan_input import ScanInput
 from odom.metrics import FallbackCounts, FallbackReason, ReinitCounts, StageTimes
 from odom.stages import StageClock
 from odom.startup import StartupUncertainty
 from odom.trajectory import orthonormalize, relative
-from registration.api import PreparedCloud, get_registrar
+from registration.api import get_registrar
 
 log = logging.getLogger(__name__)
 
@@ -46,11 +47,14 @@ class LearnedFrontend:
         self.loops = LoopCloser(config, self.registrar, self.kiss, self.backend, self.keyframes, detector)
         self._intervals = FrameIntervals() if odo.interval_aware_prediction else None
         self._startup = StartupUncertainty(odo.startup)
-        self._prev: PreparedCloud | None = None  # the previous scan's RIENet input
+        self._prev: ScanInput | None = None  # the previous scan's RIENet input
         self._prev_points: np.ndarray | None = None  # (m, 3) its kiss-icp map points
         self._reinits = ReinitCounts()
-        # on the every-frame schedule the target features of each scan are needed at once
-        self._features = odo.rienet_schedule == "every_frame"
+        # On the every-frame schedule each scan is prepared with its target features at once; on the
+        # triggers schedule only where RIENet runs (odom.scan_input), and frames where ICP suffices
+        # reuse the latest network-free fit covariance, refreshed at each keyframe.
+        self._every_frame = odo.rienet_schedule == "every_frame"
+        self._fit_cov: np.ndarray | None = None
         self._fallbacks = FallbackCounts()
         self._seeds = 0  # frames whose ICP started from RIENet's estimate
         self._beyond = 0  # frames whose ICP left the motion model's bounds and stood on its fit
@@ -61,8 +65,8 @@ class LearnedFrontend:
         t0 = time.perf_counter()
         self._set_prediction_scale(frame.timestamp)
         pre = self.kiss.preprocess(frame.points, frame.point_times)
-        with self.clock.timed("prepare_ms"):
-            current = self.registrar.prepare(pre.full, features=self._features)  # RIENet's own 0.3 m voxels
+        # RIENet's own 0.3 m voxels
+        current = ScanInput(self.registrar, pre.full, self.clock, features=self._every_frame, eager=self._every_frame)
         if self._prev is None:
             est = self._first_scan(frame, pre, current)
         else:
@@ -72,7 +76,7 @@ class LearnedFrontend:
         self.clock.frame_done(est.runtime_ms / 1e3)
         return est
 
-    def _first_scan(self, frame: Frame, pre: Preprocessed, current: PreparedCloud) -> FrameEstimate:
+    def _first_scan(self, frame: Frame, pre: Preprocessed, current: ScanInput) -> FrameEstimate:
         """The first usable scan: the origin, or after unusable ones the motion model's pose."""
         if not self.backend.odom:
             pose = np.eye(4)
@@ -82,11 +86,11 @@ class LearnedFrontend:
             self.backend.add_frame(frame.index, frame.timestamp, pose, self.backend.motion_model_covariance(), 1.0)
         self.kiss.commit(pre.map_points, pose)
         self.backend.graph.update()
-        self.keyframes.add(frame.index, frame.timestamp, pre.map_points, current)
+        self.keyframes.add(frame.index, frame.timestamp, pre.map_points, current.get())
         return FrameEstimate(frame.index, frame.timestamp, self.backend.graph.estimate(frame.index), pre.source, 0.0,
                              is_keyframe=True, map_changed=True)
 
-    def _next_frame(self, frame: Frame, pre: Preprocessed, current: PreparedCloud) -> FrameEstimate:
+    def _next_frame(self, frame: Frame, pre: Preprocessed, current: ScanInput) -> FrameEstimate:
         j = frame.index
         prev_pose = self.backend.odom[-1]
         predicted_rel = relative(prev_pose, self.kiss.prediction)  # T_{j-1, j}
@@ -117,15 +121,16 @@ class LearnedFrontend:
             log.info("frame %d: fallback (%s)", j, step.check.reason)
 
     def _odometry_covariance(self, step: FrameStep, rel: np.ndarray, predicted_rel: np.ndarray,
-                             current: PreparedCloud) -> tuple[np.ndarray, float, bool]:
+                             current: ScanInput) -> tuple[np.ndarray, float, bool]:
         """The odometry factor's (6, 6) covariance, its scale, and whether the start-up term raised it."""
         if step.motion_only:
             return self.backend.motion_model_covariance(), 1.0, False
         # a failed RIENet match says nothing about the ICP fit: then every correspondence counts alike
         if step.result is not None:
-            cov = self.registrar.covariance_at(step.result, rel, current, self._prev, trust_weights=step.weights_fit)
+            cov = self.registrar.covariance_at(step.result, rel, current.get(), self._prev.get(),
+                                               trust_weights=step.weights_fit)
         else:
-            cov = self.registrar.fit_covariance(rel, current, self._prev)
+            cov = self._fit_covariance(rel, current)
             if cov is None:
                 return self.backend.motion_model_covariance(), 1.0, False
         cov = self.backend.odometry_covariance(cov)
@@ -135,15 +140,25 @@ class LearnedFrontend:
         # Divided by the scale, which the graph applies after clamping: the floor stays as measured.
         return cov + self._startup.extra_covariance(relative(predicted_rel, rel)) / step.scale, step.scale, True
 
+    def _fit_covariance(self, rel: np.ndarray, current: ScanInput) -> np.ndarray | None:
+        """The network-free covariance of T_{j-1, j} = rel from the two scans' fit; on the triggers
+        schedule, where either scan is unprepared, the latest one instead."""
+        if self._every_frame or (current.ready and self._prev.ready) or self._fit_cov is None:
+            self._fit_cov = self.registrar.fit_covariance(rel, current.get(), self._prev.get())
+        return self._fit_cov
+
     def _keyframe_step(self, j: int, stamp: float, pre: Preprocessed,
-                       current: PreparedCloud) -> tuple[bool, tuple[int, int] | None]:
+                       current: ScanInput) -> tuple[bool, tuple[int, int] | None]:
         """Whether frame j became a keyframe, and the loop it closed as one."""
         if not self.config.odometry.keyframes.enabled:
             return False, None
         with self.clock.timed("keyframe_ms"):
             new = self.keyframes.step(j, pre.source, current)
             if new:
-                self.keyframes.add(j, stamp, pre.map_points, current)
+                cov = None if self._every_frame else self.keyframes.fit_covariance(current.get())
+                if cov is not None:  # the geometry of the stretch to the next keyframe
+                    self._fit_cov = cov
+                self.keyframes.add(j, stamp, pre.map_points, current.get())
         if not new:
             return False, None
         with self.clock.timed("loop_closure_ms"):

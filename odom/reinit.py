@@ -17,6 +17,7 @@ from odom.config import ReinitConfig
 from odom.global_registration import FpfhRansac
 from odom.kiss import FrameIntervals, KissOdometry
 from odom.metrics import Trigger
+from odom.scan_input import ScanInput
 from odom.trajectory import relative, rotation_angle_deg
 from registration.api import PreparedCloud, Registrar, RegistrationResult
 
@@ -83,8 +84,22 @@ class ScanPair:
     source: np.ndarray  # (n, 3) the scan's kiss-icp registration points, sensor frame
     points: np.ndarray  # (m, 3) the scan's kiss-icp map points (voxel / 2), sensor frame
     previous_points: np.ndarray  # (k, 3) the previous scan's map points, its sensor frame
-    current: PreparedCloud | None = None  # RIENet's input of the scan
-    previous: PreparedCloud | None = None  # and of the previous scan
+    current_input: ScanInput | None = None  # RIENet's input of the scan, prepared on first use
+    previous_input: ScanInput | None = None  # and of the previous scan
+
+    @property
+    def current(self) -> PreparedCloud:
+        return self._prepared(self.current_input, "current")
+
+    @property
+    def previous(self) -> PreparedCloud:
+        return self._prepared(self.previous_input, "previous")
+
+    @staticmethod
+    def _prepared(scan: ScanInput | None, which: str) -> PreparedCloud:
+        if scan is None:
+            raise ValueError(f"this scan pair carries no RIENet input for the {which} scan")
+        return scan.get()
 
 
 @dataclass

@@ -42,7 +42,8 @@ class SamplerSettings:
     curriculum_steps: int = 3000  # max gap and augmentation reach their full range after these steps
     yaw_deg: float = 15.0  # global regime: source rotated by uniform yaw in [-yaw, yaw] ...
     tilt_deg: float = 2.0  # ... and roll/pitch in [-tilt, tilt]
-    translation_m: float = 0.0  # ... and shifted by uniform [-t, t] per axis
+    translation_m: float = 0.0  # ... and shifted by uniform [-t, t] along x and y (a longer displacement) ...
+    translation_z_m: float = 0.0  # ... and along z
     guided_fraction: float = 0.5  # share of steps in the guided (odometry) regime
     guided_max_gap: int = 4  # odometry pairs: consecutive scans up to a few dropped frames
     guess_yaw_deg: float = 2.0  # the guess's error: yaw, roll/pitch and per-axis translation
@@ -89,12 +90,15 @@ def rotation_zyx(yaw_deg: float, pitch_deg: float, roll_deg: float) -> np.ndarra
     return Rz @ Ry @ Rx
 
 
-def random_motion(rng: np.random.Generator, yaw_deg: float, tilt_deg: float, translation_m: float) -> np.ndarray:
-    """(4, 4) uniform yaw, roll/pitch and per-axis shift within the given bounds."""
+def random_motion(rng: np.random.Generator, yaw_deg: float, tilt_deg: float, translation_m: float,
+                  translation_z_m: float | None = None) -> np.ndarray:
+    """(4, 4) uniform yaw, roll/pitch and per-axis shift within the given bounds (z: translation_z_m,
+    None: translation_m)."""
     yaw, pitch, roll = rng.uniform(-1, 1, 3) * np.array([yaw_deg, tilt_deg, tilt_deg])
     T = np.eye(4)
     T[:3, :3] = rotation_zyx(yaw, pitch, roll)
-    T[:3, 3] = rng.uniform(-1, 1, 3) * translation_m
+    tz = translation_m if translation_z_m is None else translation_z_m
+    T[:3, 3] = rng.uniform(-1, 1, 3) * np.array([translation_m, translation_m, tz])
     return T
 
 
@@ -167,7 +171,7 @@ class PairSampler:
         if guided:
             err = random_motion(rng, cfg.guess_yaw_deg * f, cfg.guess_tilt_deg * f, cfg.guess_translation_m * f)
             return make_pair(seq, src_i, tgt_i, rng, cfg, guess_error=err)
-        aug = random_motion(rng, cfg.yaw_deg * f, cfg.tilt_deg * f, cfg.translation_m * f)
+        aug = random_motion(rng, cfg.yaw_deg * f, cfg.tilt_deg * f, cfg.translation_m * f, cfg.translation_z_m * f)
         return make_pair(seq, src_i, tgt_i, rng, cfg, augment=aug)
 
 

@@ -17,7 +17,7 @@ from registration.metrics import pair_rotation_deg
 from registration.model import IterationOutput, RIENetOutput
 from registration.pack import PackError, PackSequence, TrainPack, load_pack, save_pack
 from registration.knn import knn_indices
-from registration.pairs import PairSampler, SamplerSettings, network_motion, validation_batches
+from registration.pairs import PairSampler, SamplerSettings, network_motion, random_motion, validation_batches
 from registration.synthetic import random_transform, structured_cloud
 
 REPO = Path(__file__).resolve().parents[1]
@@ -87,7 +87,7 @@ def test_sampler_reference_motion_aligns_the_pair(pack, guided):
     """Each scan holds the whole scene, so the teacher motion of the network's input pair (after the
     augmentation or the guess) must put every source point on a target point (1 cm quantum)."""
     cfg = SamplerSettings(num_points=512, train_points=None, knn=8, max_gap=4, curriculum_steps=0,
-                          yaw_deg=30.0, translation_m=1.0, guided_fraction=1.0 if guided else 0.0)
+                          yaw_deg=30.0, translation_m=1.0, translation_z_m=0.3, guided_fraction=1.0 if guided else 0.0)
     batch = PairSampler(pack, cfg).batch(5, 2)
     assert batch.guided is guided
     assert batch.source.shape == (2, 512, 3) and batch.source_knn.shape == (2, 512, 8)
@@ -95,6 +95,16 @@ def test_sampler_reference_motion_aligns_the_pair(pack, guided):
     # and it is a real motion to undo: without it the pair is off by decimetres at least
     assert float(torch.cdist(batch.source, batch.target).min(dim=2).values.mean()) > 0.05
     np.testing.assert_allclose(batch.T_gt, batch.T_teacher_metric, atol=1e-9)  # teacher = truth here
+
+
+def test_random_motion_bounds_the_horizontal_and_vertical_shift_apart():
+    rng = np.random.default_rng(3)
+    t = np.array([random_motion(rng, 15.0, 2.0, 6.0, 0.2)[:3, 3] for _ in range(300)])  # (300, 3)
+    assert np.abs(t[:, :2]).max() <= 6.0 and np.abs(t[:, :2]).max() > 5.5
+    assert np.abs(t[:, 2]).max() <= 0.2 and np.abs(t[:, 2]).max() > 0.18
+    # without a vertical bound z takes the horizontal one, as the guess error does
+    tz = np.array([random_motion(rng, 0.0, 0.0, 1.0)[2, 3] for _ in range(300)])
+    assert 0.9 < np.abs(tz).max() <= 1.0
 
 
 def test_sampler_is_deterministic_per_step_and_crops(pack):

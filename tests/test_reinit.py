@@ -93,6 +93,9 @@ def test_the_schedule_runs_rienet_on_triggers_and_keyframes_only(tmp_path: Path,
     calls: list[int] = []
     register = fe.registrar.register
     fe.registrar.register = lambda *a, **k: (calls.append(frame), register(*a, **k))[1]
+    prepared: list[int] = []  # the frames whose scan got RIENet's input
+    prepare = fe.registrar.prepare
+    fe.registrar.prepare = lambda *a, **k: (prepared.append(frame), prepare(*a, **k))[1]
     est = []
     for frame in range(len(seq)):
         est.append(fe.process(seq[frame]))
@@ -102,6 +105,9 @@ def test_the_schedule_runs_rienet_on_triggers_and_keyframes_only(tmp_path: Path,
     if schedule == "triggers":
         assert set(calls) == triggered | keyframes
         assert len(calls) == len(triggered) + len(keyframes)  # one RIENet pass each
+        # RIENet's input only where it runs, and frame 2 for the first fit covariance; once each
+        assert sorted(prepared) == sorted({0, 1, 2} | keyframes)
     else:
         assert set(range(1, len(seq))) <= set(calls)  # every frame after the first
         assert len(calls) > len(seq)  # and the keyframe matches besides
+        assert prepared == list(range(len(seq)))
