@@ -78,7 +78,7 @@ class FrameToFrame:
         step.seeded = check.ok and self.departs_from_prediction(res.transform, predicted_rel)
         start = estimate if step.seeded else prev_pose @ predicted_rel
         with self.clock.timed("refine_ms"):
-            icp = self._refine(source, start, prev_pose, predicted_rel, current, previous)
+            icp = self._refine(source, start, prev_pose, predicted_rel, pair)
         if icp is not None and self.triggers.icp_unhealthy(self.kiss, start, icp.pose, None):
             return self._reinitialise(Trigger.ICP_HEALTH, prev_pose, predicted_rel, pair, IcpRun(start, icp.pose))
         if icp is None:  # ICP left the motion model's bounds: keep RIENet's estimate or the prediction
@@ -91,14 +91,19 @@ class FrameToFrame:
 
     def _icp_only(self, prev_pose: np.ndarray, predicted_rel: np.ndarray, pair: ScanPair) -> FrameStep:
         """kiss-icp from the prediction alone (rienet_schedule: triggers), re-initialised when its
-        health fails."""
+        health fails, and held to the motion model's bounds as on the every-frame schedule."""
         start = prev_pose @ predicted_rel
         with self.clock.timed("refine_ms"):
-            icp = self.kiss.align(pair.source, start)
-        if self.triggers.icp_unhealthy(self.kiss, start, icp, None):
-            return self._reinitialise(Trigger.ICP_HEALTH, prev_pose, predicted_rel, pair, IcpRun(start, icp))
-        self.kiss.commit(pair.points, icp)
-        return FrameStep(icp, None, PASSED, weights_fit=False)
+            icp = self._refine(pair.source, start, prev_pose, predicted_rel, pair)
+        if icp is not None and self.triggers.icp_unhealthy(self.kiss, start, icp.pose, None):
+            return self._reinitialise(Trigger.ICP_HEALTH, prev_pose, predicted_rel, pair, IcpRun(start, icp.pose))
+        if icp is None:  # ICP left the motion model's bounds without fitting better: the prediction
+            step = FrameStep(start, None, PASSED, motion_only=True, weights_fit=False)
+            self._icp_rejected(step)  # counted as the icp_rejected fallback
+        else:
+            step = FrameStep(icp.pose, None, PASSED, weights_fit=False, beyond=icp.beyond)
+        self.kiss.commit(pair.points, step.pose)
+        return step
 
     def _reinitialise(self, trigger: Trigger, prev_pose: np.ndarray, predicted_rel: np.ndarray, pair: ScanPair,
                       icp: IcpRun | None = None) -> FrameStep:
@@ -135,14 +140,15 @@ class FrameToFrame:
         return self.kiss.model_error(relative(predicted_rel, estimate)) > factor * self.kiss.threshold
 
     def _refine(self, source: np.ndarray, guess: np.ndarray, prev_pose: np.ndarray, predicted_rel: np.ndarray,
-                current: PreparedCloud, previous: PreparedCloud) -> RefinedPose | None:
+                pair: ScanPair) -> RefinedPose | None:
         """kiss-icp from the guess; None when ICP leaves the motion model's bounds without fitting
-        the previous scan clearly better than the prediction does."""
+        the previous scan clearly better than the prediction does (the pair's RIENet inputs are
+        prepared for that fit, if not yet)."""
         icp = self.kiss.align(source, guess)
         dev_m, dev_deg = motion_deviation(prev_pose @ predicted_rel, icp)
         if dev_m <= self.fallback.max_prediction_dev_m and dev_deg <= self.fallback.max_prediction_dev_deg:
             return RefinedPose(icp, beyond=False)
-        if self.fits_better(relative(prev_pose, icp), predicted_rel, current, previous):
+        if self.fits_better(relative(prev_pose, icp), predicted_rel, pair.current, pair.previous):
             return RefinedPose(icp, beyond=True)
         return None
 

@@ -46,6 +46,15 @@ class SpeedComparison:
         return float(np.median([r.ratio for r in self.rounds]))
 
     @property
+    def ratio_without_reinit(self) -> float | None:
+        """Median over rounds of the ratio with the candidate's re-initialisation time taken out: the
+        start's re-initialisation is a one-off cost that a short sequence weighs heavily; None
+        where the candidate reports no stages."""
+        if not self.rounds or any(r.candidate_stages is None for r in self.rounds):
+            return None
+        return float(np.median([(r.candidate_ms - r.candidate_stages.reinit_ms) / r.baseline_ms for r in self.rounds]))
+
+    @property
     def baseline_ms(self) -> float:
         return float(np.median([r.baseline_ms for r in self.rounds]))
 

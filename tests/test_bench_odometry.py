@@ -110,6 +110,11 @@ def test_interleaved_speed_rounds_and_ratio(kitti_root: Path) -> None:
         assert r.candidate_stages.prepare_ms > 0 and r.candidate_stages.rienet_ms > 0
     medians = result.candidate_stages
     assert medians.refine_ms == float(np.median([r.candidate_stages.refine_ms for r in result.rounds]))
+    # frame 1 is re-initialised (the start); the ratio without it takes exactly that stage out
+    assert all(r.candidate_stages.reinit_ms > 0 for r in result.rounds)
+    assert result.ratio_without_reinit == pytest.approx(float(np.median(
+        [(r.candidate_ms - r.candidate_stages.reinit_ms) / r.baseline_ms for r in result.rounds])), rel=1e-12)
+    assert result.ratio_without_reinit < result.ratio
     assert interleaved_speed(frames, kiss, kiss, rounds=1).candidate_stages is None  # kiss-icp reports no stages
     with pytest.raises(ConfigError, match="rounds"):
         interleaved_speed(frames, kiss, learned, rounds=0)

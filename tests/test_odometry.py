@@ -237,11 +237,11 @@ def test_icp_beyond_the_bounds_stands_only_where_the_scan_fits_it(kitti_root: Pa
     scan = fe.registrar.prepare(seq[3].points)
     noise = np.random.default_rng(0).uniform(-40, 40, (30000, 3))
     garbage = fe.registrar.prepare(noise)
-    assert fe.frame_to_frame.fits_better(true_rel, np.eye(4), scan, fe._prev)  # the true motion against a zero-motion guess
-    assert not fe.frame_to_frame.fits_better(np.eye(4), true_rel, scan, fe._prev)  # and not the other way round
-    assert not fe.frame_to_frame.fits_better(true_rel, np.eye(4), garbage, fe._prev)  # uniform noise fits neither
+    assert fe.frame_to_frame.fits_better(true_rel, np.eye(4), scan, fe._prev.get())  # the true motion against a zero-motion guess
+    assert not fe.frame_to_frame.fits_better(np.eye(4), true_rel, scan, fe._prev.get())  # and not the other way round
+    assert not fe.frame_to_frame.fits_better(true_rel, np.eye(4), garbage, fe._prev.get())  # uniform noise fits neither
     fe.config.odometry.fallback.icp_beyond_bounds_fit_ratio = None
-    assert not fe.frame_to_frame.fits_better(true_rel, np.eye(4), scan, fe._prev)  # switched off
+    assert not fe.frame_to_frame.fits_better(true_rel, np.eye(4), scan, fe._prev.get())  # switched off
 
 
 def test_the_odometry_chain_stays_on_so3(kitti_root: Path) -> None:
@@ -488,10 +488,12 @@ def test_keyframe_factors_cadence(kitti_root: Path) -> None:
     assert none == 0  # random weights never fit the keyframe better than the odometry guess
 
 
-def test_motion_model_fallback_gets_the_motion_model_covariance(kitti_root: Path) -> None:
-    """When ICP leaves the motion model's bounds and RIENet failed too, the pose is the prediction and
-    its factor carries the configured motion-model sigmas, not a 100x-scaled registration covariance
-    (which once gave radians of rotation sigma and an indeterminate ISAM2 system)."""
+@pytest.mark.parametrize("schedule", ["every_frame", "triggers"])
+def test_motion_model_fallback_gets_the_motion_model_covariance(kitti_root: Path, schedule: str) -> None:
+    """When ICP leaves the motion model's bounds and RIENet failed too (or, on the triggers schedule,
+    did not run), the pose is the prediction and its factor carries the configured motion-model
+    sigmas, not a 100x-scaled registration covariance (which once gave radians of rotation sigma
+    and an indeterminate ISAM2 system)."""
     from odom.config import load_config
     from odom.datasets import get_sequence
     from odom.learned import LearnedFrontend
@@ -502,6 +504,7 @@ def test_motion_model_fallback_gets_the_motion_model_covariance(kitti_root: Path
     cfg.odometry.fallback.icp_beyond_bounds_fit_ratio = None  # with no exception for a better fit
     cfg.odometry.reinit.enabled = False  # and no re-initialisation (test_reinit.py)
     cfg.odometry.keyframes.enabled = False
+    cfg.odometry.rienet_schedule = schedule
     seq = get_sequence("kitti/01", kitti_root)
     fe = LearnedFrontend(cfg)
     factors = []
@@ -623,7 +626,7 @@ def test_motion_prior_averages_the_odometry_covariances(kitti_root: Path) -> Non
     assert np.abs(used[-1] - raw[-1]).max() > 1e-3 * np.abs(raw[-1]).max()  # it did average
 
 
-def _fast_start_runs(tmp_path: Path, ratio: float | None) -> tuple[float, float, float, int]:
+def _fast_start_runs(tmp_path: Path, ratio: float | None, schedule: str = "every_frame") -> tuple[float, float, float, int]:
     """(RPE rot deg, RPE trans m, ATE m, frames whose ICP stood beyond the motion bounds) of the odometry-only learned front end on a synthetic drive
     that starts at 2 m per frame, where the first prediction (zero motion) is 2 m off."""
     from odom.metrics import evaluate_trajectory
@@ -631,6 +634,7 @@ def _fast_start_runs(tmp_path: Path, ratio: float | None) -> tuple[float, float,
     def configure(cfg) -> None:
         cfg.odometry.fallback.icp_beyond_bounds_fit_ratio = ratio
         cfg.odometry.reinit.enabled = False  # the motion-bounds path alone (re-initialisation: test_reinit.py)
+        cfg.odometry.rienet_schedule = schedule
 
     fe, seq = start_at_speed(tmp_path / "cache", "fast-start", (20, 22), configure)
     for k in range(25):
@@ -647,6 +651,15 @@ def test_icp_beyond_the_motion_bounds_stands_when_it_fits_better(tmp_path: Path)
     assert rot < 0.05 and trans < 0.07 and ate < 0.3
     assert beyond == 1  # frame 1 only: from then on the prediction carries the speed
     _, trans_rejected, ate_rejected, beyond_rejected = _fast_start_runs(tmp_path, None)
+    assert trans_rejected > 0.5 and ate_rejected > 3.0 and beyond_rejected == 0
+
+
+def test_the_triggers_schedule_holds_icp_to_the_same_motion_bounds(tmp_path: Path) -> None:
+    # RIENet off the frame-to-frame path, ICP from the prediction meets the same bounds and the same
+    # exception for a better fit (its scans are prepared for that fit only)
+    rot, trans, ate, beyond = _fast_start_runs(tmp_path, 0.8, "triggers")
+    assert rot < 0.05 and trans < 0.07 and ate < 0.3 and beyond == 1
+    _, trans_rejected, ate_rejected, beyond_rejected = _fast_start_runs(tmp_path, None, "triggers")
     assert trans_rejected > 0.5 and ate_rejected > 3.0 and beyond_rejected == 0
 
 

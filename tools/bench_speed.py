@@ -57,9 +57,13 @@ def main() -> int:
         split = ", ".join(f"{name.removesuffix('_ms')} {ms:.1f}" for name, ms in asdict(stages).items())
         print(f"{args.method} by stage, ms/frame (median of rounds): {split}")
     print(f"{args.method} / kiss-icp on {args.spec} ({result.frames} frames): {result.ratio:.3f} (median of {len(result.rounds)} rounds)")
+    steady = result.ratio_without_reinit
+    if steady is not None and stages.reinit_ms > 0:
+        print(f"  without its re-initialisations ({stages.reinit_ms:.1f} ms/frame over these frames): {steady:.3f}")
     if args.json is not None:
         data = asdict(result) | {"ratio": result.ratio, "baseline_ms": result.baseline_ms, "candidate_ms": result.candidate_ms,
-                                 "candidate_stages": None if stages is None else asdict(stages)}
+                                 "candidate_stages": None if stages is None else asdict(stages),
+                                 "ratio_without_reinit": steady}
         args.json.write_text(json.dumps(data, indent=2) + "\n")
     return 0
 

@@ -247,7 +247,9 @@ class FrontendSpeedRecord:
     keyframe_ms: float | None = None
     loop_closure_ms: float | None = None
     graph_ms: float | None = None
+    reinit_ms: float | None = None
     other_ms: float | None = None
+    ratio_without_reinit: float | None = None  # the ratio with the start's one-off re-initialisation taken out
 
     @classmethod
     def load(cls, path: Path, row: Row) -> FrontendSpeedRecord:
