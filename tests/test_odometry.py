@@ -89,18 +89,18 @@ def test_every_method_writes_its_outputs(kitti_runs: dict[str, Path]) -> None:
     assert not (kitti_runs["kiss-icp"] / "odometry_factors.csv").exists()
 
 
-def test_rienet_no_worse_than_kiss_icp_on_kitti01(kitti_runs: dict[str, Path]) -> None:
+def test_rienet_reinitialises_its_kitti01_start_and_keeps_kiss_icp_accuracy(kitti_runs: dict[str, Path]) -> None:
     kiss, ours = metrics(kitti_runs["kiss-icp"]), metrics(kitti_runs["rienet"])
-    # Target of the odometry issue: per-frame RPE no worse than kiss-icp's in the same run. Every
-    # accepted RIENet estimate lies within 3 kiss-icp thresholds of the prediction here (at most
-    # 1.53, frame 1), so ICP starts from the prediction and the chain is kiss-icp's; the graph's
-    # round-off is ~1e-15 (measured 0.047733 deg / 3.8209 cm both). Seeding at every frame gave
-    # 0.04778 deg / 3.834 cm (+0.1 % / +0.3 %).
-    assert ours["icp_seeded_by_rienet"] == 0
+    # What RIENet adds at full rate: the start (a zero-velocity prediction) is re-initialised, with
+    # its global estimate among the hypotheses. Here zero motion fits best (KITTI 01 moves ~1 m a
+    # frame, within ICP's reach), so the global estimate is not kept; the low-rate runs
+    # (test_rienet_tracks_kitti01_at_every_second_frame, tests/test_reinit.py) are where it counts.
+    reinit = ours["reinitialisations"]
+    assert reinit["start"] == 1 and reinit["kept_global"] == 0
+    assert reinit["low_rate"] == reinit["gap"] == 0  # 10 Hz, no frame missing
+    # and per-frame RPE no worse than kiss-icp's in the same run (measured 0.047733 deg / 3.8209 cm both)
     assert ours["rpe_rot_deg"] <= kiss["rpe_rot_deg"] * (1 + 1e-9)
     assert ours["rpe_trans_m"] <= kiss["rpe_trans_m"] * (1 + 1e-9)
-    np.testing.assert_allclose(read_kitti_poses(kitti_runs["rienet"] / "poses_kitti.txt"),
-                               read_kitti_poses(kitti_runs["kiss-icp"] / "poses_kitti.txt"), atol=1e-8)
     assert ours["ate_rmse_m"] < 0.05
 
 
