@@ -113,6 +113,10 @@ class ReinitConfig(StrictModel):
     max_correction_thresholds: float | None = Field(3.0, gt=0.0)
     max_fit_m: float | None = Field(None, gt=0.0)  # ICP's mean truncated residual to the previous scan
     fit_max_distance_m: float = Field(2.0, gt=0.0)  # residual truncation of the fit [m]
+    # Each hypothesis's ICP stops after this many iterations and only the winner's runs on to
+    # convergence: from a wrong start kiss-icp spends its 500 iterations (seconds a scan) in vain.
+    # None: every hypothesis to convergence.
+    hypothesis_icp_iterations: int | None = Field(30, ge=1)
     # Another hypothesis replaces the default one (ICP's own result on an ICP-health trigger, else
     # the prediction) only with a fit below this fraction of the default's: where the scene is
     # degenerate, fits barely differ and the default stands

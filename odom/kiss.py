@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from kiss_icp.config import load_config as kiss_load_config
 from kiss_icp.kiss_icp import KissICP
+from kiss_icp.registration import Registration
 
 from odom.config import KissIcpConfig
 from odom.trajectory import orthonormalize, se3_power
@@ -57,6 +58,7 @@ class KissOdometry:
         # Sensor periods the last motion spans (2 after a dropped frame): deskewing takes one sweep's
         # share of it. 1 is kiss-icp's own model.
         self.delta_periods = 1
+        self._short: dict[int, Registration] = {}  # registrations with fewer iterations (re-initialisation)
 
     @property
     def last_pose(self) -> np.ndarray:
@@ -92,9 +94,10 @@ class KissOdometry:
         self._commit(frame, pose)
         return KissStep(pose, guess, source, frame)
 
-    def align(self, source: np.ndarray, initial_guess: np.ndarray) -> np.ndarray:
-        """ICP against the local map only; call commit() to accept the result."""
-        return self._align(source, initial_guess)
+    def align(self, source: np.ndarray, initial_guess: np.ndarray, max_iterations: int | None = None) -> np.ndarray:
+        """ICP against the local map only, for at most max_iterations (None: kiss-icp's own limit);
+        call commit() to accept the result."""
+        return self._align(source, initial_guess, max_iterations)
 
     def commit(self, frame: np.ndarray, pose: np.ndarray, reference: np.ndarray | None = None) -> None:
         """Accept a pose for this scan: update the local map, threshold and motion model. The
@@ -117,12 +120,21 @@ class KissOdometry:
     def config(self):
         return self._kiss.config
 
-    def _align(self, source: np.ndarray, guess: np.ndarray) -> np.ndarray:
+    def _registration(self, max_iterations: int | None) -> Registration:
+        """kiss-icp's registration, or one that stops after max_iterations (kept per limit)."""
+        if max_iterations is None:
+            return self._kiss.registration
+        if max_iterations not in self._short:
+            reg = self._kiss.config.registration
+            self._short[max_iterations] = Registration(max_iterations, reg.convergence_criterion, reg.max_num_threads)
+        return self._short[max_iterations]
+
+    def _align(self, source: np.ndarray, guess: np.ndarray, max_iterations: int | None = None) -> np.ndarray:
         k = self._kiss
         if k.local_map.empty():
             return guess
         sigma = k.adaptive_threshold.get_threshold()
-        return k.registration.align_points_to_map(
+        return self._registration(max_iterations).align_points_to_map(
             points=source,
             voxel_map=k.local_map,
             initial_guess=orthonormalize(guess),  # Sophus aborts the process on a 1e-8 deviation

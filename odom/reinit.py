@@ -153,7 +153,14 @@ class Reinitialiser:
         best = min(plausible, key=lambda h: h.fit_m)
         if best.fit_m >= self.config.switch_fit_ratio * default.fit_m:
             best = default
-        return Reinit(trigger, best, hypotheses)
+        return Reinit(trigger, self._converged(best, prev_pose, scan.source, fit), hypotheses)
+
+    def _converged(self, best: Hypothesis, prev_pose: np.ndarray, source: np.ndarray, fit: ScanFit) -> Hypothesis:
+        """The winner with its ICP run on to convergence (an ICP-health trigger's own ICP has)."""
+        if self.config.hypothesis_icp_iterations is None or best.name == "icp":
+            return best
+        pose = self.kiss.align(source, best.pose)
+        return Hypothesis(best.name, best.start, pose, fit.error(relative(prev_pose, pose), source))
 
     @staticmethod
     def _turn_deg(h: Hypothesis, prev_pose: np.ndarray, predicted_rel: np.ndarray) -> float:
@@ -161,7 +168,7 @@ class Reinitialiser:
         return float(rotation_angle_deg(relative(predicted_rel, relative(prev_pose, h.pose))[:3, :3]))
 
     def _refined(self, name: str, start: np.ndarray, prev_pose: np.ndarray, source: np.ndarray, fit: ScanFit) -> Hypothesis:
-        pose = self.kiss.align(source, prev_pose @ start)
+        pose = self.kiss.align(source, prev_pose @ start, self.config.hypothesis_icp_iterations)
         return Hypothesis(name, start, pose, fit.error(relative(prev_pose, pose), source))
 
 
