@@ -365,6 +365,59 @@ groups:
           kiss-icp's error there is mostly height errors that come and go with the terrain, which a
           closure at the end cannot correct.
 
+      - name: schedule-accuracy
+        title: RIENet only where it can change the outcome (`rienet_schedule`)
+        intro: |
+          `every_frame` (the default) runs RIENet's frame-to-frame match on every frame;
+          `triggers` runs RIENet only on re-initialisations and on frames that become keyframes,
+          and takes kiss-icp from the prediction elsewhere, held to the same motion bounds, with
+          the latest network-free fit covariance (refreshed at each keyframe). Other jobs shared
+          the CPU: times are pessimistic.
+        configs:
+          - {name: triggers.yaml, text: "odometry: {rienet_schedule: triggers}"}
+        commands:
+          - python tools/run_sequence.py kitti/01 --data-root ../shared/data/kitti --method kiss-icp --no-progress --output {out}/kitti01_kiss-icp
+          - python tools/run_sequence.py kitti/01 --data-root ../shared/data/kitti --no-progress --output {out}/kitti01_every_frame
+          - python tools/run_sequence.py kitti/01 --data-root ../shared/data/kitti --config {out}/triggers.yaml --no-progress --output {out}/kitti01_triggers
+          - python tools/run_sequence.py synthetic/town --method kiss-icp --no-progress --output {out}/town_kiss-icp
+          - python tools/run_sequence.py synthetic/town --no-progress --output {out}/town_every_frame
+          - python tools/run_sequence.py synthetic/town --config {out}/triggers.yaml --no-progress --output {out}/town_triggers
+          - >-
+            python tools/run_sequence.py synthetic/08 --path-from ../shared/data/kitti-gt-poses
+            --no-progress --output {out}/syn08_every_frame
+          - >-
+            python tools/run_sequence.py synthetic/08 --path-from ../shared/data/kitti-gt-poses --config {out}/triggers.yaml
+            --no-progress --output {out}/syn08_triggers
+        table:
+          source: odometry
+          labels: [sequence, method]
+          columns:
+            - {header: "t_rel [%]", cell: "{kitti_t_rel_pct:.4g}"}
+            - {header: "ATE [m]", cell: "{ate_rmse_m:.4g}"}
+            - {header: "end error [m]", cell: "{end_error_m:.4g}"}
+            - {header: "RPE rot [deg]", cell: "{rpe_rot_deg:.4g}"}
+            - {header: "RPE trans [m]", cell: "{rpe_trans_m:.4g}"}
+            - {header: loop closures, cell: "{loop_closures}"}
+            - {header: "ms/frame", cell: "{ms_per_frame:.0f}"}
+            - {header: "peak RSS [MiB]", cell: "{peak_rss_mb:.0f}"}
+          rows:
+            - {labels: ["KITTI 01, 40 frames", kiss-icp], file: kitti01_kiss-icp/metrics.json, method: kiss-icp}
+            - {labels: ["", "rienet, every_frame"], file: kitti01_every_frame/metrics.json, method: rienet}
+            - {labels: ["", "rienet, triggers"], file: kitti01_triggers/metrics.json, method: rienet}
+            - {labels: ["synthetic/town, 1028 frames", kiss-icp], file: town_kiss-icp/metrics.json, method: kiss-icp}
+            - {labels: ["", "rienet, every_frame"], file: town_every_frame/metrics.json, method: rienet}
+            - {labels: ["", "rienet, triggers"], file: town_triggers/metrics.json, method: rienet}
+            - {labels: ["synthetic/08, 4071 frames", "rienet, every_frame"], file: syn08_every_frame/metrics.json, method: rienet}
+            - {labels: ["", "rienet, triggers"], file: syn08_triggers/metrics.json, method: rienet}
+        notes: |
+          - KITTI 01: both schedules give kiss-icp's trajectory. The town: `triggers` is slightly
+          better in every column and takes 0.40× the every-frame schedule's time per frame.
+          - Along the KITTI 08 path kiss-icp has t_rel 0.469 %, ATE 4.77 m and end error 6.60 m
+          ("Synthetic sensor along the KITTI paths"). Both schedules end ~27 m off: the final graph
+          bends the start (motions 15–18, 1.2–2.4° each after optimisation, against 0.1–1.1° in the
+          odometry chain), where the start-up and re-initialised factors are the weakest, to absorb
+          the loop closures' correction. Peak RSS over the 4071 frames is 1.2 GB.
+
       - name: dropped-frames
         title: A lossy sensor link (30 % of the frames dropped)
         intro: |
@@ -503,14 +556,15 @@ groups:
           FPFH+RANSAC's re-initialisation keeps it at 0.084° / 6.5 cm. RIENet's global estimate
           never wins a re-initialisation there, so `rienet` is lost as kiss-icp is: its global regime
           does not register scans 8 m apart (MODEL_CARD).
-          - Along the KITTI 08 path `rienet` has the lowest t_rel at every 4th frame (9.84 % against
-          19.18 % and 28.79 %) and with 30 % of the frames dropped (1.20 % against 1.48 % and
-          4.58 %), but with no global estimate kept: the gains are the learned front end's motion
-          bounds and interval-aware prediction. At every 8th frame it is lost (102.8 %) where
-          kiss-icp+fpfh equals kiss-icp (37.7 %).
-          - Time per re-initialisation: RIENet 1.5–3.9 s on KITTI 01 against FPFH's 5.2–7.3 s (2–4.5×
-          less), about equal on the sparser synthetic scans (0.3–1.3 s each). Both include the ICP of
-          every hypothesis and the fit.
+          - Along the KITTI 08 path `kiss-icp+fpfh` has the lowest t_rel at every 4th frame (7.53 %
+          against `rienet`'s 9.84 % and kiss-icp's 28.79 %); with 30 % of the frames dropped `rienet`
+          has (1.20 % against 1.36 % and 4.58 %), with no global estimate kept: the gains are the
+          learned front end's motion bounds and interval-aware prediction. At every 8th frame it is
+          lost (102.8 %) where kiss-icp+fpfh equals kiss-icp (37.7 %).
+          - Time per re-initialisation, with three other jobs on the 2-core CPU: RIENet 2.3–5.4 s on
+          KITTI 01 against FPFH's 9.4–13.5 s (2.4–5.3× less); 0.6–1.3 s against 0.36–1.9 s on the
+          sparser synthetic scans. Both include every hypothesis's ICP (30 iterations each) and the
+          winner's to convergence.
           - At full rate on KITTI 01 every method gives kiss-icp's figures; the first 400 scans along
           the KITTI 08 path are the start that docs/decisions.md describes, where `rienet` without
           its loop closures drifts more than kiss-icp (1.61 % against 0.57 %), with or without
@@ -518,8 +572,8 @@ groups:
 
   - title: Speed
     intro: |
-      The target is a learned front end within 1.5× kiss-icp's time per frame, and a fast-preset
-      registration within 60 ms and 1 GB of memory.
+      The targets are a learned front end within 1.2× kiss-icp's time per frame at full rate, and
+      a fast-preset registration within 60 ms and 1 GB of memory.
     sections:
       - name: frontend-speed
         title: The front ends frame by frame
@@ -545,10 +599,48 @@ groups:
             - {labels: ["KITTI raw city, 78 frames"], file: city.json}
             - {labels: ["KITTI 01 highway, 40 frames"], file: kitti01.json}
         notes: |
-          The learned front end adds 34–43 ms per frame to kiss-icp's work whatever the scan, so the
-          1.5× target holds where kiss-icp itself is slow (KITTI 01's highway, ~87 ms a frame here)
-          and not on the city scans (~23 ms). `bench_odometry`'s ratio on KITTI 01 (above) includes
+          The learned front end on every frame adds 34–43 ms per frame to kiss-icp's work whatever
+          the scan, so it stays within 1.5× where kiss-icp itself is slow (KITTI 01's highway, ~87 ms
+          a frame here) and not on the city scans (~23 ms). `bench_odometry`'s ratio on KITTI 01 (above) includes
           each frame's scan reading, which both methods pay.
+
+      - name: schedule-speed
+        title: The schedules frame by frame
+        intro: |
+          The commands of "The front ends frame by frame" for both schedules, with one training
+          thread on the other core (ratios in one process count; absolute times are pessimistic).
+          "without re-initialisation" takes the start's one re-initialisation out of the learned
+          front end's time: a one-off cost that 40 or 78 frames weigh heavily.
+        configs:
+          - {name: triggers.yaml, text: "odometry: {rienet_schedule: triggers}"}
+        commands:
+          - python tools/bench_speed.py ../shared/data/kitti-raw-2011_09_26/velodyne --rounds 2 --json {out}/city_every_frame.json
+          - python tools/bench_speed.py ../shared/data/kitti-raw-2011_09_26/velodyne --rounds 2 --config {out}/triggers.yaml --json {out}/city_triggers.json
+          - python tools/bench_speed.py kitti/01 --data-root ../shared/data/kitti --rounds 3 --json {out}/kitti01_every_frame.json
+          - python tools/bench_speed.py kitti/01 --data-root ../shared/data/kitti --rounds 3 --config {out}/triggers.yaml --json {out}/kitti01_triggers.json
+        table:
+          source: frontend-speed
+          labels: [scans, schedule]
+          columns:
+            - {header: "kiss-icp [ms/frame]", cell: "{baseline_range}"}
+            - {header: "rienet [ms/frame]", cell: "{candidate_range}"}
+            - {header: rienet / kiss-icp (rounds), cell: "{ratio:.3f} ({ratio_range})"}
+            - {header: without re-initialisation, cell: "{ratio_without_reinit:.3f}"}
+            - header: "rienet by stage [ms/frame]: prepare / rienet / refine / covariance / keyframe / reinit / other"
+              cell: "{prepare_ms:.1f} / {rienet_ms:.1f} / {refine_ms:.1f} / {covariance_ms:.1f} / {keyframe_ms:.1f} / {reinit_ms:.1f} / {other_ms:.1f}"
+          rows:
+            - {labels: ["KITTI raw city, 78 frames", every_frame], file: city_every_frame.json}
+            - {labels: ["", triggers], file: city_triggers.json}
+            - {labels: ["KITTI 01 highway, 40 frames", every_frame], file: kitti01_every_frame.json}
+            - {labels: ["", triggers], file: kitti01_triggers.json}
+        notes: |
+          On the city scans `triggers` takes 1.30× kiss-icp's time (1.09× without the start's
+          re-initialisation), against 4.90× for `every_frame` in the same conditions; on KITTI 01
+          1.39× (1.26×) against 2.13×. Neither meets the 1.2× target over a whole run: the keyframe
+          matches (RIENet on each new keyframe, every ~4 m) and the start's re-initialisation
+          remain, and on 40 or 78 frames the one re-initialisation weighs 0.13–0.21 of kiss-icp's
+          time. Under load the network's stages slow far more than kiss-icp's ICP: quiet, the
+          every-frame ratio is 2.51× and 1.47× ("The front ends frame by frame").
 
       - name: registration-speed
         title: Registration
