@@ -368,17 +368,11 @@ groups:
       - name: schedule-accuracy
         title: RIENet only where it can change the outcome (`rienet_schedule`)
         intro: |
-          `every_frame` (the default) runs RIENet's frame-to-frame match on every frame;
-          `triggers` runs RIENet only on re-initialisations and on frames that become keyframes,
-          and takes kiss-icp from the prediction elsewhere, held to the same motion bounds, with
-          the latest network-free fit covariance (refreshed at each keyframe). Other jobs shared
-          the CPU: times are pessimistic.
+          `every_frame` (the default) runs RIENet on every frame; `triggers` only on
+          re-initialisations and keyframes (docs/decisions.md). Other jobs shared the CPU.
         configs:
           - {name: triggers.yaml, text: "odometry: {rienet_schedule: triggers}"}
         commands:
-          - python tools/run_sequence.py kitti/01 --data-root ../shared/data/kitti --method kiss-icp --no-progress --output {out}/kitti01_kiss-icp
-          - python tools/run_sequence.py kitti/01 --data-root ../shared/data/kitti --no-progress --output {out}/kitti01_every_frame
-          - python tools/run_sequence.py kitti/01 --data-root ../shared/data/kitti --config {out}/triggers.yaml --no-progress --output {out}/kitti01_triggers
           - python tools/run_sequence.py synthetic/town --method kiss-icp --no-progress --output {out}/town_kiss-icp
           - python tools/run_sequence.py synthetic/town --no-progress --output {out}/town_every_frame
           - python tools/run_sequence.py synthetic/town --config {out}/triggers.yaml --no-progress --output {out}/town_triggers
@@ -401,22 +395,19 @@ groups:
             - {header: "ms/frame", cell: "{ms_per_frame:.0f}"}
             - {header: "peak RSS [MiB]", cell: "{peak_rss_mb:.0f}"}
           rows:
-            - {labels: ["KITTI 01, 40 frames", kiss-icp], file: kitti01_kiss-icp/metrics.json, method: kiss-icp}
-            - {labels: ["", "rienet, every_frame"], file: kitti01_every_frame/metrics.json, method: rienet}
-            - {labels: ["", "rienet, triggers"], file: kitti01_triggers/metrics.json, method: rienet}
             - {labels: ["synthetic/town, 1028 frames", kiss-icp], file: town_kiss-icp/metrics.json, method: kiss-icp}
             - {labels: ["", "rienet, every_frame"], file: town_every_frame/metrics.json, method: rienet}
             - {labels: ["", "rienet, triggers"], file: town_triggers/metrics.json, method: rienet}
             - {labels: ["synthetic/08, 4071 frames", "rienet, every_frame"], file: syn08_every_frame/metrics.json, method: rienet}
             - {labels: ["", "rienet, triggers"], file: syn08_triggers/metrics.json, method: rienet}
         notes: |
-          - KITTI 01: both schedules give kiss-icp's trajectory. The town: `triggers` is slightly
-          better in every column and takes 0.40× the every-frame schedule's time per frame.
+          - On KITTI 01 both give kiss-icp's trajectory. On the town `triggers` is slightly better
+          in every column, in 0.40× the time.
           - Along the KITTI 08 path kiss-icp has t_rel 0.469 %, ATE 4.77 m and end error 6.60 m
           ("Synthetic sensor along the KITTI paths"). Both schedules end ~27 m off: the final graph
           bends the start (motions 15–18, 1.2–2.4° each after optimisation, against 0.1–1.1° in the
           odometry chain), where the start-up and re-initialised factors are the weakest, to absorb
-          the loop closures' correction. Peak RSS over the 4071 frames is 1.2 GB.
+          the loop closures' correction. `triggers` loses 5 % of t_rel there and gains 2.5 % of ATE.
 
       - name: dropped-frames
         title: A lossy sensor link (30 % of the frames dropped)
@@ -565,10 +556,8 @@ groups:
           KITTI 01 against FPFH's 9.4–13.5 s (2.4–5.3× less); 0.6–1.3 s against 0.36–1.9 s on the
           sparser synthetic scans. Both include every hypothesis's ICP (30 iterations each) and the
           winner's to convergence.
-          - At full rate on KITTI 01 every method gives kiss-icp's figures; the first 400 scans along
-          the KITTI 08 path are the start that docs/decisions.md describes, where `rienet` without
-          its loop closures drifts more than kiss-icp (1.61 % against 0.57 %), with or without
-          re-initialisation.
+          - At full rate on KITTI 01 every method gives kiss-icp's figures; on the KITTI 08 path's
+          first 400 scans `rienet` without its loop closures drifts more (1.61 % against 0.57 %).
 
   - title: Speed
     intro: |
@@ -607,10 +596,8 @@ groups:
       - name: schedule-speed
         title: The schedules frame by frame
         intro: |
-          The commands of "The front ends frame by frame" for both schedules, with one training
-          thread on the other core (ratios in one process count; absolute times are pessimistic).
-          "without re-initialisation" takes the start's one re-initialisation out of the learned
-          front end's time: a one-off cost that 40 or 78 frames weigh heavily.
+          "The front ends frame by frame" for both schedules, other jobs on the CPU. "without
+          re-initialisation" takes the start's one-off re-initialisation out.
         configs:
           - {name: triggers.yaml, text: "odometry: {rienet_schedule: triggers}"}
         commands:
@@ -634,13 +621,9 @@ groups:
             - {labels: ["KITTI 01 highway, 40 frames", every_frame], file: kitti01_every_frame.json}
             - {labels: ["", triggers], file: kitti01_triggers.json}
         notes: |
-          On the city scans `triggers` takes 1.30× kiss-icp's time (1.09× without the start's
-          re-initialisation), against 4.90× for `every_frame` in the same conditions; on KITTI 01
-          1.39× (1.26×) against 2.13×. Neither meets the 1.2× target over a whole run: the keyframe
-          matches (RIENet on each new keyframe, every ~4 m) and the start's re-initialisation
-          remain, and on 40 or 78 frames the one re-initialisation weighs 0.13–0.21 of kiss-icp's
-          time. Under load the network's stages slow far more than kiss-icp's ICP: quiet, the
-          every-frame ratio is 2.51× and 1.47× ("The front ends frame by frame").
+          `triggers` misses the 1.2× target over these short runs by the keyframe matches (every
+          ~4 m) and the start's re-initialisation (0.13–0.21 of kiss-icp's time here). Under load the
+          network slows far more than kiss-icp's ICP: quiet, `every_frame` is 2.51× and 1.47×.
 
       - name: registration-speed
         title: Registration
