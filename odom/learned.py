@@ -21,9 +21,9 @@ from odom.frontend import BAD_SCAN_DETAIL, FrameEstimate, FrontendSummary
 from odom.keyframes import Keyframes
 from odom.kiss import FrameIntervals, KissOdometry, Preprocessed
 from odom.loops import LoopCloser
+from odom.metrics import FallbackCounts, FallbackReason, ReinitCounts, StageTimes
 from odom.reinit import ScanPair
 from odom.scan_input import ScanInput
-from odom.metrics import FallbackCounts, FallbackReason, ReinitCounts, StageTimes
 from odom.stages import StageClock
 from odom.startup import StartupUncertainty
 from odom.trajectory import orthonormalize, relative
@@ -66,7 +66,7 @@ class LearnedFrontend:
         self._set_prediction_scale(frame.timestamp)
         pre = self.kiss.preprocess(frame.points, frame.point_times)
         # RIENet's own 0.3 m voxels
-        current = ScanInput(self.registrar, pre.full, self.clock, features=self._every_frame, eager=self._every_frame)
+        current = ScanInput(self.registrar, pre.full, self.clock, eager=self._every_frame)
         if self._prev is None:
             est = self._first_scan(frame, pre, current)
         else:
@@ -141,9 +141,9 @@ class LearnedFrontend:
         return cov + self._startup.extra_covariance(relative(predicted_rel, rel)) / step.scale, step.scale, True
 
     def _fit_covariance(self, rel: np.ndarray, current: ScanInput) -> np.ndarray | None:
-        """The network-free covariance of T_{j-1, j} = rel from the two scans' fit; on the triggers
-        schedule, where either scan is unprepared, the latest one instead."""
-        if self._every_frame or (current.ready and self._prev.ready) or self._fit_cov is None:
+        """The network-free covariance of T_{j-1, j} = rel from the two scans' fit where both are
+        prepared (always on the every-frame schedule), else the latest one."""
+        if (current.ready and self._prev.ready) or self._fit_cov is None:
             self._fit_cov = self.registrar.fit_covariance(rel, current.get(), self._prev.get())
         return self._fit_cov
 

@@ -16,10 +16,12 @@ from registration.api import PreparedCloud, Registrar
 class ScanInput:
     """The scan `xyz` (n, 3), sensor frame, and its PreparedCloud once asked for."""
 
-    def __init__(self, registrar: Registrar, xyz: np.ndarray, clock: StageClock, features: bool, eager: bool) -> None:
+    def __init__(self, registrar: Registrar, xyz: np.ndarray, clock: StageClock, eager: bool) -> None:
+        """eager: prepare now, with the target features (every frame will be a target); else on
+        first use, the features left to the first registration that needs them."""
         self.registrar = registrar
         self.clock = clock
-        self.features = features  # the target features at once (every frame will be a target)
+        self.eager = eager
         self._xyz: np.ndarray | None = xyz
         self._cloud: PreparedCloud | None = None
         if eager:
@@ -34,6 +36,6 @@ class ScanInput:
         """The prepared cloud, preparing it on the first call (timed as the prepare stage)."""
         if self._cloud is None:
             with self.clock.timed("prepare_ms"):
-                self._cloud = self.registrar.prepare(self._xyz, features=self.features)
+                self._cloud = self.registrar.prepare(self._xyz, features=self.eager)
             self._xyz = None  # the prepared cloud is all that is needed from here on
         return self._cloud
