@@ -145,7 +145,7 @@ def test_ctrl_c_in_run_sequence_finishes_with_exit_code_130(short_sequence, tmp_
     assert read_frame_indices(out / "frames.txt") == list(range(done))
     # evaluate.py scores the stopped run against the matching ground-truth lines, by its frames.txt
     # (--calib: in the LiDAR frame, as the run measures)
-    root = tmp_path / "cache" / "synthetic"
+    (root,) = (tmp_path / "cache" / "synthetic").glob("interrupt-*")  # the settings' own cache folder
     ev = subprocess.run([sys.executable, str(REPO / "tools" / "evaluate.py"), str(root / "poses" / "interrupt.txt"),
                          str(poses), "--calib", str(root / "sequences" / "interrupt" / "calib.txt"), "--json",
                          str(tmp_path / "ev.json")], cwd=REPO, capture_output=True, text=True, timeout=300)

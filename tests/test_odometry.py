@@ -278,12 +278,13 @@ def test_garbage_scan_midway_falls_back(tmp_path: Path) -> None:
     first = tmp_path / "first"
     run_tool("synthetic/garbage", "--config", str(cfg), "--frames", "0:2", "--method", "kiss-icp",
              "--output", str(first))
-    seq_dir = tmp_path / "cache" / "synthetic" / "sequences" / "garbage"
+    (cached,) = (tmp_path / "cache" / "synthetic").glob("garbage-*")  # the settings' own cache folder
+    seq_dir = cached / "sequences" / "garbage"
     # A copy in the KITTI layout with scan 20 replaced by uniform noise (a valid file, garbage content).
     root = tmp_path / "kitti"
     shutil.copytree(seq_dir, root / "sequences" / "00")
     (root / "poses").mkdir()
-    shutil.copy(tmp_path / "cache" / "synthetic" / "poses" / "garbage.txt", root / "poses" / "00.txt")
+    shutil.copy(cached / "poses" / "garbage.txt", root / "poses" / "00.txt")
     noise = np.random.default_rng(0).uniform(-40, 40, (30000, 4)).astype(np.float32)
     noise.tofile(root / "sequences" / "00" / "velodyne" / "000020.bin")
     out = tmp_path / "out"

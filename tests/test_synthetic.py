@@ -86,6 +86,54 @@ def test_cache_reused_regenerated_when_stale(tmp_path: Path) -> None:
     assert calls == [1, 2, 3, 4]
 
 
+def _generate_counting(cache: str, out: str) -> None:
+    """In a child process: cached_synthetic of TINY seed 2, the frames it generated written to `out`."""
+    from odom.datasets.synthetic_cache import cached_synthetic
+
+    calls: list[int] = []
+    cached_synthetic(Path(cache), "s", SyntheticConfig(seed=2, **TINY), progress=lambda i, n: calls.append(i))
+    Path(out).write_text(str(len(calls)))
+
+
+def test_cache_keeps_one_folder_per_settings_and_generates_under_a_lock(tmp_path: Path) -> None:
+    import multiprocessing
+
+    from odom.datasets.synthetic_cache import cached_synthetic, synthetic_root
+
+    full, short = SyntheticConfig(seed=1, **TINY), SyntheticConfig(seed=1, **dict(TINY, max_frames=3))
+    calls: list[int] = []
+    a = cached_synthetic(tmp_path, "s", full, progress=lambda i, n: calls.append(i))
+    digest = _digest(a, "s")
+    b = cached_synthetic(tmp_path, "s", short, progress=lambda i, n: calls.append(i))
+    assert a != b and a == synthetic_root(tmp_path, "s", full) and b.parent == a.parent == tmp_path
+    assert calls == [1, 2, 3, 4, 1, 2, 3]
+    # the short run did not touch the full run's scans, and the full one is still cached
+    assert _digest(a, "s") == digest and len(list((a / "sequences" / "s" / "velodyne").glob("*.bin"))) == 4
+    calls.clear()
+    assert cached_synthetic(tmp_path, "s", full, progress=lambda i, n: calls.append(i)) == a and calls == []
+    # two processes asking for one new setting at once: one generates, the other waits and reuses it
+    ctx = multiprocessing.get_context("spawn")
+    jobs = [ctx.Process(target=_generate_counting, args=(str(tmp_path), str(tmp_path / f"n{k}"))) for k in range(2)]
+    for job in jobs:
+        job.start()
+    for job in jobs:
+        job.join(timeout=300)
+        assert job.exitcode == 0
+    assert sorted(int((tmp_path / f"n{k}").read_text()) for k in range(2)) == [0, 4]
+
+
+def test_cache_adopts_a_flat_layout_cache_without_generating(tmp_path: Path) -> None:
+    from odom.datasets.synthetic_cache import cached_synthetic
+
+    config = SyntheticConfig(seed=3, **TINY)
+    ensure_synthetic(tmp_path, "s", config)  # CACHE/sequences/s: one folder per name
+    digest = _digest(tmp_path, "s")
+    calls: list[int] = []
+    root = cached_synthetic(tmp_path, "s", config, progress=lambda i, n: calls.append(i))
+    assert calls == [] and root != tmp_path and _digest(root, "s") == digest
+    assert not (tmp_path / "sequences" / "s").exists() and not (tmp_path / "poses" / "s.txt").exists()
+
+
 def test_ground_truth_matches_drive(town) -> None:
     root, name, config = town
     Tr = kitti_tr()
@@ -322,11 +370,11 @@ def test_a_sweep_from_one_pose_is_the_scan_and_deskews_with_the_true_motion() ->
 
 def test_sweep_distortion_writes_timed_ply_scans_and_keeps_old_caches_valid(tmp_path: Path) -> None:
     from odom.datasets import get_sequence
-    from odom.datasets.synthetic import _manifest
+    from odom.datasets.synthetic import generation_key
 
-    assert "sweep_distortion" not in _manifest("s", SyntheticConfig(**TINY), None)["config"]
+    assert "sweep_distortion" not in generation_key("s", SyntheticConfig(**TINY), None)["config"]
     config = SyntheticConfig(sweep_distortion=True, **TINY)
-    assert _manifest("s", config, None)["config"]["sweep_distortion"] is True
+    assert generation_key("s", config, None)["config"]["sweep_distortion"] is True
     ensure_synthetic(tmp_path, "s", config)
     velodyne = tmp_path / "sequences" / "s" / "velodyne"
     assert len(list(velodyne.glob("*.ply"))) == 4 and not list(velodyne.glob("*.bin"))

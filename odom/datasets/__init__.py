@@ -147,7 +147,8 @@ def get_sequence(
             raise DatasetError(f"{root}: KITTI root is not a directory")
         return KittiSequence(root, name, correct_scan=correct_kitti_scan)
     if spec.startswith("synthetic/"):
-        from odom.datasets.synthetic import SyntheticConfig, ensure_synthetic
+        from odom.datasets.synthetic import SyntheticConfig
+        from odom.datasets.synthetic_cache import cached_synthetic
 
         name = spec.split("/", 1)[1]
         if not name:
@@ -155,7 +156,7 @@ def get_sequence(
         root = Path(cache_dir or default_cache_dir()) / "synthetic"
         config = synthetic_config or SyntheticConfig()
         path_from = path_for_name(path_from, name)
-        ensure_synthetic(root, name, config, path_from=path_from, progress=progress)
+        root = cached_synthetic(root, name, config, path_from=path_from, progress=progress)
         return KittiSequence(root, name, correct_scan=False)
     path = Path(spec)
     if path.is_dir():

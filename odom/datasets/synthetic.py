@@ -119,7 +119,8 @@ def manifest_path(root: Path, name: str) -> Path:
     return Path(root) / "sequences" / name / MANIFEST_NAME
 
 
-def _manifest(name: str, config: SyntheticConfig, path_from: Path | None) -> dict:
+def generation_key(name: str, config: SyntheticConfig, path_from: Path | None) -> dict:
+    """What a cached sequence was generated from; equal keys give the same scans."""
     src = None
     if path_from is not None:
         try:
@@ -135,7 +136,7 @@ def _manifest(name: str, config: SyntheticConfig, path_from: Path | None) -> dic
             "config": config.model_dump(exclude=exclude), "path_from": src}
 
 
-def _is_fresh(root: Path, name: str, expected: dict) -> bool:
+def is_fresh(root: Path, name: str, expected: dict) -> bool:
     mpath = manifest_path(root, name)
     try:
         stored = json.loads(mpath.read_text())
@@ -156,8 +157,8 @@ def ensure_synthetic(root: Path, name: str, config: SyntheticConfig, path_from: 
                      progress: Callable[[int, int], None] | None = None) -> Path:
     """Generate ROOT/sequences/NAME (KITTI layout) unless a cache with the same config exists; returns root."""
     root = Path(root)
-    expected = _manifest(name, config, path_from)
-    if _is_fresh(root, name, expected):
+    expected = generation_key(name, config, path_from)
+    if is_fresh(root, name, expected):
         return root
     seq = root / "sequences" / name
     try:
