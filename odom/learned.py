@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -32,6 +33,28 @@ from registration.api import get_registrar
 log = logging.getLogger(__name__)
 
 
+@dataclass
+class StepCounts:
+    """What the frame-to-frame steps did, for the run's summary."""
+
+    fallbacks: FallbackCounts = field(default_factory=FallbackCounts)
+    reinits: ReinitCounts = field(default_factory=ReinitCounts)
+    seeds: int = 0  # frames whose ICP started from RIENet's estimate
+    beyond: int = 0  # frames whose ICP left the motion model's bounds and stood on its fit
+    weights: list[float] = field(default_factory=list)  # mean inlier weight per frame-to-frame estimate
+
+    def add(self, j: int, step: FrameStep) -> None:
+        self.seeds += step.seeded
+        self.beyond += step.beyond
+        if step.reinit is not None:
+            self.reinits.add(step.reinit.trigger, step.reinit.kept_global)
+        if step.result is not None:
+            self.weights.append(step.result.fitness.mean_weight)
+        if step.fallback:
+            self.fallbacks.add(step.check.kind)
+            log.info("frame %d: fallback (%s)", j, step.check.reason)
+
+
 class LearnedFrontend:
     def __init__(self, config: PipelineConfig) -> None:
         self.config = config
@@ -49,16 +72,12 @@ class LearnedFrontend:
         self._startup = StartupUncertainty(odo.startup)
         self._prev: ScanInput | None = None  # the previous scan's RIENet input
         self._prev_points: np.ndarray | None = None  # (m, 3) its kiss-icp map points
-        self._reinits = ReinitCounts()
+        self._counts = StepCounts()
         # On the every-frame schedule each scan is prepared with its target features at once; on the
         # triggers schedule only where RIENet runs (odom.scan_input), and frames where ICP suffices
         # reuse the latest network-free fit covariance, refreshed at each keyframe.
         self._every_frame = odo.rienet_schedule == "every_frame"
         self._fit_cov: np.ndarray | None = None
-        self._fallbacks = FallbackCounts()
-        self._seeds = 0  # frames whose ICP started from RIENet's estimate
-        self._beyond = 0  # frames whose ICP left the motion model's bounds and stood on its fit
-        self._weights: list[float] = []  # mean inlier weight per frame-to-frame estimate
 
     # -- per frame -------------------------------------------------------------------------------
     def process(self, frame: Frame) -> FrameEstimate:
@@ -97,7 +116,7 @@ class LearnedFrontend:
         pair = ScanPair(pre.source, pre.map_points, self._prev_points, current, self._prev)
         trigger = self.frame_to_frame.triggers.before_icp(len(self.backend.odom) - 1, self._intervals)
         step = self.frame_to_frame.estimate(prev_pose, predicted_rel, pair, trigger)
-        self._count(j, step)
+        self._counts.add(j, step)
         # The chain composes with rigid inverses (R^T): a rotation off SO(3) by e is off by 2e a frame
         # later. synthetic/08 rienet-only reached a singular rotation at frame 121.
         pose = orthonormalize(step.pose)
@@ -108,17 +127,6 @@ class LearnedFrontend:
         with self.clock.timed("graph_ms"):
             self.backend.graph.update()
         return self._estimate(frame, pre.source, step, is_keyframe, loop)
-
-    def _count(self, j: int, step: FrameStep) -> None:
-        self._seeds += step.seeded
-        self._beyond += step.beyond
-        if step.reinit is not None:
-            self._reinits.add(step.reinit.trigger, step.reinit.kept_global)
-        if step.result is not None:
-            self._weights.append(step.result.fitness.mean_weight)
-        if step.fallback:
-            self._fallbacks.add(step.check.kind)
-            log.info("frame %d: fallback (%s)", j, step.check.reason)
 
     def _odometry_covariance(self, step: FrameStep, rel: np.ndarray, predicted_rel: np.ndarray,
                              current: ScanInput) -> tuple[np.ndarray, float, bool]:
@@ -182,7 +190,7 @@ class LearnedFrontend:
 
     def skip(self, index: int, timestamp: float) -> FrameEstimate:
         """Bad scan: the motion model gives the pose, with a weak factor so the graph stays connected."""
-        self._fallbacks.add(FallbackReason.BAD_SCAN)
+        self._counts.fallbacks.add(FallbackReason.BAD_SCAN)
         self._set_prediction_scale(timestamp)
         if not self.backend.odom:
             self.backend.start(index, timestamp, np.eye(4))
@@ -205,19 +213,19 @@ class LearnedFrontend:
 
     def summary(self) -> FrontendSummary:
         before, after = self.backend.graph_errors
-        graph, refine = self.backend.graph, self.config.odometry.refine
+        graph, refine, counts = self.backend.graph, self.config.odometry.refine, self._counts
         return FrontendSummary(
-            fallbacks=self._fallbacks.total,
-            fallback_reasons=self._fallbacks,
-            icp_seeded_by_rienet=self._seeds if refine else None,
-            icp_beyond_motion_model=self._beyond if refine else None,
+            fallbacks=counts.fallbacks.total,
+            fallback_reasons=counts.fallbacks,
+            icp_seeded_by_rienet=counts.seeds if refine else None,
+            icp_beyond_motion_model=counts.beyond if refine else None,
             keyframes=len(self.keyframes.all),
             keyframe_factors=graph.factor_counts().keyframe,
             loop_closures=len(graph.loop_closure_pairs()),
             loop_closures_withdrawn=len(self.loops.consistency.withdrawn()),
             startup_frames=self._startup.frames_raised,
             odometry_factors=list(self.backend.odometry_factors),
-            mean_inlier_weight=float(np.mean(self._weights)) if self._weights else None,
+            mean_inlier_weight=float(np.mean(counts.weights)) if counts.weights else None,
             keyframe_indices=[kf.frame_index for kf in self.keyframes.all],
             loop_pairs=graph.loop_closure_pairs(),
             loop_closure_factors=graph.loop_closures(include_withdrawn=True),
@@ -226,7 +234,7 @@ class LearnedFrontend:
             graph_error_after=after,
             stage_ms=self.stage_times(),
             graph_recoveries=graph.recoveries,
-            reinitialisations=self._reinits,
+            reinitialisations=counts.reinits,
         )
 
     def stage_times(self) -> StageTimes:
