@@ -24,6 +24,9 @@ class RIENetConfig(BaseModel):
     # DGCNN point features
     k: int = Field(32, ge=2)  # kNN graph on xyz, built once per cloud
     conv_channels: list[int] = [32, 32, 64, 128]  # 1x1 edge convs, concatenated
+    # static: each layer on the edge vectors (the paper); propagated: EdgeConv on the previous
+    # layer's features over the same graph, a receptive field of one more neighbourhood per layer
+    edge_conv: Literal["static", "propagated"] = "static"
     emb_dims: int = Field(512, ge=1)
     # matching map refinement (Eq. 2-3)
     k2: int = Field(8, ge=2)  # neighbourhood of the score S, the edge vectors and L_n

@@ -52,22 +52,41 @@ class EdgeLayer(nn.Module):
 
 class DGCNN(nn.Module):
     """Edge features e_ij = x_j - x_i on the fixed kNN graph, a stack of edge layers each
-    max-pooled over the k neighbours, concatenated and embedded to emb_dims."""
+    max-pooled over the k neighbours, concatenated and embedded to emb_dims.
 
-    def __init__(self, k: int, conv_channels: Sequence[int] = (32, 32, 64, 128), emb_dims: int = 512) -> None:
+    edge_conv "static": every layer maps the same edge vectors (each point sees its k neighbours,
+    as in the paper's DGCNN on a static graph). "propagated": from the second layer on, each layer
+    maps [f_j - f_i, f_i] of the previous layer's pooled features over the same graph (EdgeConv),
+    so the receptive field grows by one neighbourhood per layer. Both see only relative positions:
+    the features are translation invariant."""
+
+    def __init__(self, k: int, conv_channels: Sequence[int] = (32, 32, 64, 128), emb_dims: int = 512,
+                 edge_conv: str = "static") -> None:
         super().__init__()
+        if edge_conv not in ("static", "propagated"):
+            raise ValueError(f"edge_conv must be 'static' or 'propagated', got {edge_conv!r}")
         self.k = k
-        chans = [3, *conv_channels]
-        self.layers = nn.ModuleList(EdgeLayer(a, b) for a, b in zip(chans[:-1], chans[1:]))
+        self.propagated = edge_conv == "propagated"
+        widths = [2 * c for c in conv_channels[:-1]] if self.propagated else list(conv_channels[:-1])
+        chans_in = [3, *widths]
+        self.layers = nn.ModuleList(EdgeLayer(a, b) for a, b in zip(chans_in, conv_channels))
         self.embed = EdgeLayer(sum(conv_channels), emb_dims)  # Conv1d 1x1 + BN + ReLU per point
         self.emb_dims = emb_dims
 
     def forward(self, xyz: torch.Tensor, knn: torch.Tensor) -> torch.Tensor:
         """xyz (B, N, 3), knn (B, N, K>=k) -> features (B, N, emb_dims)."""
-        x = gather_neighbours(xyz, knn[..., : self.k]) - xyz.unsqueeze(2)  # (B, N, k, 3)
+        idx = knn[..., : self.k]  # (B, N, k)
+        x = gather_neighbours(xyz, idx) - xyz.unsqueeze(2)  # (B, N, k, 3)
         pooled = []
-        for layer in self.layers[:-1]:
-            x = layer(x)  # (B, N, k, C)
-            pooled.append(x.amax(dim=2))  # (B, N, C)
-        pooled.append(self.layers[-1].pooled(x))  # the last edge layer's output is only pooled
+        for i, layer in enumerate(self.layers):
+            last = i == len(self.layers) - 1
+            if self.propagated and i > 0:
+                f = pooled[-1]  # (B, N, C)
+                centre = f.unsqueeze(2).expand(-1, -1, idx.shape[-1], -1)  # (B, N, k, C)
+                x = torch.cat([gather_neighbours(f, idx) - centre, centre], dim=-1)  # (B, N, k, 2C)
+            if last:
+                pooled.append(layer.pooled(x))  # the last edge layer's output is only pooled
+            else:
+                x = layer(x)  # (B, N, k, C)
+                pooled.append(x.amax(dim=2))  # (B, N, C)
         return self.embed(torch.cat(pooled, dim=-1))  # (B, N, emb)

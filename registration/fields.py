@@ -7,6 +7,7 @@ from __future__ import annotations
 MODEL_FIELDS: tuple[str, ...] = (
     "emb_dims",
     "conv_channels",
+    "edge_conv",
     "k",
     "k2",
     "alpha",
@@ -22,4 +23,4 @@ MODEL_FIELDS: tuple[str, ...] = (
 )
 
 # Model fields added after checkpoints were first shipped: the value a checkpoint without them implies.
-MODEL_FIELD_DEFAULTS: dict[str, object] = {"voxel_method": "centroid"}
+MODEL_FIELD_DEFAULTS: dict[str, object] = {"voxel_method": "centroid", "edge_conv": "static"}

@@ -132,7 +132,7 @@ def get_model(config: "RIENetConfig") -> RIENet:
     else:
         inlier = MLPInlierEvaluator((config.edge_channels[1], config.attention_channels))
     return RIENet(
-        features=DGCNN(config.k, config.conv_channels, config.emb_dims),
+        features=DGCNN(config.k, config.conv_channels, config.emb_dims, config.edge_conv),
         matching=MatchingMap(),
         score=NeighbourhoodScore(config.k2) if config.refine_matching else None,
         refinement=MatchingRefinement(config.alpha) if config.refine_matching else None,

@@ -194,7 +194,8 @@ def test_config_presets_and_errors(tmp_path) -> None:
         load_rienet_config(wrong)
 
 
-@pytest.mark.parametrize("ablation", [dict(refine_matching=False), dict(inlier_module="mlp"), dict(kernel_size=1), dict(reextract_features=False)])
+@pytest.mark.parametrize("ablation", [dict(refine_matching=False), dict(inlier_module="mlp"), dict(kernel_size=1), dict(reextract_features=False),
+                                      dict(edge_conv="propagated")])
 def test_ablations_run(ablation, pair) -> None:
     src, tgt, _ = pair
     res = Registrar(RIENetConfig(**{**SMALL, **ablation}), weights=None).register(src, tgt)
@@ -328,6 +329,44 @@ def test_checkpoint_without_voxel_method_means_centroid(tmp_path) -> None:
     wider = first.model_copy(update={"emb_dims": 16})
     with pytest.raises(CheckpointError, match="emb_dims"):
         load_model_weights(path, get_model(wider), wider, ignore=("voxel_method",))
+
+
+def test_propagated_edge_conv_widens_the_receptive_field_and_stays_translation_invariant() -> None:
+    from registration.features import DGCNN
+
+    rng = np.random.default_rng(0)
+    xyz = rng.uniform(-10, 10, (400, 3)).astype(np.float32)
+    knn = torch.from_numpy(knn_numpy(xyz, 8))[None]  # (1, 400, 8)
+    idx = knn[0, :, :8].numpy()
+    # a point two hops from point 0 (a neighbour of a neighbour), not one of its own neighbours
+    two_hop = next(int(b) for a in idx[0] for b in idx[a] if b != 0 and b not in idx[0])
+    moved = xyz.copy()
+    moved[two_hop] += 0.5
+    for edge_conv, sees_two_hops in (("static", False), ("propagated", True)):
+        torch.manual_seed(0)
+        net = DGCNN(8, [8, 8, 16, 16], 32, edge_conv).eval()
+        with torch.no_grad():
+            f = net(torch.from_numpy(xyz)[None], knn)  # (1, 400, 32)
+            shifted = net(torch.from_numpy(xyz + np.float32([30.0, -12.0, 4.0]))[None], knn)
+            f_moved = net(torch.from_numpy(moved)[None], knn)
+        assert f.shape == (1, 400, 32)
+        assert float((f - shifted).abs().max()) < 1e-4  # relative positions only
+        assert (float((f_moved[0, 0] - f[0, 0]).abs().max()) > 1e-6) == sees_two_hops
+    with pytest.raises(ValueError, match="edge_conv"):
+        DGCNN(8, [8, 8], 16, "dynamic")
+
+
+def test_checkpoint_without_edge_conv_means_static(tmp_path) -> None:
+    cfg = RIENetConfig(**SMALL)
+    path = tmp_path / "old.pt"
+    save_checkpoint(path, get_model(cfg), cfg)
+    data = torch.load(path, weights_only=True)
+    del data["model_config"]["edge_conv"]  # as written before the field existed
+    torch.save(data, path)
+    load_checkpoint(path, cfg)
+    propagated = cfg.model_copy(update={"edge_conv": "propagated"})
+    with pytest.raises(CheckpointError, match=r"edge_conv \(checkpoint 'static', config 'propagated'\)"):
+        Registrar(propagated, weights=path)
 
 
 def test_prepared_cloud_keeps_normals_and_tree(registrar: Registrar) -> None:
