@@ -372,6 +372,10 @@ groups:
           re-initialisations and keyframes (docs/decisions.md). Other jobs shared the CPU.
         configs:
           - {name: triggers.yaml, text: "odometry: {rienet_schedule: triggers}"}
+          - {name: sparse16_triggers.yaml, text: "{data: {synthetic: {beams: 16, azimuth_steps: 1000}}, odometry: {rienet_schedule: triggers}}"}
+          - {name: sweep_triggers.yaml, text: "{data: {synthetic: {seed: 1290192804, sweep_distortion: true}}, odometry: {rienet_schedule: triggers}}"}
+          - name: skewed_triggers.yaml
+            text: "{data: {synthetic: {seed: 1290192804, sweep_distortion: true}}, odometry: {rienet_schedule: triggers, kiss_icp: {deskew: false}}}"
         commands:
           - python tools/run_sequence.py synthetic/town --method kiss-icp --no-progress --output {out}/town_kiss-icp
           - python tools/run_sequence.py synthetic/town --no-progress --output {out}/town_every_frame
@@ -382,6 +386,20 @@ groups:
           - >-
             python tools/run_sequence.py synthetic/08 --path-from ../shared/data/kitti-gt-poses --config {out}/triggers.yaml
             --no-progress --output {out}/syn08_triggers
+          - python tools/bench_odometry.py kitti/01 --data-root ../shared/data/kitti --drop-frames 0.3 --drop-seed 1 --methods rienet --output {out}/ef_drop_kitti01
+          - python tools/bench_odometry.py kitti/01 --data-root ../shared/data/kitti --drop-frames 0.3 --drop-seed 1 --methods rienet --config {out}/triggers.yaml --output {out}/drop_kitti01
+          - python tools/bench_odometry.py synthetic/town --drop-frames 0.3 --drop-seed 1 --methods rienet,rienet-no-loop-closure --output {out}/ef_drop_town
+          - >-
+            python tools/bench_odometry.py synthetic/town --drop-frames 0.3 --drop-seed 1 --methods rienet,rienet-no-loop-closure --config {out}/triggers.yaml
+            --output {out}/drop_town
+          - python tools/bench_odometry.py synthetic/08 --path-from ../shared/data/kitti-gt-poses/08.txt --drop-frames 0.3 --drop-seed 1 --methods rienet --output {out}/ef_drop_syn08
+          - >-
+            python tools/bench_odometry.py synthetic/08 --path-from ../shared/data/kitti-gt-poses/08.txt --drop-frames 0.3 --drop-seed 1 --methods rienet
+            --config {out}/triggers.yaml --output {out}/drop_syn08
+          - python tools/bench_odometry.py synthetic/town16 --config {out}/sparse16_triggers.yaml --methods rienet --output {out}/town16
+          - python tools/bench_odometry.py synthetic/town16 --config {out}/sparse16_triggers.yaml --drop-frames 0.3 --drop-seed 1 --methods rienet --output {out}/drop_town16
+          - python tools/bench_odometry.py synthetic/town-sweep --config {out}/sweep_triggers.yaml --methods rienet,rienet-no-loop-closure --output {out}/deskewed
+          - python tools/bench_odometry.py synthetic/town-sweep --config {out}/skewed_triggers.yaml --methods rienet --output {out}/skewed
         table:
           source: odometry
           labels: [sequence, method]
@@ -400,6 +418,19 @@ groups:
             - {labels: ["", "rienet, triggers"], file: town_triggers/metrics.json, method: rienet}
             - {labels: ["synthetic/08, 4071 frames", "rienet, every_frame"], file: syn08_every_frame/metrics.json, method: rienet}
             - {labels: ["", "rienet, triggers"], file: syn08_triggers/metrics.json, method: rienet}
+            - {labels: ["KITTI 01, 30 % dropped (29 of 40)", "rienet, every_frame"], file: ef_drop_kitti01/odometry.json, method: rienet}
+            - {labels: ["", "rienet, triggers"], file: drop_kitti01/odometry.json, method: rienet}
+            - {labels: ["synthetic/town, 30 % dropped (719 of 1028)", "rienet, every_frame"], file: ef_drop_town/odometry.json, method: rienet}
+            - {labels: ["", "rienet, triggers"], file: drop_town/odometry.json, method: rienet}
+            - {labels: ["", "rienet --no-loop-closure, every_frame"], file: ef_drop_town/odometry.json, method: rienet-no-loop-closure}
+            - {labels: ["", "rienet --no-loop-closure, triggers"], file: drop_town/odometry.json, method: rienet-no-loop-closure}
+            - {labels: ["synthetic/08, 30 % dropped (2834 of 4071)", "rienet, every_frame"], file: ef_drop_syn08/odometry.json, method: rienet}
+            - {labels: ["", "rienet, triggers"], file: drop_syn08/odometry.json, method: rienet}
+            - {labels: ["synthetic/town16, 16 beams, 1046 frames", "rienet, triggers"], file: town16/odometry.json, method: rienet}
+            - {labels: ["synthetic/town16, 30 % dropped (734 of 1046)", "rienet, triggers"], file: drop_town16/odometry.json, method: rienet}
+            - {labels: ["synthetic/town-sweep, deskewed", "rienet, triggers"], file: deskewed/odometry.json, method: rienet}
+            - {labels: ["", "rienet --no-loop-closure, triggers"], file: deskewed/odometry.json, method: rienet-no-loop-closure}
+            - {labels: ["synthetic/town-sweep, left skewed", "rienet, triggers"], file: skewed/odometry.json, method: rienet}
         notes: |
           - On KITTI 01 both give kiss-icp's trajectory. On the town `triggers` is slightly better
           in every column, in 0.40× the time.
@@ -572,32 +603,8 @@ groups:
           78 real KITTI raw scans are a slow urban drive, KITTI 01 a highway at about 1 m per
           frame. By stage (medians over rounds): prepare is RIENet's input (voxels, sampling, kNN,
           DGCNN features), rienet the frame-to-frame match and its checks, refine kiss-icp's ICP.
-        commands:
-          - python tools/bench_speed.py ../shared/data/kitti-raw-2011_09_26/velodyne --rounds 2 --json {out}/city.json
-          - python tools/bench_speed.py kitti/01 --data-root ../shared/data/kitti --rounds 3 --json {out}/kitti01.json
-        table:
-          source: frontend-speed
-          labels: [scans]
-          columns: &speed_columns
-            - {header: "kiss-icp [ms/frame]", cell: "{baseline_range}"}
-            - {header: "rienet [ms/frame]", cell: "{candidate_range}"}
-            - {header: rienet / kiss-icp (rounds), cell: "{ratio:.3f} ({ratio_range})"}
-            - header: "rienet by stage [ms/frame]: prepare / rienet / refine / covariance / keyframe / graph / other"
-              cell: "{prepare_ms:.1f} / {rienet_ms:.1f} / {refine_ms:.1f} / {covariance_ms:.1f} / {keyframe_ms:.1f} / {graph_ms:.1f} / {other_ms:.1f}"
-          rows:
-            - {labels: ["KITTI raw city, 78 frames"], file: city.json}
-            - {labels: ["KITTI 01 highway, 40 frames"], file: kitti01.json}
-        notes: |
-          The learned front end on every frame adds 34–43 ms per frame to kiss-icp's work whatever
-          the scan, so it stays within 1.5× where kiss-icp itself is slow (KITTI 01's highway, ~87 ms
-          a frame here) and not on the city scans (~23 ms). `bench_odometry`'s ratio on KITTI 01 (above) includes
-          each frame's scan reading, which both methods pay.
-
-      - name: schedule-speed
-        title: The schedules frame by frame
-        intro: |
-          "The front ends frame by frame" for both schedules, other jobs on the CPU. "without
-          re-initialisation" takes the start's one-off re-initialisation out.
+          Both schedules (`rienet_schedule`); "without re-initialisation" takes the start's
+          one-off re-initialisation out.
         configs:
           - {name: triggers.yaml, text: "odometry: {rienet_schedule: triggers}"}
         commands:
@@ -621,9 +628,7 @@ groups:
             - {labels: ["KITTI 01 highway, 40 frames", every_frame], file: kitti01_every_frame.json}
             - {labels: ["", triggers], file: kitti01_triggers.json}
         notes: |
-          `triggers` misses the 1.2× target over these short runs by the keyframe matches (every
-          ~4 m) and the start's re-initialisation (0.13–0.21 of kiss-icp's time here). Under load the
-          network slows far more than kiss-icp's ICP: quiet, `every_frame` is 2.51× and 1.47×.
+          SPEED_NOTES
 
       - name: registration-speed
         title: Registration

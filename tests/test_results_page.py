@@ -112,23 +112,26 @@ def test_the_spec_renders_the_pages_train_step_and_registration_tables(tmp_path:
     assert rows[4] == "| `fast_teacher.pt` guided | 0.101 | 0.077 | 0.791 | 0.252 | 101 |"
 
 
-def test_frontend_speed_rows_give_the_rounds_spans_and_the_stage_split(tmp_path: Path) -> None:
+def test_frontend_speed_rows_give_the_rounds_spans_the_stage_split_and_the_ratio_without_reinit(tmp_path: Path) -> None:
     section = {s.name: s for s in load_spec(SPEC).sections()}["frontend-speed"]
     stages = dict(prepare_ms=12.2, rienet_ms=14.1, refine_ms=18.5, covariance_ms=1.6, keyframe_ms=2.8,
-                  loop_closure_ms=0.0, graph_ms=0.3, other_ms=7.3)
-    write_json(tmp_path / "city.json", {
-        "baseline": "kiss-icp", "candidate": "rienet", "frames": 78, "ratio": 2.506, "baseline_ms": 22.7,
-        "candidate_ms": 56.9, "candidate_stages": stages,
-        "rounds": [{"baseline_ms": 22.2, "candidate_ms": 55.6166, "candidate_stages": stages},
-                   {"baseline_ms": 23.2, "candidate_ms": 58.0, "candidate_stages": stages}]})
-    write_json(tmp_path / "kitti01.json", {"frames": 40, "ratio": 1.465, "baseline_ms": 87.0, "candidate_ms": 128.0,
-                                           "candidate_stages": None,
-                                           "rounds": [{"baseline_ms": 85.5, "candidate_ms": 124.5},
-                                                      {"baseline_ms": 89.5, "candidate_ms": 132.3}]})
+                  loop_closure_ms=0.0, graph_ms=0.3, reinit_ms=3.1, other_ms=7.3)
+    for name in ("city_every_frame", "city_triggers"):
+        write_json(tmp_path / f"{name}.json", {
+            "baseline": "kiss-icp", "candidate": "rienet", "frames": 78, "ratio": 2.506, "baseline_ms": 22.7,
+            "candidate_ms": 56.9, "candidate_stages": stages, "ratio_without_reinit": 2.4,
+            "rounds": [{"baseline_ms": 22.2, "candidate_ms": 55.6166, "candidate_stages": stages},
+                       {"baseline_ms": 23.2, "candidate_ms": 58.0, "candidate_stages": stages}]})
+    for name in ("kitti01_every_frame", "kitti01_triggers"):
+        write_json(tmp_path / f"{name}.json", {"frames": 40, "ratio": 1.465, "baseline_ms": 87.0, "candidate_ms": 128.0,
+                                               "candidate_stages": None, "ratio_without_reinit": 1.4,
+                                               "rounds": [{"baseline_ms": 85.5, "candidate_ms": 124.5},
+                                                          {"baseline_ms": 89.5, "candidate_ms": 132.3}]})
     rows = render_table(section, tmp_path).splitlines()
-    assert rows[2] == ("| KITTI raw city, 78 frames | 22.2–23.2 | 55.6–58.0 | 2.506 (2.500–2.505) | "
-                       "12.2 / 14.1 / 18.5 / 1.6 / 2.8 / 0.3 / 7.3 |")
-    assert rows[3] == "| KITTI 01 highway, 40 frames | 85.5–89.5 | 124.5–132.3 | 1.465 (1.456–1.478) | – |"
+    assert rows[2] == ("| KITTI raw city, 78 frames | every_frame | 22.2–23.2 | 55.6–58.0 | 2.506 (2.500–2.505) | 2.400 | "
+                       "12.2 / 14.1 / 18.5 / 1.6 / 2.8 / 3.1 / 7.3 |")
+    assert rows[3].startswith("|  | triggers | 22.2–23.2 |")
+    assert rows[4] == "| KITTI 01 highway, 40 frames | every_frame | 85.5–89.5 | 124.5–132.3 | 1.465 (1.456–1.478) | 1.400 | – |"
 
 
 def test_list_names_every_section_with_its_commands() -> None:
