@@ -332,15 +332,11 @@ groups:
           - synthetic/08 starts degenerate (frames 16–25, 0.2–0.4 m per frame): kiss-icp's ICP
             diverges there and keeps its results, while the learned front end keeps the
             constant-velocity prediction (`fallback.max_prediction_dev_*`). kiss-icp from frame 30
-            (`--method kiss-icp --frames 30:4071`) reaches t_rel 0.189 % and ATE 1.125 m.
-            `rienet`'s end error is a heading offset from that start, which the aligned ATE and the
-            segment-based t_rel do not see. Of its 29 verified closures the consistency check
-            withdraws the two wrong ones.
-          - On synthetic/02 `rienet` is behind kiss-icp in every column, per frame not significantly
-            (paired +0.00016 ± 0.00019° and +0.00003 ± 0.00011 m). Its 8 closures, all right, come
-            at the end (frames 4595–4623 against 3334–3377), too late to undo the drift. Both
-            methods lose ~3° at frames 921 and 949, where the scans thin out to 18.7k and 13.1k
-            points; these two heading errors dominate both ATEs.
+            (`--method kiss-icp --frames 30:4071`) reaches t_rel 0.189 % and ATE 1.125 m. `rienet`'s
+            end error is a heading offset from that start, which ATE and t_rel do not see.
+          - On synthetic/02 `rienet` is behind kiss-icp, per frame not significantly (paired +0.00016 ±
+            0.00019°, +0.00003 ± 0.00011 m); its 8 right closures come too late (frames 4595–4623).
+            Both lose ~3° at frames 921 and 949 (scans of 18.7k and 13.1k points), most of both ATEs.
 
       - name: town
         title: The synthetic town (1 km with a revisit)
@@ -361,9 +357,8 @@ groups:
             - {labels: [synthetic/town16, kiss-icp], file: town16/odometry.json, method: kiss-icp}
             - {labels: [synthetic/town16, rienet], file: town16/odometry.json, method: rienet}
         notes: |
-          On the town the closures cut the end error to a third of kiss-icp's and ATE by less:
-          kiss-icp's error there is mostly height errors that come and go with the terrain, which a
-          closure at the end cannot correct.
+          The closures cut the town's end error to a third of kiss-icp's and ATE by less: kiss-icp's
+          error there is mostly height that comes and goes with the terrain.
 
       - name: schedule-accuracy
         title: RIENet only where it can change the outcome (`rienet_schedule`)
@@ -422,14 +417,11 @@ groups:
             - {labels: ["", "rienet, triggers"], file: drop_kitti01/odometry.json, method: rienet}
             - {labels: ["synthetic/town, 30 % dropped (719 of 1028)", "rienet, every_frame"], file: ef_drop_town/odometry.json, method: rienet}
             - {labels: ["", "rienet, triggers"], file: drop_town/odometry.json, method: rienet}
-            - {labels: ["", "rienet --no-loop-closure, every_frame"], file: ef_drop_town/odometry.json, method: rienet-no-loop-closure}
-            - {labels: ["", "rienet --no-loop-closure, triggers"], file: drop_town/odometry.json, method: rienet-no-loop-closure}
             - {labels: ["synthetic/08, 30 % dropped (2834 of 4071)", "rienet, every_frame"], file: ef_drop_syn08/odometry.json, method: rienet}
             - {labels: ["", "rienet, triggers"], file: drop_syn08/odometry.json, method: rienet}
             - {labels: ["synthetic/town16, 16 beams, 1046 frames", "rienet, triggers"], file: town16/odometry.json, method: rienet}
             - {labels: ["synthetic/town16, 30 % dropped (734 of 1046)", "rienet, triggers"], file: drop_town16/odometry.json, method: rienet}
             - {labels: ["synthetic/town-sweep, deskewed", "rienet, triggers"], file: deskewed/odometry.json, method: rienet}
-            - {labels: ["", "rienet --no-loop-closure, triggers"], file: deskewed/odometry.json, method: rienet-no-loop-closure}
             - {labels: ["synthetic/town-sweep, left skewed", "rienet, triggers"], file: skewed/odometry.json, method: rienet}
         notes: |
           - On KITTI 01 both give kiss-icp's trajectory. On the town `triggers` is slightly better
@@ -504,9 +496,8 @@ groups:
             - {labels: [left skewed, kiss-icp], file: skewed/odometry.json, method: kiss-icp}
             - {labels: [left skewed, rienet], file: skewed/odometry.json, method: rienet}
         notes: |
-          Deskewed, `rienet`'s per-frame RPE equals kiss-icp's (paired −0.00008 ± 0.00019° and
-          −0.004 ± 0.24 mm). The front end deskews once, by the previous frame's motion, as
-          kiss-icp does.
+          Deskewed, `rienet`'s per-frame RPE equals kiss-icp's (paired −0.00008 ± 0.00019°, −0.004 ±
+          0.24 mm); it deskews once, by the previous frame's motion, as kiss-icp does.
 
   - title: Where the motion model breaks
     intro: |
@@ -514,8 +505,7 @@ groups:
       prediction is wrong (`odom/reinit.py`; the triggers and the choice of hypothesis:
       docs/decisions.md). `kiss-icp+fpfh` is kiss-icp re-initialised by FPFH+RANSAC (open3d), the
       classical peer; `rienet` re-initialises with RIENet's global regime. Other jobs shared the
-      CPU: times are pessimistic, and the ratios are per run against kiss-icp in the same
-      condition.
+      CPU: the ratios are per run against kiss-icp in the same condition.
     sections:
       - name: robustness
         title: Frame steps and dropped frames
@@ -578,15 +568,13 @@ groups:
           FPFH+RANSAC's re-initialisation keeps it at 0.084° / 6.5 cm. RIENet's global estimate
           never wins a re-initialisation there, so `rienet` is lost as kiss-icp is: its global regime
           does not register scans 8 m apart (MODEL_CARD).
-          - Along the KITTI 08 path `kiss-icp+fpfh` has the lowest t_rel at every 4th frame (7.53 %
-          against `rienet`'s 9.84 % and kiss-icp's 28.79 %); with 30 % of the frames dropped `rienet`
-          has (1.20 % against 1.36 % and 4.58 %), with no global estimate kept: the gains are the
-          learned front end's motion bounds and interval-aware prediction. At every 8th frame it is
-          lost (102.8 %) where kiss-icp+fpfh equals kiss-icp (37.7 %).
-          - Time per re-initialisation, with three other jobs on the 2-core CPU: RIENet 2.3–5.4 s on
-          KITTI 01 against FPFH's 9.4–13.5 s (2.4–5.3× less); 0.6–1.3 s against 0.36–1.9 s on the
-          sparser synthetic scans. Both include every hypothesis's ICP (30 iterations each) and the
-          winner's to convergence.
+          - Along the KITTI 08 path `kiss-icp+fpfh` has the lowest t_rel at every 4th frame (7.53 %;
+          `rienet` 9.84 %, kiss-icp 28.79 %), `rienet` with 30 % dropped (1.20 %; 1.36 %, 4.58 %) with no
+          global estimate kept: the motion bounds and interval-aware prediction. At every 8th frame
+          it is lost (102.8 %) where kiss-icp+fpfh equals kiss-icp (37.7 %).
+          - Time per re-initialisation, three other jobs on the CPU: RIENet 2.3–5.4 s on KITTI 01, FPFH
+          9.4–13.5 s (2.4–5.3× less); 0.6–1.3 s and 0.36–1.9 s on the synthetic scans. Both include
+          every hypothesis's ICP (30 iterations each) and the winner's to convergence.
           - At full rate on KITTI 01 every method gives kiss-icp's figures; on the KITTI 08 path's
           first 400 scans `rienet` without its loop closures drifts more (1.61 % against 0.57 %).
 
@@ -599,7 +587,7 @@ groups:
         title: The front ends frame by frame
         intro: |
           `tools/bench_speed.py` runs both front ends in one process, each taking every frame in
-          turn with the scans read beforehand, so that load drifts hit both alike; quiet CPU. The
+          turn with the scans read beforehand, so that load drifts hit both alike. The
           78 real KITTI raw scans are a slow urban drive, KITTI 01 a highway at about 1 m per
           frame. By stage (medians over rounds): prepare is RIENet's input (voxels, sampling, kNN,
           DGCNN features), rienet the frame-to-frame match and its checks, refine kiss-icp's ICP.
@@ -628,7 +616,10 @@ groups:
             - {labels: ["KITTI 01 highway, 40 frames", every_frame], file: kitti01_every_frame.json}
             - {labels: ["", triggers], file: kitti01_triggers.json}
         notes: |
-          SPEED_NOTES
+          One odometry benchmark shared the CPU. `triggers` is within 1.2× on the city scans and not
+          on KITTI 01, where the keyframe matches take 77 ms a frame: under load the network slows
+          far more than kiss-icp's ICP. The two `triggers` commands gave 1.212× (city) and 1.199×
+          (KITTI 01) with the other core idle, 1.258× and 1.172× beside one training thread.
 
       - name: registration-speed
         title: Registration
@@ -890,8 +881,6 @@ groups:
             - {labels: ["`GOMP_SPINCOUNT=10000`"], file: spin10000.json}
             - {labels: ["`OMP_NUM_THREADS=1`"], file: threads1.json}
         notes: |
-          Half the points saves ~10 ms of the learned front end's ~34 ms above kiss-icp and still
-          leaves 2.08×; without the keyframe matches the ratio falls by only 0.1. `ACTIVE` lowers the
-          ratio only by slowing both front ends, as torch's spinning threads take the cores ICP
-          needs; the threads that sleep at once (`PASSIVE`, `GOMP_SPINCOUNT=0`) make ICP faster and
-          the network slower, and lose overall. No thread setting beats the default.
+          Half the points saves ~10 ms of the ~34 ms above kiss-icp (2.08×); no keyframe matches, 0.1.
+          `ACTIVE` slows both front ends (torch's spinning threads take ICP's cores); threads that
+          sleep at once make ICP faster and the network slower. No thread setting beats the default.
