@@ -424,13 +424,15 @@ groups:
             - {labels: ["synthetic/town-sweep, deskewed", "rienet, triggers"], file: deskewed/odometry.json, method: rienet}
             - {labels: ["synthetic/town-sweep, left skewed", "rienet, triggers"], file: skewed/odometry.json, method: rienet}
         notes: |
-          - On KITTI 01 both give kiss-icp's trajectory. On the town `triggers` is slightly better
-          in every column, in 0.40× the time.
-          - Along the KITTI 08 path kiss-icp has t_rel 0.469 %, ATE 4.77 m and end error 6.60 m
-          ("Synthetic sensor along the KITTI paths"). Both schedules end ~27 m off: the final graph
-          bends the start (motions 15–18, 1.2–2.4° each after optimisation, against 0.1–1.1° in the
-          odometry chain), where the start-up and re-initialised factors are the weakest, to absorb
-          the loop closures' correction. `triggers` loses 5 % of t_rel there and gains 2.5 % of ATE.
+          - On KITTI 01 both give kiss-icp's trajectory, also with 30 % dropped (`triggers` in 0.51×
+          the time). On the town `triggers` is slightly better in every column (0.40× the time), and
+          within 1 % of `every_frame` with 30 % dropped.
+          - The 16-beam and deskewing rows compare with their sections' tables: within ±2 % or better in
+          t_rel and ATE (16 beams 0.437 % against 0.442 %, with drops 0.501 % against 0.506 %, deskewed 0.132 % against 0.140 %).
+          - Along the KITTI 08 path with 30 % dropped `triggers` loses 14 % of t_rel and 23 % of ATE
+          (its motion 14 in the degenerate start is 4.8° / 2.5 m off). Without drops both end ~27 m
+          off (kiss-icp 6.60 m): the final graph bends the start (motions 15–18), where the start-up
+          and re-initialised factors are the weakest, to absorb the loop closures' correction.
 
       - name: dropped-frames
         title: A lossy sensor link (30 % of the frames dropped)
@@ -652,9 +654,8 @@ groups:
       - name: rerun-logging
         title: rerun logging
         intro: |
-          `odom.rerun_viz.benchmark_logging`: the rerun visualizer (mode save) on 300 KITTI-sized
-          synthetic frames, a 120k-point scan, 1024 inliers and a 300k-point map every 5th frame.
-          The first figure is the logging calls' time, the second includes the final flush.
+          `odom.rerun_viz.benchmark_logging`: the rerun visualizer (mode save) on 300 synthetic frames,
+          a 120k-point scan, 1024 inliers and a 300k-point map every 5th frame; logging calls only.
         commands:
           - argv: >-
               python -c "import dataclasses, json; from odom.rerun_viz import benchmark_logging;
@@ -678,13 +679,11 @@ groups:
       - name: ablation-seed-gate
         title: ICP seeds only beyond kiss-icp's correspondence window
         intro: |
-          An accepted RIENet estimate seeds kiss-icp's ICP only where it departs from the
-          constant-velocity prediction by more than 3 kiss-icp adaptive thresholds
-          (`fallback.seed_icp_beyond_thresholds: 3.0`), in kiss-icp's model error (translation
-          plus the rotation's chord at max range). kiss-icp matches points up to 3 thresholds, so
-          within that window ICP from the prediction reaches the same correspondences; the value
-          is set from that window, not tuned. `null` lets every accepted estimate seed ICP. Each
-          cell is every seed / the default.
+          An accepted RIENet estimate seeds kiss-icp's ICP only where it departs from the prediction
+          by more than 3 kiss-icp adaptive thresholds (`fallback.seed_icp_beyond_thresholds: 3.0`, in
+          kiss-icp's model error): within the 3 thresholds kiss-icp matches, ICP from the prediction
+          reaches the same correspondences (set from that window, not tuned). `null` lets every
+          accepted estimate seed ICP. Each cell is every seed / the default.
         configs:
           - {name: every_seed.yaml, text: "odometry: {fallback: {seed_icp_beyond_thresholds: null}}"}
           - {name: every_seed16.yaml, text: "{data: {synthetic: {beams: 16, azimuth_steps: 1000}}, odometry: {fallback: {seed_icp_beyond_thresholds: null}}}"}
@@ -759,10 +758,9 @@ groups:
             - {labels: ["`consistency_check: false`"], file: off/odometry.json, method: rienet}
             - {labels: [default], file: default/odometry.json, method: rienet}
         notes: |
-          The check withdraws exactly the two wrong closures: 247 → 1631 (49 cm off) disagrees with
-          its three neighbours by 0.48–0.49 m against bounds of 0.29–0.46 m, and 232 → 1659 (0.84°
-          off) with all three closures it is compared against. The closures' squared Mahalanobis
-          errors should average 6 when their covariances are right.
+          The check withdraws exactly the two wrong closures: 247 → 1631 (49 cm off) disagrees with its
+          three neighbours by 0.48–0.49 m (bounds 0.29–0.46 m), 232 → 1659 (0.84° off) with all three
+          it is compared against. Squared Mahalanobis errors average 6 when covariances are right.
 
       - name: ablation-startup
         title: Odometry covariances while a start settles
