@@ -429,10 +429,10 @@ groups:
           within 1 % of `every_frame` with 30 % dropped.
           - The 16-beam and deskewing rows compare with their sections' tables: within ±2 % or better in
           t_rel and ATE (16 beams 0.437 % against 0.442 %, with drops 0.501 % against 0.506 %, deskewed 0.132 % against 0.140 %).
-          - Along the KITTI 08 path with 30 % dropped `triggers` loses 14 % of t_rel and 23 % of ATE
-          (its motion 14 in the degenerate start is 4.8° / 2.5 m off). Without drops both end ~27 m
-          off (kiss-icp 6.60 m): the final graph bends the start (motions 15–18), where the start-up
-          and re-initialised factors are the weakest, to absorb the loop closures' correction.
+          - Along the KITTI 08 path with 30 % dropped `triggers` loses 14 % of t_rel and 23 % of ATE;
+          both carry one motion 4.8° / 2.5 m off in the degenerate start (motion 14). Without drops both
+          end ~27 m off (kiss-icp 6.60 m): the final graph bends the start (motions 15–18), where the
+          start-up and re-initialised factors are the weakest, to absorb the loop closures' correction.
 
       - name: dropped-frames
         title: A lossy sensor link (30 % of the frames dropped)
