@@ -311,15 +311,21 @@ def test_centroid_voxelizer_equals_open3d_in_first_point_order() -> None:
         voxel_centroids(np.r_[pts, [[1e300, 0.0, 0.0]]], 0.3)
 
 
+def _checkpoint_without(tmp_path, cfg: RIENetConfig, field: str):
+    """A checkpoint of cfg's model whose stored config lacks `field`, as written before it existed."""
+    path = tmp_path / "old.pt"
+    save_checkpoint(path, get_model(cfg), cfg)
+    data = torch.load(path, weights_only=True)
+    del data["model_config"][field]
+    torch.save(data, path)
+    return path
+
+
 def test_checkpoint_without_voxel_method_means_centroid(tmp_path) -> None:
     from registration.checkpoint import load_model_weights
 
     cfg = RIENetConfig(**SMALL)
-    path = tmp_path / "old.pt"
-    save_checkpoint(path, get_model(cfg), cfg)
-    data = torch.load(path, weights_only=True)
-    del data["model_config"]["voxel_method"]  # as written before the field existed
-    torch.save(data, path)
+    path = _checkpoint_without(tmp_path, cfg, "voxel_method")
     load_checkpoint(path, cfg)  # centroid: what old checkpoints were trained on
     first = cfg.model_copy(update={"voxel_method": "first"})
     with pytest.raises(CheckpointError, match=r"old\.pt.*voxel_method \(checkpoint 'centroid', config 'first'\)"):
@@ -358,11 +364,7 @@ def test_propagated_edge_conv_widens_the_receptive_field_and_stays_translation_i
 
 def test_checkpoint_without_edge_conv_means_static(tmp_path) -> None:
     cfg = RIENetConfig(**SMALL)
-    path = tmp_path / "old.pt"
-    save_checkpoint(path, get_model(cfg), cfg)
-    data = torch.load(path, weights_only=True)
-    del data["model_config"]["edge_conv"]  # as written before the field existed
-    torch.save(data, path)
+    path = _checkpoint_without(tmp_path, cfg, "edge_conv")
     load_checkpoint(path, cfg)
     propagated = cfg.model_copy(update={"edge_conv": "propagated"})
     with pytest.raises(CheckpointError, match=r"edge_conv \(checkpoint 'static', config 'propagated'\)"):

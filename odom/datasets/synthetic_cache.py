@@ -17,15 +17,15 @@ from odom.datasets.synthetic import SyntheticConfig, ensure_synthetic, generatio
 from odom.errors import DatasetError
 
 
-def cache_key(name: str, config: SyntheticConfig, path_from: Path | None = None) -> str:
-    """12 hex digits of the generation settings' digest (the manifest's key, as JSON)."""
-    key = json.dumps(generation_key(name, config, path_from), sort_keys=True)
-    return hashlib.sha1(key.encode()).hexdigest()[:12]
+def _root_of(cache_root: Path, name: str, expected: dict) -> Path:
+    """CACHE/NAME-KEY, KEY 12 hex digits of the generation key's digest (as JSON)."""
+    digest = hashlib.sha1(json.dumps(expected, sort_keys=True).encode()).hexdigest()[:12]
+    return Path(cache_root) / f"{name}-{digest}"
 
 
 def synthetic_root(cache_root: Path, name: str, config: SyntheticConfig, path_from: Path | None = None) -> Path:
     """The KITTI-layout root that holds synthetic/NAME with these settings: CACHE/NAME-KEY."""
-    return Path(cache_root) / f"{name}-{cache_key(name, config, path_from)}"
+    return _root_of(cache_root, name, generation_key(name, config, path_from))
 
 
 @contextmanager
@@ -65,7 +65,8 @@ def _adopt_legacy(cache_root: Path, root: Path, name: str, expected: dict) -> No
 def cached_synthetic(cache_root: Path, name: str, config: SyntheticConfig, path_from: Path | None = None,
                      progress: Callable[[int, int], None] | None = None) -> Path:
     """The root of synthetic/NAME with these settings under cache_root, generated unless cached."""
-    root = synthetic_root(cache_root, name, config, path_from)
+    expected = generation_key(name, config, path_from)
+    root = _root_of(cache_root, name, expected)
     with _locked(root / ".lock"):
-        _adopt_legacy(Path(cache_root), root, name, generation_key(name, config, path_from))
+        _adopt_legacy(Path(cache_root), root, name, expected)
         return ensure_synthetic(root, name, config, path_from=path_from, progress=progress)
