@@ -55,7 +55,7 @@ class FrameToFrame:
         self.clock = clock
         self.triggers = Triggers(odo.reinit)
         self.global_rienet = RienetGlobal(registrar)
-        self.reinitialiser = Reinitialiser(odo.reinit, kiss, self.global_rienet)
+        self.reinitialiser = Reinitialiser(odo.reinit, kiss, self.global_rienet, odo.fallback)
 
     def estimate(self, prev_pose: np.ndarray, predicted_rel: np.ndarray, pair: ScanPair,
                  trigger: Trigger | None = None) -> FrameStep:

@@ -3,7 +3,9 @@ velocity), a low sensor rate, a timestamp gap, or ICP's health failing. The scan
 the previous scan from no guess (a GlobalRegistration: RIENet's global regime or FPFH+RANSAC), ICP
 on kiss-icp's local map refines each hypothesis (zero motion, the prediction, the global estimate,
 ICP's own result), and the best fit to the previous scan decides where it is clearly better than
-the default hypothesis's (ICP's own result, else the prediction)."""
+the default hypothesis's (ICP's own result, else the prediction). Where the learned front end holds
+ICP to the motion model's bounds, the prediction's ICP is held to them here too: beyond them without
+a clearly better fit than the prediction's own, the default is the prediction unrefined."""
 
 from __future__ import annotations
 
@@ -13,7 +15,7 @@ from typing import Protocol
 import numpy as np
 from scipy.spatial import cKDTree
 
-from odom.config import ReinitConfig
+from odom.config import FallbackConfig, ReinitConfig
 from odom.global_registration import FpfhRansac
 from odom.kiss import FrameIntervals, KissOdometry
 from odom.metrics import Trigger
@@ -110,7 +112,7 @@ class IcpRun:
 
 @dataclass
 class Hypothesis:
-    name: str  # "zero", "prediction", "icp", "global"
+    name: str  # "zero", "prediction", "icp", "global", "motion_model" (the prediction without ICP)
     start: np.ndarray  # (4, 4) T_{j-1, j} ICP started from
     pose: np.ndarray  # (4, 4) the pose ICP reached, kiss-icp's map frame
     fit_m: float  # its fit to the previous scan
@@ -130,10 +132,14 @@ class Reinit:
 class Reinitialiser:
     """Hypotheses refined by kiss-icp on its local map; the best fit to the previous scan wins."""
 
-    def __init__(self, config: ReinitConfig, kiss: KissOdometry, global_registration: GlobalRegistration) -> None:
+    def __init__(self, config: ReinitConfig, kiss: KissOdometry, global_registration: GlobalRegistration,
+                 bounds: FallbackConfig | None = None) -> None:
         self.config = config
         self.kiss = kiss
         self.global_registration = global_registration
+        # the motion model's bounds (max_prediction_dev_*, icp_beyond_bounds_fit_ratio) that hold the
+        # prediction's ICP, as the learned front end holds ICP on every other frame; None: unbounded
+        self.bounds = bounds
 
     def run(self, trigger: Trigger, prev_pose: np.ndarray, predicted_rel: np.ndarray, scan: ScanPair,
             icp: IcpRun | None = None) -> Reinit:
@@ -149,6 +155,8 @@ class Reinitialiser:
             if not any(np.allclose(T, h.start, atol=1e-9) for h in hypotheses):  # ICP from there has run
                 hypotheses.append(self._refined(name, T, prev_pose, scan.source, fit))
         default = hypotheses[0]  # ICP's own result, else the prediction's
+        if icp is None:  # the prediction's ICP, held to the motion model's bounds
+            default = hypotheses[0] = self._bounded(default, prev_pose, scan.source, fit)
         plausible = [h for h in hypotheses if h is default or self._turn_deg(h, prev_pose, predicted_rel) <= self.config.max_turn_deg]
         best = min(plausible, key=lambda h: h.fit_m)
         if best.fit_m >= self.config.switch_fit_ratio * default.fit_m:
@@ -157,10 +165,25 @@ class Reinitialiser:
 
     def _converged(self, best: Hypothesis, prev_pose: np.ndarray, source: np.ndarray, fit: ScanFit) -> Hypothesis:
         """The winner with its ICP run on to convergence (an ICP-health trigger's own ICP has)."""
-        if self.config.hypothesis_icp_iterations is None or best.name == "icp":
+        if self.config.hypothesis_icp_iterations is None or best.name in ("icp", "motion_model"):
             return best
         pose = self.kiss.align(source, best.pose)
         return Hypothesis(best.name, best.start, pose, fit.error(relative(prev_pose, pose), source))
+
+    def _bounded(self, refined: Hypothesis, prev_pose: np.ndarray, source: np.ndarray, fit: ScanFit) -> Hypothesis:
+        """The prediction's hypothesis, or the prediction unrefined where its ICP left the motion
+        model's bounds without fitting below icp_beyond_bounds_fit_ratio of the prediction's fit."""
+        b = self.bounds
+        if b is None:
+            return refined
+        dev = relative(prev_pose @ refined.start, refined.pose)
+        if (np.linalg.norm(dev[:3, 3]) <= b.max_prediction_dev_m
+                and rotation_angle_deg(dev[:3, :3]) <= b.max_prediction_dev_deg):
+            return refined
+        held = Hypothesis("motion_model", refined.start, prev_pose @ refined.start, fit.error(refined.start, source))
+        if b.icp_beyond_bounds_fit_ratio is not None and refined.fit_m < b.icp_beyond_bounds_fit_ratio * held.fit_m:
+            return refined
+        return held
 
     @staticmethod
     def _turn_deg(h: Hypothesis, prev_pose: np.ndarray, predicted_rel: np.ndarray) -> float:

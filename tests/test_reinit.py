@@ -111,3 +111,64 @@ def test_the_schedule_runs_rienet_on_triggers_and_keyframes_only(tmp_path: Path,
         assert set(range(1, len(seq))) <= set(calls)  # every frame after the first
         assert len(calls) > len(seq)  # and the keyframe matches besides
         assert prepared == list(range(len(seq)))
+
+
+class _ScriptedIcp:
+    """A stand-in for kiss-icp's ICP on its local map that lands on one pose (4, 4) from any start."""
+
+    def __init__(self, lands_at: np.ndarray) -> None:
+        self.lands_at = lands_at
+
+    def align(self, source: np.ndarray, initial_guess: np.ndarray, max_iterations: int | None = None) -> np.ndarray:
+        return self.lands_at.copy()
+
+
+class _FixedGlobal:
+    def __init__(self, T: np.ndarray) -> None:
+        self.T = T
+
+    def estimate(self, scan) -> np.ndarray:
+        return self.T
+
+
+def _gap_reinit(icp_lands_at: np.ndarray, prediction: np.ndarray, bounded: bool):
+    """A gap re-initialisation of a walled street scan moved 2 m forward, with a scripted ICP."""
+    from odom.reinit import Reinitialiser, ScanPair
+
+    rng = np.random.default_rng(3)
+    x = rng.uniform(-30.0, 30.0, 3000)
+    walls = np.stack([x, np.where(rng.random(3000) < 0.5, -6.0, 6.0), rng.uniform(0.0, 4.0, 3000)], axis=1)
+    poles = np.stack([np.repeat(np.arange(-25.0, 26.0, 5.0), 40), np.full(440, 3.0),
+                      np.tile(np.linspace(0.0, 4.0, 40), 11)], axis=1)
+    previous = np.concatenate([walls, poles])  # (k, 3) the previous scan, its sensor frame
+    truth = _translation(2.0, 0.0)  # T_{j-1, j}
+    current = previous @ truth[:3, :3] - truth[:3, 3] @ truth[:3, :3]  # the same scene from the new pose
+    cfg = load_config(None)
+    bounds = cfg.odometry.fallback if bounded else None
+    reinit = Reinitialiser(cfg.odometry.reinit, _ScriptedIcp(icp_lands_at), _FixedGlobal(_translation(0.0, 9.0)), bounds)
+    return reinit.run(Trigger.GAP, np.eye(4), prediction, ScanPair(current, current, previous)), truth
+
+
+def _translation(x: float, y: float) -> np.ndarray:
+    T = np.eye(4)
+    T[:2, 3] = (x, y)
+    return T
+
+
+def test_a_gap_keeps_the_prediction_where_its_icp_leaves_the_bounds_for_no_better_fit() -> None:
+    """ICP from a right prediction diverges 3 m along the street (a degenerate scene): held to the
+    motion model's bounds, the prediction itself is kept, unbounded the diverged ICP."""
+    held, truth = _gap_reinit(_translation(5.0, 0.0), _translation(2.0, 0.0), bounded=True)
+    assert held.best.name == "motion_model"
+    np.testing.assert_allclose(held.best.pose, truth, atol=1e-12)
+    assert held.best.fit_m < 0.01
+    free, _ = _gap_reinit(_translation(5.0, 0.0), _translation(2.0, 0.0), bounded=False)
+    assert free.best.name == "prediction"
+    assert abs(free.best.pose[0, 3] - 5.0) < 1e-12
+
+
+def test_a_gap_keeps_icp_beyond_the_bounds_where_it_fits_clearly_better() -> None:
+    """A prediction 3 m short whose ICP reaches the true motion: the scan's evidence stands."""
+    out, truth = _gap_reinit(_translation(2.0, 0.0), _translation(-1.0, 0.0), bounded=True)
+    assert out.best.name == "prediction"
+    np.testing.assert_allclose(out.best.pose, truth, atol=1e-12)
