@@ -126,6 +126,21 @@ class ReinitConfig(StrictModel):
     max_turn_deg: float = Field(30.0, gt=0.0)
 
 
+class DegeneracyConfig(StrictModel):
+    """ICP where the scan's own geometry pins too few directions (odom.degeneracy): its correction
+    of the start is kept only along the directions the scan constrains, the start stands along the
+    others (solution remapping)."""
+
+    enabled: bool = True
+    # A direction is weak below this many points' worth of planar evidence (rotations at lever_m)
+    min_information: float = Field(5.0, gt=0.0)
+    # The scan is degenerate with more weak directions than this (of 6): a corridor (1) or a road
+    # between walls (2) still holds ICP on the local map; an open field with a few poles does not.
+    max_weak_directions: int = Field(2, ge=0, le=5)
+    lever_m: float = Field(10.0, gt=0.0)
+    sample_points: int = Field(256, ge=16)  # the scan's points whose normals enter the information
+
+
 class OdometryConfig(StrictModel):
     method: Method = "rienet"
     refine: bool = True
@@ -142,6 +157,7 @@ class OdometryConfig(StrictModel):
     fallback: FallbackConfig = Field(default_factory=FallbackConfig)
     startup: StartupConfig = Field(default_factory=StartupConfig)
     reinit: ReinitConfig = Field(default_factory=ReinitConfig)
+    degeneracy: DegeneracyConfig = Field(default_factory=DegeneracyConfig)
     # Where RIENet's frame-to-frame estimate runs: every frame, or only on re-initialisations
     # (the ICP from the prediction stands elsewhere) and keyframes.
     rienet_schedule: Literal["every_frame", "triggers"] = "every_frame"

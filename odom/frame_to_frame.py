@@ -10,6 +10,7 @@ import numpy as np
 
 from odom.checks import PASSED, Check, EstimateCheck, failed, motion_deviation
 from odom.config import PipelineConfig
+from odom.degeneracy import DegeneracyCheck
 from odom.kiss import KissOdometry
 from odom.metrics import FallbackReason, Trigger
 from odom.reinit import IcpRun, Reinit, Reinitialiser, RienetGlobal, ScanPair, Triggers
@@ -32,6 +33,7 @@ class FrameStep:
     weights_fit: bool = True  # the inlier weights describe the final pose's fit
     seeded: bool = False  # ICP started from RIENet's estimate
     beyond: bool = False  # ICP left the motion model's bounds and stood on its fit
+    degenerate: bool = False  # the scan pinned too few directions: ICP's correction kept along those it did
     reinit: Reinit | None = None  # the frame was re-initialised from no guess
 
     @property
@@ -52,6 +54,7 @@ class FrameToFrame:
         self.registrar = registrar
         self.kiss = kiss
         self.check = EstimateCheck(self.fallback, registrar)
+        self.degeneracy = DegeneracyCheck(odo.degeneracy)
         self.clock = clock
         self.triggers = Triggers(odo.reinit)
         self.global_rienet = RienetGlobal(registrar)
@@ -84,7 +87,7 @@ class FrameToFrame:
         if icp is None:  # ICP left the motion model's bounds: keep RIENet's estimate or the prediction
             self._icp_rejected(step)
         else:
-            step.beyond = icp.beyond
+            step.beyond, step.degenerate = icp.beyond, icp.degenerate
             self._icp_kept(step, icp.pose)
         self.kiss.commit(scan, step.pose)
         return step
@@ -101,7 +104,7 @@ class FrameToFrame:
             step = FrameStep(start, None, PASSED, motion_only=True, weights_fit=False)
             self._icp_rejected(step)  # counted as the icp_rejected fallback
         else:
-            step = FrameStep(icp.pose, None, PASSED, weights_fit=False, beyond=icp.beyond)
+            step = FrameStep(icp.pose, None, PASSED, weights_fit=False, beyond=icp.beyond, degenerate=icp.degenerate)
         self.kiss.commit(pair.points, step.pose)
         return step
 
@@ -141,15 +144,16 @@ class FrameToFrame:
 
     def _refine(self, source: np.ndarray, guess: np.ndarray, prev_pose: np.ndarray, predicted_rel: np.ndarray,
                 pair: ScanPair) -> RefinedPose | None:
-        """kiss-icp from the guess; None when ICP leaves the motion model's bounds without fitting
-        the previous scan clearly better than the prediction does (the pair's RIENet inputs are
+        """kiss-icp from the guess, its correction kept only along the directions a degenerate scan
+        pins (odom.degeneracy); None when ICP leaves the motion model's bounds without fitting the
+        previous scan clearly better than the prediction does (the pair's RIENet inputs are
         prepared for that fit, if not yet)."""
-        icp = self.kiss.align(source, guess)
+        icp, degenerate = self.degeneracy(source, guess, self.kiss.align(source, guess))
         dev_m, dev_deg = motion_deviation(prev_pose @ predicted_rel, icp)
         if dev_m <= self.fallback.max_prediction_dev_m and dev_deg <= self.fallback.max_prediction_dev_deg:
-            return RefinedPose(icp, beyond=False)
+            return RefinedPose(icp, beyond=False, degenerate=degenerate)
         if self.fits_better(relative(prev_pose, icp), predicted_rel, pair.current, pair.previous):
-            return RefinedPose(icp, beyond=True)
+            return RefinedPose(icp, beyond=True, degenerate=degenerate)
         return None
 
     def fits_better(self, rel: np.ndarray, predicted_rel: np.ndarray, current: PreparedCloud,
@@ -168,3 +172,4 @@ class FrameToFrame:
 class RefinedPose:
     pose: np.ndarray  # (4, 4) ICP's pose
     beyond: bool  # beyond the motion model's bounds, kept on its fit
+    degenerate: bool = False  # remapped onto the directions a degenerate scan pins

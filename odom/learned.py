@@ -41,11 +41,13 @@ class StepCounts:
     reinits: ReinitCounts = field(default_factory=ReinitCounts)
     seeds: int = 0  # frames whose ICP started from RIENet's estimate
     beyond: int = 0  # frames whose ICP left the motion model's bounds and stood on its fit
+    degenerate: int = 0  # frames whose scan pinned too few directions (ICP remapped, odom.degeneracy)
     weights: list[float] = field(default_factory=list)  # mean inlier weight per frame-to-frame estimate
 
     def add(self, j: int, step: FrameStep) -> None:
         self.seeds += step.seeded
         self.beyond += step.beyond
+        self.degenerate += step.degenerate
         if step.reinit is not None:
             self.reinits.add(step.reinit.trigger, step.reinit.kept_global)
         if step.result is not None:
@@ -219,6 +221,7 @@ class LearnedFrontend:
             fallback_reasons=counts.fallbacks,
             icp_seeded_by_rienet=counts.seeds if refine else None,
             icp_beyond_motion_model=counts.beyond if refine else None,
+            icp_degenerate=counts.degenerate if refine else None,
             keyframes=len(self.keyframes.all),
             keyframe_factors=graph.factor_counts().keyframe,
             loop_closures=len(graph.loop_closure_pairs()),

@@ -513,7 +513,7 @@ class ReinitCounts:
 # The front end's counts that metrics.json carries, each under its FrontendSummary field's name.
 SUMMARY_KEYS = ("keyframes", "keyframe_factors", "loop_closures", "loop_closures_withdrawn", "startup_frames",
                 "fallbacks", "fallback_reasons", "icp_seeded_by_rienet", "icp_beyond_motion_model",
-                "graph_recoveries", "stage_ms", "reinitialisations")
+                "icp_degenerate", "graph_recoveries", "stage_ms", "reinitialisations")
 
 
 @dataclass
@@ -671,6 +671,7 @@ def format_metrics_table(run: RunMetrics) -> str:
         ("re-initialisations", f and f.reinitialisations and f.reinitialisations.summary(), "s"),
         ("ICP seeded by RIENet", f and f.icp_seeded_by_rienet, "d"),
         ("ICP beyond the motion model", f and f.icp_beyond_motion_model, "d"),
+        ("ICP on degenerate scans (remapped)", f and f.icp_degenerate, "d"),
         ("pose graph recoveries", f and f.graph_recoveries, "d"),
         ("mean inlier weight", run.mean_inlier_weight, ".3f"),
     ]
