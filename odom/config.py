@@ -127,11 +127,12 @@ class ReinitConfig(StrictModel):
 
 
 class DegeneracyConfig(StrictModel):
-    """ICP where the scan's own geometry pins too few directions (odom.degeneracy): its correction
-    of the start is kept only along the directions the scan constrains, the start stands along the
-    others (solution remapping)."""
+    """ICP where the scan's own geometry pins too few directions (odom.degeneracy): "hold" keeps
+    ICP's start (the prediction, or RIENet's accepted estimate); "remap" keeps ICP's correction
+    only along the directions the scan constrains (solution remapping, docs/decisions.md)."""
 
     enabled: bool = True
+    response: Literal["hold", "remap"] = "hold"
     # A direction is weak below this many points' worth of planar evidence (rotations at lever_m)
     min_information: float = Field(5.0, gt=0.0)
     # The scan is degenerate with more weak directions than this (of 6): a corridor (1) or a road

@@ -1,6 +1,6 @@
-"""How well a scan's own geometry constrains ICP, and ICP's correction kept only along the
-directions it constrains (solution remapping: Zhang, Kaess & Singh, "On degeneracy of
-optimization-based state estimation problems", ICRA 2016).
+"""How well a scan's own geometry constrains ICP; on a degenerate scan ICP's start is kept, or
+its correction only along the directions the scan constrains (solution remapping: Zhang, Kaess
+& Singh, "On degeneracy of optimization-based state estimation problems", ICRA 2016).
 
 A point on a surface pins the pose only along its normal n: for the right perturbation
 T Exp([w, v]) its residual moves by n . (w x p + v) = [p x n, n] . [w, v]. The scan's information
@@ -64,8 +64,8 @@ def scan_constraint(points: np.ndarray, lever_m: float = 10.0, sample: int = 256
 
 
 class DegeneracyCheck:
-    """ICP's result remapped onto the scan's constrained directions where the scan is degenerate
-    (odom.config.DegeneracyConfig)."""
+    """ICP's start kept, or ICP's result remapped onto the scan's constrained directions, where the
+    scan is degenerate (odom.config.DegeneracyConfig)."""
 
     def __init__(self, config: DegeneracyConfig) -> None:
         self.config = config
@@ -79,4 +79,6 @@ class DegeneracyCheck:
         constraint = scan_constraint(source, c.lever_m, c.sample_points)
         if constraint.weak_directions(c.min_information) <= c.max_weak_directions:
             return icp, False
+        if c.response == "hold":
+            return start.copy(), True
         return constraint.remap(start, icp, c.min_information), True

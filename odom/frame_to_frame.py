@@ -33,7 +33,7 @@ class FrameStep:
     weights_fit: bool = True  # the inlier weights describe the final pose's fit
     seeded: bool = False  # ICP started from RIENet's estimate
     beyond: bool = False  # ICP left the motion model's bounds and stood on its fit
-    degenerate: bool = False  # the scan pinned too few directions: ICP's correction kept along those it did
+    degenerate: bool = False  # the scan pinned too few directions for ICP (odom.degeneracy)
     reinit: Reinit | None = None  # the frame was re-initialised from no guess
 
     @property
@@ -144,8 +144,7 @@ class FrameToFrame:
 
     def _refine(self, source: np.ndarray, guess: np.ndarray, prev_pose: np.ndarray, predicted_rel: np.ndarray,
                 pair: ScanPair) -> RefinedPose | None:
-        """kiss-icp from the guess, its correction kept only along the directions a degenerate scan
-        pins (odom.degeneracy); None when ICP leaves the motion model's bounds without fitting the
+        """kiss-icp from the guess, held or remapped on a degenerate scan (odom.degeneracy); None when ICP leaves the motion model's bounds without fitting the
         previous scan clearly better than the prediction does (the pair's RIENet inputs are
         prepared for that fit, if not yet)."""
         icp, degenerate = self.degeneracy(source, guess, self.kiss.align(source, guess))
@@ -172,4 +171,4 @@ class FrameToFrame:
 class RefinedPose:
     pose: np.ndarray  # (4, 4) ICP's pose
     beyond: bool  # beyond the motion model's bounds, kept on its fit
-    degenerate: bool = False  # remapped onto the directions a degenerate scan pins
+    degenerate: bool = False  # a degenerate scan: held at the guess or remapped

@@ -55,7 +55,7 @@ class FrontendSummary:
     icp_seeded_by_rienet: int | None = None  # frames whose ICP started from RIENet's estimate
     # frames whose ICP left the motion model's bounds and stood on its fit (a start while moving, a dropped frame)
     icp_beyond_motion_model: int | None = None
-    # frames whose scan pinned too few directions, ICP's correction kept along those it did (odom.degeneracy)
+    # frames whose scan pinned too few directions for ICP: held at its start or remapped (odom.degeneracy)
     icp_degenerate: int | None = None
     keyframes: int | None = None
     keyframe_factors: int | None = None  # frame-to-keyframe estimates that entered the pose graph

@@ -41,7 +41,7 @@ class StepCounts:
     reinits: ReinitCounts = field(default_factory=ReinitCounts)
     seeds: int = 0  # frames whose ICP started from RIENet's estimate
     beyond: int = 0  # frames whose ICP left the motion model's bounds and stood on its fit
-    degenerate: int = 0  # frames whose scan pinned too few directions (ICP remapped, odom.degeneracy)
+    degenerate: int = 0  # frames whose scan pinned too few directions for ICP (odom.degeneracy)
     weights: list[float] = field(default_factory=list)  # mean inlier weight per frame-to-frame estimate
 
     def add(self, j: int, step: FrameStep) -> None:

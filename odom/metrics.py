@@ -671,7 +671,7 @@ def format_metrics_table(run: RunMetrics) -> str:
         ("re-initialisations", f and f.reinitialisations and f.reinitialisations.summary(), "s"),
         ("ICP seeded by RIENet", f and f.icp_seeded_by_rienet, "d"),
         ("ICP beyond the motion model", f and f.icp_beyond_motion_model, "d"),
-        ("ICP on degenerate scans (remapped)", f and f.icp_degenerate, "d"),
+        ("ICP on degenerate scans", f and f.icp_degenerate, "d"),
         ("pose graph recoveries", f and f.graph_recoveries, "d"),
         ("mean inlier weight", run.mean_inlier_weight, ".3f"),
     ]

@@ -295,7 +295,7 @@ def _run_table(data: ReportData) -> list[str]:
         ("fallback reasons", _summary(f and f.fallback_reasons)),
         ("ICP seeded by RIENet", _fmt(f and f.icp_seeded_by_rienet)),
         ("ICP beyond the motion model, kept on its fit", _fmt(f and f.icp_beyond_motion_model)),
-        ("ICP on degenerate scans, kept along their constrained directions", _fmt(f and f.icp_degenerate)),
+        ("ICP on degenerate scans (odometry.degeneracy)", _fmt(f and f.icp_degenerate)),
         ("mean inlier weight", _fmt(mean_w)),
         ("seconds per frame", _fmt(spf, 4)),
         ("frames per second", _fmt(1.0 / spf if spf else None, 2)),

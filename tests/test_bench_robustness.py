@@ -49,3 +49,11 @@ def test_unknown_methods_and_conditions_are_named() -> None:
     with pytest.raises(ConfigError, match="unknown \\['icp'\\]"):
         rb.selected("kiss-icp,icp", list(rb.METHODS), "methods")
     assert rb.selected("step 2, drop 30 %", [c.name for c in rb.CONDITIONS], "conditions") == ["step 2", "drop 30 %"]
+
+
+def test_the_help_prints(capsys) -> None:
+    """The conditions' names carry '%', which argparse would read as a format in the help text."""
+    with pytest.raises(SystemExit) as exit_:
+        rb.parse_args(["--help"])
+    assert exit_.value.code == 0
+    assert "drop 30 %" in capsys.readouterr().out

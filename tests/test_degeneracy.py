@@ -69,8 +69,19 @@ def test_remapping_keeps_the_start_along_the_directions_a_road_does_not_pin() ->
     np.testing.assert_allclose(out, start @ _pose((0.0, 0.0, 0.3)), atol=1e-9)
 
 
-def test_the_check_remaps_only_degenerate_scans() -> None:
+def test_the_check_holds_the_start_on_degenerate_scans_only() -> None:
     check = DegeneracyCheck(DegeneracyConfig())
+    start, icp = _pose((1.0, 0.0, 0.0)), _pose((1.8, 0.1, 0.05), 1.0)
+    pose, degenerate = check(np.concatenate([_ground(), _walls()]), start, icp)  # a corridor: 1 weak direction
+    assert not degenerate
+    np.testing.assert_array_equal(pose, icp)
+    pose, degenerate = check(_ground(), start, icp)
+    assert degenerate
+    np.testing.assert_array_equal(pose, start)
+
+
+def test_the_check_remaps_only_degenerate_scans() -> None:
+    check = DegeneracyCheck(DegeneracyConfig(response="remap"))
     start, icp = _pose((1.0, 0.0, 0.0)), _pose((1.8, 0.1, 0.05), 1.0)
     pose, degenerate = check(np.concatenate([_ground(), _walls()]), start, icp)  # a corridor: 1 weak direction
     assert not degenerate

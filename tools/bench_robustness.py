@@ -59,7 +59,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("specs", nargs="+", help="kitti/NN or synthetic/NAME")
     p.add_argument("--methods", default=",".join(METHODS), help=f"comma-separated, from {', '.join(METHODS)}")
     p.add_argument("--conditions", default=",".join(c.name for c in CONDITIONS),
-                   help="comma-separated, from: " + ", ".join(c.name for c in CONDITIONS))
+                   help="comma-separated, from: " + ", ".join(c.name for c in CONDITIONS).replace("%", "%%"))
     p.add_argument("--data-root", type=Path, default=None)
     p.add_argument("--path-from", type=Path, default=None, help="synthetic specs: KITTI poses to drive along")
     p.add_argument("--frames", default=None, help="A:B of the real sequences before the step (e.g. 0:40)")
