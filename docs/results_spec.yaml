@@ -289,9 +289,8 @@ groups:
       - name: synthetic-kitti-paths
         title: Synthetic sensor along the KITTI paths
         intro: |
-          Eight KITTI ground-truth paths (`../shared/data/kitti-gt-poses/NN.txt`), held out but for
-          the degeneracy check's thresholds, set on 08's start. Only the 08 `rienet` row has that
-          check and the bounded re-initialisation default (docs/decisions.md). Accuracy only.
+          Eight KITTI ground-truth paths (`../shared/data/kitti-gt-poses/NN.txt`), held out but for the degeneracy
+          check's thresholds (set on 08's start); only 08's `rienet` row has that check and the bounded re-initialisation.
         commands:
           - >-
             python tools/bench_odometry.py synthetic/00 synthetic/02 synthetic/05 synthetic/06
@@ -380,6 +379,9 @@ groups:
           - >-
             python tools/run_sequence.py synthetic/08 --path-from ../shared/data/kitti-gt-poses
             --no-progress --output {out}/syn08_every_frame
+          - >-
+            python tools/run_sequence.py synthetic/08 --path-from ../shared/data/kitti-gt-poses --config {out}/triggers.yaml
+            --no-progress --output {out}/syn08_triggers
           - python tools/bench_odometry.py kitti/01 --data-root ../shared/data/kitti --drop-frames 0.3 --drop-seed 1 --methods rienet --output {out}/ef_drop_kitti01
           - python tools/bench_odometry.py kitti/01 --data-root ../shared/data/kitti --drop-frames 0.3 --drop-seed 1 --methods rienet --config {out}/triggers.yaml --output {out}/drop_kitti01
           - python tools/bench_odometry.py synthetic/town --drop-frames 0.3 --drop-seed 1 --methods rienet,rienet-no-loop-closure --output {out}/ef_drop_town
@@ -387,6 +389,9 @@ groups:
             python tools/bench_odometry.py synthetic/town --drop-frames 0.3 --drop-seed 1 --methods rienet,rienet-no-loop-closure --config {out}/triggers.yaml
             --output {out}/drop_town
           - python tools/bench_odometry.py synthetic/08 --path-from ../shared/data/kitti-gt-poses/08.txt --drop-frames 0.3 --drop-seed 1 --methods rienet --output {out}/ef_drop_syn08
+          - >-
+            python tools/bench_odometry.py synthetic/08 --path-from ../shared/data/kitti-gt-poses/08.txt --drop-frames 0.3 --drop-seed 1 --methods rienet
+            --config {out}/triggers.yaml --output {out}/drop_syn08
           - python tools/bench_odometry.py synthetic/town16 --config {out}/sparse16_triggers.yaml --methods rienet --output {out}/town16
           - python tools/bench_odometry.py synthetic/town16 --config {out}/sparse16_triggers.yaml --drop-frames 0.3 --drop-seed 1 --methods rienet --output {out}/drop_town16
           - python tools/bench_odometry.py synthetic/town-sweep --config {out}/sweep_triggers.yaml --methods rienet,rienet-no-loop-closure --output {out}/deskewed
@@ -408,11 +413,13 @@ groups:
             - {labels: ["", "rienet, every_frame"], file: town_every_frame/metrics.json, method: rienet}
             - {labels: ["", "rienet, triggers"], file: town_triggers/metrics.json, method: rienet}
             - {labels: ["synthetic/08, 4071 frames", "rienet, every_frame"], file: syn08_every_frame/metrics.json, method: rienet}
+            - {labels: ["", "rienet, triggers"], file: syn08_triggers/metrics.json, method: rienet}
             - {labels: ["KITTI 01, 30 % dropped (29 of 40)", "rienet, every_frame"], file: ef_drop_kitti01/odometry.json, method: rienet}
             - {labels: ["", "rienet, triggers"], file: drop_kitti01/odometry.json, method: rienet}
             - {labels: ["synthetic/town, 30 % dropped (719 of 1028)", "rienet, every_frame"], file: ef_drop_town/odometry.json, method: rienet}
             - {labels: ["", "rienet, triggers"], file: drop_town/odometry.json, method: rienet}
             - {labels: ["synthetic/08, 30 % dropped (2834 of 4071)", "rienet, every_frame"], file: ef_drop_syn08/odometry.json, method: rienet}
+            - {labels: ["", "rienet, triggers"], file: drop_syn08/odometry.json, method: rienet}
             - {labels: ["synthetic/town16, 16 beams, 1046 frames", "rienet, triggers"], file: town16/odometry.json, method: rienet}
             - {labels: ["synthetic/town16, 30 % dropped (734 of 1046)", "rienet, triggers"], file: drop_town16/odometry.json, method: rienet}
             - {labels: ["synthetic/town-sweep, deskewed", "rienet, triggers"], file: deskewed/odometry.json, method: rienet}
@@ -423,8 +430,8 @@ groups:
           within 1 % of `every_frame` with 30 % dropped.
           - The 16-beam and deskewing rows compare with their sections' tables: within ±2 % or better in
           t_rel and ATE (16 beams 0.437 % against 0.442 %, with drops 0.501 % against 0.506 %, deskewed 0.132 % against 0.140 %).
-          - Along the KITTI 08 path only `every_frame` is measured with the degeneracy check and the
-          bounded re-initialisation default (docs/decisions.md).
+          - Along the KITTI 08 path `triggers` loses 16 % of t_rel (0.140 % against 0.121 %); with 30 %
+          dropped 5 % (0.144 % against 0.137 %) while its ATE is 2 % lower (0.405 m against 0.415 m).
 
       - name: dropped-frames
         title: A lossy sensor link (30 % of the frames dropped)
@@ -562,20 +569,16 @@ groups:
           FPFH+RANSAC's re-initialisation keeps it at 0.084° / 6.5 cm. RIENet's global estimate
           never wins a re-initialisation there, so `rienet` is lost as kiss-icp is: its global regime
           does not register scans 8 m apart (MODEL_CARD).
-          - Along the KITTI 08 path `rienet` has the lowest t_rel at every 2nd frame (0.62 %;
-          kiss-icp+fpfh 1.41 %, kiss-icp 4.96 %) and with 30 % dropped (1.29 %; 1.36 %, 4.58 %), with
-          no global estimate kept: the motion bounds, the interval-aware prediction and the
-          degeneracy check. `kiss-icp+fpfh` has the lowest at every 4th frame (7.53 %; `rienet`
-          10.94 %, kiss-icp 28.79 %). At every 8th frame `rienet` is lost (95.4 %) where
-          kiss-icp+fpfh equals kiss-icp (37.7 %).
+          - Along the KITTI 08 path `rienet` has the lowest t_rel at every 2nd frame (0.62 %; kiss-icp+fpfh
+          1.41 %, kiss-icp 4.96 %) and with 30 % dropped (1.29 %; 1.36 %, 4.58 %), with no global estimate
+          kept: the motion bounds, the interval-aware prediction and the degeneracy check. `kiss-icp+fpfh`
+          has the lowest at every 4th frame (7.53 %; `rienet` 10.94 %, kiss-icp 28.79 %). At every 8th
+          frame `rienet` is lost (95.4 %) where kiss-icp+fpfh equals kiss-icp (37.7 %).
           - Time per re-initialisation (kiss-icp and kiss-icp+fpfh kept by `--reuse` from a run with three
           other jobs, `rienet` with four): RIENet 1.8–6.3 s on KITTI 01, FPFH 9.4–13.5 s (2.1–6.6× less);
           0.73–1.8 s and 0.36–1.9 s on the synthetic scans, each hypothesis's ICP included.
-          - At full rate on KITTI 01 every method gives kiss-icp's figures. On the KITTI 08 path's
-          first 400 scans `rienet` has about half kiss-icp's RPE (0.0645° / 3.77 cm against
-          0.1219° / 5.70 cm) and ATE 0.508 m against 0.448 m, but t_rel 1.89 % against 0.57 %: the
-          final graph turns motions 20–23, in the start's near-empty scans (9 held by the degeneracy
-          check), by about 1.5° each, and the heading error is carried to the end (64.1 m).
+          - At full rate on KITTI 01 every method gives kiss-icp's figures. On the 08 path's first 400 scans `rienet`
+          halves kiss-icp's RPE, but t_rel is 1.89 % against 0.57 %: its graph turns motions 20–23 by ~1.5° each.
 
   - title: Speed
     intro: |
