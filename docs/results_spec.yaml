@@ -618,10 +618,9 @@ groups:
             - {labels: ["KITTI 01 highway, 40 frames", every_frame], file: kitti01_every_frame.json}
             - {labels: ["", triggers], file: kitti01_triggers.json}
         notes: |
-          One odometry benchmark shared the CPU. `triggers` is within 1.2× on the city scans and not
-          on KITTI 01, where the keyframe matches take 77 ms a frame: under load the network slows
-          far more than kiss-icp's ICP. The two `triggers` commands gave 1.212× (city) and 1.199×
-          (KITTI 01) with the other core idle, 1.258× and 1.172× beside one training thread.
+          Quiet CPU. `triggers` is within 1.2× on KITTI 01 and not on the city scans (1.150× without
+          the start's re-initialisation), where kiss-icp takes 22 ms a frame and the front end's
+          fixed costs weigh more: the degeneracy check alone is 5 % of it there (docs/decisions.md).
 
       - name: registration-speed
         title: Registration
