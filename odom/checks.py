@@ -33,6 +33,12 @@ def motion_deviation(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     return float(np.linalg.norm(d[:3, 3])), float(rotation_angle_deg(d[:3, :3]))
 
 
+def within_motion_bounds(fb: FallbackConfig, prediction: np.ndarray, pose: np.ndarray) -> bool:
+    """Whether `pose` lies within fallback.max_prediction_dev_m / _deg of `prediction` (both (4, 4))."""
+    dev_m, dev_deg = motion_deviation(prediction, pose)
+    return dev_m <= fb.max_prediction_dev_m and dev_deg <= fb.max_prediction_dev_deg
+
+
 def weighted_rmse(res: RegistrationResult) -> float:
     """Weighted RMS of ||T p_i - q'_i|| over the RIENet correspondences."""
     p = res.source_points @ res.transform[:3, :3].T + res.transform[:3, 3]  # (n, 3)

@@ -12,6 +12,7 @@ corridor leaves its axis near zero, an open field with a few poles nearly everyt
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import gtsam
 import numpy as np
@@ -70,15 +71,17 @@ class DegeneracyCheck:
     def __init__(self, config: DegeneracyConfig) -> None:
         self.config = config
 
-    def __call__(self, source: np.ndarray, start: np.ndarray, icp: np.ndarray) -> tuple[np.ndarray, bool]:
-        """(the pose, whether the scan was degenerate) for ICP's `icp` from `start` (both (4, 4),
-        the same frame) on the scan's registration points `source` (n, 3), sensor frame."""
+    def __call__(self, source: np.ndarray, start: np.ndarray,
+                 align: Callable[[np.ndarray], np.ndarray]) -> tuple[np.ndarray, bool]:
+        """(the pose, whether the scan was degenerate) of the scan with registration points
+        `source` (n, 3), sensor frame: align(start) is ICP from `start` (both (4, 4)), not run
+        where the start is held."""
         c = self.config
         if not c.enabled:
-            return icp, False
+            return align(start), False
         constraint = scan_constraint(source, c.lever_m, c.sample_points)
         if constraint.weak_directions(c.min_information) <= c.max_weak_directions:
-            return icp, False
+            return align(start), False
         if c.response == "hold":
             return start.copy(), True
-        return constraint.remap(start, icp, c.min_information), True
+        return constraint.remap(start, align(start), c.min_information), True

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from odom.checks import PASSED, Check, EstimateCheck, failed, motion_deviation
+from odom.checks import PASSED, Check, EstimateCheck, failed, motion_deviation, within_motion_bounds
 from odom.config import PipelineConfig
 from odom.degeneracy import DegeneracyCheck
 from odom.kiss import KissOdometry
@@ -144,12 +144,11 @@ class FrameToFrame:
 
     def _refine(self, source: np.ndarray, guess: np.ndarray, prev_pose: np.ndarray, predicted_rel: np.ndarray,
                 pair: ScanPair) -> RefinedPose | None:
-        """kiss-icp from the guess, held or remapped on a degenerate scan (odom.degeneracy); None when ICP leaves the motion model's bounds without fitting the
-        previous scan clearly better than the prediction does (the pair's RIENet inputs are
-        prepared for that fit, if not yet)."""
-        icp, degenerate = self.degeneracy(source, guess, self.kiss.align(source, guess))
-        dev_m, dev_deg = motion_deviation(prev_pose @ predicted_rel, icp)
-        if dev_m <= self.fallback.max_prediction_dev_m and dev_deg <= self.fallback.max_prediction_dev_deg:
+        """kiss-icp from the guess, held or remapped on a degenerate scan (odom.degeneracy); None
+        when ICP leaves the motion model's bounds without fitting the previous scan clearly better
+        than the prediction does (the pair's RIENet inputs are prepared for that fit, if not yet)."""
+        icp, degenerate = self.degeneracy(source, guess, lambda start: self.kiss.align(source, start))
+        if within_motion_bounds(self.fallback, prev_pose @ predicted_rel, icp):
             return RefinedPose(icp, beyond=False, degenerate=degenerate)
         if self.fits_better(relative(prev_pose, icp), predicted_rel, pair.current, pair.previous):
             return RefinedPose(icp, beyond=True, degenerate=degenerate)

@@ -15,6 +15,7 @@ from typing import Protocol
 import numpy as np
 from scipy.spatial import cKDTree
 
+from odom.checks import within_motion_bounds
 from odom.config import FallbackConfig, ReinitConfig
 from odom.global_registration import FpfhRansac
 from odom.kiss import FrameIntervals, KissOdometry
@@ -176,9 +177,7 @@ class Reinitialiser:
         b = self.bounds
         if b is None:
             return refined
-        dev = relative(prev_pose @ refined.start, refined.pose)
-        if (np.linalg.norm(dev[:3, 3]) <= b.max_prediction_dev_m
-                and rotation_angle_deg(dev[:3, :3]) <= b.max_prediction_dev_deg):
+        if within_motion_bounds(b, prev_pose @ refined.start, refined.pose):
             return refined
         held = Hypothesis("motion_model", refined.start, prev_pose @ refined.start, fit.error(refined.start, source))
         if b.icp_beyond_bounds_fit_ratio is not None and refined.fit_m < b.icp_beyond_bounds_fit_ratio * held.fit_m:

@@ -69,27 +69,31 @@ def test_remapping_keeps_the_start_along_the_directions_a_road_does_not_pin() ->
     np.testing.assert_allclose(out, start @ _pose((0.0, 0.0, 0.3)), atol=1e-9)
 
 
-def test_the_check_holds_the_start_on_degenerate_scans_only() -> None:
-    check = DegeneracyCheck(DegeneracyConfig())
-    start, icp = _pose((1.0, 0.0, 0.0)), _pose((1.8, 0.1, 0.05), 1.0)
-    pose, degenerate = check(np.concatenate([_ground(), _walls()]), start, icp)  # a corridor: 1 weak direction
-    assert not degenerate
-    np.testing.assert_array_equal(pose, icp)
-    pose, degenerate = check(_ground(), start, icp)
-    assert degenerate
-    np.testing.assert_array_equal(pose, start)
+def _never(start: np.ndarray) -> np.ndarray:
+    raise AssertionError("ICP ran on a scan whose start is held")
 
 
-def test_the_check_remaps_only_degenerate_scans() -> None:
-    check = DegeneracyCheck(DegeneracyConfig(response="remap"))
+@pytest.mark.parametrize("response", ["hold", "remap"])
+def test_the_check_acts_on_degenerate_scans_only(response: str) -> None:
+    check = DegeneracyCheck(DegeneracyConfig(response=response))
     start, icp = _pose((1.0, 0.0, 0.0)), _pose((1.8, 0.1, 0.05), 1.0)
-    pose, degenerate = check(np.concatenate([_ground(), _walls()]), start, icp)  # a corridor: 1 weak direction
+    corridor = np.concatenate([_ground(), _walls()])  # 1 weak direction
+    pose, degenerate = check(corridor, start, lambda s: icp)
     assert not degenerate
     np.testing.assert_array_equal(pose, icp)
-    pose, degenerate = check(_ground(), start, icp)
-    assert degenerate
-    np.testing.assert_allclose(pose, start @ _pose((0.0, 0.0, 0.05)), atol=1e-9)
-    pose, degenerate = DegeneracyCheck(DegeneracyConfig(enabled=False))(_ground(), start, icp)
+    if response == "hold":
+        pose, degenerate = check(_ground(), start, _never)
+        assert degenerate
+        np.testing.assert_array_equal(pose, start)
+    else:
+        pose, degenerate = check(_ground(), start, lambda s: icp)
+        assert degenerate
+        np.testing.assert_allclose(pose, start @ _pose((0.0, 0.0, 0.05)), atol=1e-9)
+
+
+def test_the_check_disabled_keeps_icp() -> None:
+    start, icp = _pose((1.0, 0.0, 0.0)), _pose((1.8, 0.1, 0.05), 1.0)
+    pose, degenerate = DegeneracyCheck(DegeneracyConfig(enabled=False))(_ground(), start, lambda s: icp)
     assert not degenerate
     np.testing.assert_array_equal(pose, icp)
 

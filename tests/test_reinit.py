@@ -145,7 +145,8 @@ def _gap_reinit(icp_lands_at: np.ndarray, prediction: np.ndarray, bounded: bool)
     current = previous @ truth[:3, :3] - truth[:3, 3] @ truth[:3, :3]  # the same scene from the new pose
     cfg = load_config(None)
     bounds = cfg.odometry.fallback if bounded else None
-    reinit = Reinitialiser(cfg.odometry.reinit, _ScriptedIcp(icp_lands_at), _FixedGlobal(_translation(0.0, 9.0)), bounds)
+    global_ = _FixedGlobal(_translation(0.0, 9.0))
+    reinit = Reinitialiser(cfg.odometry.reinit, _ScriptedIcp(icp_lands_at), global_, bounds)
     return reinit.run(Trigger.GAP, np.eye(4), prediction, ScanPair(current, current, previous)), truth
 
 
