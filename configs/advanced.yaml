@@ -22,8 +22,11 @@
 #|     better_fit_ratio: null          # accept RIENet's estimate without the fit check
 #|     seed_icp_beyond_thresholds: null  # every accepted RIENet estimate seeds ICP
 #|     icp_beyond_bounds_fit_ratio: null # ICP beyond the motion model's bounds always rejected
+#|     bounds_period_s: null           # the same bounds at every sensor rate
 #|   reinit:
 #|     enabled: false                  # never re-initialise from no guess
+#|     sweep:
+#|       enabled: false                # no arcs tried at a start at a low rate (global estimates only)
 #|   startup:
 #|     enabled: false                  # no raised covariances while a start settles
 #| registration:

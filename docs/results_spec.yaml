@@ -282,9 +282,9 @@ groups:
           thresholds here (`fallback.seed_icp_beyond_thresholds`), so ICP always starts from the
           prediction and the chain is kiss-icp's: the RPE agrees to 13 significant digits. RIENet
           still sets the odometry factors' covariances where its estimate passes the checks. Every
-          round is below 1.5× kiss-icp's time. `--frames 0:40:2`, `0:40:3`, `0:40:4` and `20:40`
-          give kiss-icp's figures exactly as well: RPE 0.06339° / 3.235 cm, 0.07049° / 4.215 cm,
-          0.08042° / 4.523 cm and 0.04200° / 3.381 cm.
+          round is below 1.5× kiss-icp's time; `--frames 20:40` gives kiss-icp's figures too. At `0:40:2`,
+          `0:40:3`, `0:40:4` the start comes from the speed sweep (docs/decisions.md): `rienet` 0.0612° /
+          3.31 cm, 0.0625° / 3.80 cm, 0.0763° / 4.67 cm; kiss-icp 0.0634° / 3.24, 0.0705° / 4.22, 0.0804° / 4.52 cm.
 
       - name: synthetic-kitti-paths
         title: Synthetic sensor along the KITTI paths
@@ -565,20 +565,21 @@ groups:
             - {labels: ["synthetic/08, 400 scans", "drop 30 %", kiss-icp+fpfh], file: synthetic_08/drop30pct/kiss-icp+fpfh/metrics.json, method: kiss-icp+fpfh}
             - {labels: ["synthetic/08, 400 scans", "drop 30 %", rienet], file: synthetic_08/drop30pct/rienet/metrics.json, method: rienet}
         notes: |
-          - kiss-icp alone loses KITTI 01 at every 8th frame (about 8 m apart: 8.97° / 4.83 m per motion);
-          FPFH+RANSAC's re-initialisation keeps it at 0.084° / 6.5 cm. RIENet's global estimate
-          never wins a re-initialisation there, so `rienet` is lost as kiss-icp is: its global regime
-          does not register scans 8 m apart (MODEL_CARD).
+          - kiss-icp alone loses KITTI 01 at every 8th frame (8 m and a 21° turn apart). Both
+          re-initialisations keep it, from the speed sweep's arcs (docs/decisions.md); at every 2nd
+          and 4th frame they agree within 0.5 %. RIENet's global estimate wins no re-initialisation
+          in this table (`global kept 0`; MODEL_CARD), FPFH's 1–2 per run.
           - Along the KITTI 08 path `rienet` has the lowest t_rel at every 2nd frame (0.62 %; kiss-icp+fpfh
-          1.41 %, kiss-icp 4.96 %) and with 30 % dropped (1.29 %; 1.36 %, 4.58 %), with no global estimate
-          kept: the motion bounds, the interval-aware prediction and the degeneracy check. `kiss-icp+fpfh`
-          has the lowest at every 4th frame (7.53 %; `rienet` 10.94 %, kiss-icp 28.79 %). At every 8th
-          frame `rienet` is lost (95.4 %) where kiss-icp+fpfh equals kiss-icp (37.7 %).
-          - Time per re-initialisation (kiss-icp and kiss-icp+fpfh kept by `--reuse` from a run with three
-          other jobs, `rienet` with four): RIENet 1.8–6.3 s on KITTI 01, FPFH 9.4–13.5 s (2.1–6.6× less);
-          0.73–1.8 s and 0.36–1.9 s on the synthetic scans, each hypothesis's ICP included.
+          1.41 %, kiss-icp 4.96 %) and with 30 % dropped (1.29 %; 1.47 %, 4.58 %): the motion bounds, the
+          interval-aware prediction and the degeneracy check. At every 4th frame `kiss-icp+fpfh` has the
+          lowest t_rel (7.53 % against `rienet`'s 8.16 %), `rienet` the lowest RPE, ATE and end error
+          (0.286° / 22.1 cm, 1.42 m, 79 m against 0.769° / 60.9 cm, 6.22 m, 111 m). At every 8th
+          frame all three are lost alike (37.7 %) in the start's near-empty scans.
+          - Time per re-initialisation, its ICP and sweep included (training on the other core):
+          `rienet` 0.76–1.23 s on KITTI 01, `kiss-icp+fpfh` 4.9–8.9 s (4.9–10× more); 0.36–1.08 s
+          and 0.34–1.52 s on the synthetic scans.
           - At full rate on KITTI 01 every method gives kiss-icp's figures. On the 08 path's first 400 scans `rienet`
-          halves kiss-icp's RPE, but t_rel is 1.89 % against 0.57 %: its graph turns motions 20–23 by ~1.5° each.
+          halves kiss-icp's RPE, but t_rel is 1.89 % against 0.57 %: its graph turns motions 20–23 ~1.5° each.
 
   - title: Speed
     intro: |

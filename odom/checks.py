@@ -33,10 +33,19 @@ def motion_deviation(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     return float(np.linalg.norm(d[:3, 3])), float(rotation_angle_deg(d[:3, :3]))
 
 
-def within_motion_bounds(fb: FallbackConfig, prediction: np.ndarray, pose: np.ndarray) -> bool:
-    """Whether `pose` lies within fallback.max_prediction_dev_m / _deg of `prediction` (both (4, 4))."""
+def bounds_scale(fb: FallbackConfig, period_s: float | None) -> float:
+    """How much the motion model's bounds widen at a sensor period of period_s (None: unknown): the
+    period in whole multiples of fallback.bounds_period_s, so that a 10 Hz sensor's jitter keeps 1."""
+    if fb.bounds_period_s is None or period_s is None:
+        return 1.0
+    return max(1.0, float(round(period_s / fb.bounds_period_s)))
+
+
+def within_motion_bounds(fb: FallbackConfig, prediction: np.ndarray, pose: np.ndarray, scale: float = 1.0) -> bool:
+    """Whether `pose` lies within `scale` × fallback.max_prediction_dev_m / _deg of `prediction`
+    (both (4, 4))."""
     dev_m, dev_deg = motion_deviation(prediction, pose)
-    return dev_m <= fb.max_prediction_dev_m and dev_deg <= fb.max_prediction_dev_deg
+    return dev_m <= scale * fb.max_prediction_dev_m and dev_deg <= scale * fb.max_prediction_dev_deg
 
 
 def weighted_rmse(res: RegistrationResult) -> float:
@@ -55,8 +64,9 @@ class EstimateCheck:
         self.registrar = registrar
 
     def __call__(self, res: RegistrationResult, guess: np.ndarray, source: PreparedCloud,
-                 target: PreparedCloud) -> Check:
-        """Whether RIENet's estimate (from `guess`, source -> target) may replace the guess."""
+                 target: PreparedCloud, bounds_scale: float = 1.0) -> Check:
+        """Whether RIENet's estimate (from `guess`, source -> target) may replace the guess; the
+        motion model's bounds widened by bounds_scale (a low sensor rate)."""
         fb = self.config
         if res.fitness.mean_weight < fb.min_mean_weight:
             return failed(FallbackReason.LOW_INLIER_WEIGHT,
@@ -65,7 +75,7 @@ class EstimateCheck:
         if rmse > fb.max_rmse_m:
             return failed(FallbackReason.HIGH_RESIDUAL, f"weighted residual {rmse:.2f} m > {fb.max_rmse_m}")
         dev_m, dev_deg = motion_deviation(guess, res.transform)
-        if dev_m > fb.max_prediction_dev_m or dev_deg > fb.max_prediction_dev_deg:
+        if dev_m > bounds_scale * fb.max_prediction_dev_m or dev_deg > bounds_scale * fb.max_prediction_dev_deg:
             return failed(FallbackReason.OFF_MOTION_MODEL,
                           f"disagrees with the motion model by {dev_m:.2f} m / {dev_deg:.2f} deg")
         if fb.better_fit_ratio is not None:

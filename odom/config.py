@@ -74,6 +74,9 @@ class FallbackConfig(StrictModel):
     seed_icp_beyond_thresholds: float | None = Field(3.0, ge=0.0)
     max_prediction_dev_m: float = 1.5  # bounds of RIENet's estimate and ICP's result around the prediction
     max_prediction_dev_deg: float = 5.0
+    # The sensor period those bounds are set for: at a longer period (a low rate) they widen by the
+    # period in whole multiples of this, as the constant-velocity model's error grows; None: fixed
+    bounds_period_s: float | None = Field(0.1, gt=0.0)
     # ICP beyond those bounds still stands when its point-to-plane fit to the previous scan is below
     # this fraction of the prediction's; None: it is always rejected (docs/decisions.md).
     icp_beyond_bounds_fit_ratio: float | None = Field(0.8, gt=0.0)
@@ -95,6 +98,19 @@ class StartupConfig(StrictModel):
     # then each odometry factor's covariance is raised by that correction squared per axis (docs/decisions.md).
     settle_m: float = Field(0.1, gt=0.0)
     settle_frames: int = Field(5, ge=1)
+
+
+class SpeedSweepConfig(StrictModel):
+    """Arcs tried where a start or a low rate leaves the motion unknown (odom.speed_sweep): a start
+    at speed at a low sensor rate puts scans metres apart, beyond ICP's basin from zero motion."""
+
+    enabled: bool = True
+    max_speed_mps: float = Field(35.0, gt=0.0)  # the longest arc tried, per second of interval
+    step_m: float = Field(1.0, gt=0.0)  # spacing of the lengths, within ICP's basin on the local map
+    max_yaw_rate_dps: float = Field(30.0, gt=0.0)  # the widest turn tried, per second of interval
+    yaw_step_deg: float = Field(2.0, gt=0.0)
+    sample_points: int = Field(512, ge=16)  # the scan's points that score each arc
+    starts: int = Field(3, ge=1)  # the best local minima of the fit that ICP refines
 
 
 class ReinitConfig(StrictModel):
@@ -124,6 +140,9 @@ class ReinitConfig(StrictModel):
     # A hypothesis that turns more than this from the prediction is implausible for a vehicle between
     # two scans, however well it fits: a symmetric street fits a scan turned ~160 deg
     max_turn_deg: float = Field(30.0, gt=0.0)
+    # start and low-rate triggers with scans more than low_rate_period_s apart (at 10 Hz ICP converges
+    # from zero motion): arcs along the heading as further hypotheses
+    sweep: SpeedSweepConfig = Field(default_factory=SpeedSweepConfig)
 
 
 class DegeneracyConfig(StrictModel):

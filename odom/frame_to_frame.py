@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from odom.checks import PASSED, Check, EstimateCheck, failed, motion_deviation, within_motion_bounds
+from odom.checks import PASSED, Check, EstimateCheck, bounds_scale, failed, motion_deviation, within_motion_bounds
 from odom.config import PipelineConfig
 from odom.degeneracy import DegeneracyCheck
 from odom.kiss import KissOdometry
@@ -71,7 +71,7 @@ class FrameToFrame:
         scan, source, current, previous = pair.points, pair.source, pair.current, pair.previous
         with self.clock.timed("rienet_ms"):
             res = self.registrar.register(current, previous, init=predicted_rel, candidates=self.candidates)
-            check = self.check(res, predicted_rel, current, previous)
+            check = self.check(res, predicted_rel, current, previous, bounds_scale(self.fallback, pair.period_s))
         estimate = prev_pose @ (res.transform if check.ok else predicted_rel)  # without ICP
         step = FrameStep(estimate, res, check, self.fallback.icp_downweight if not check.ok else 1.0,
                          motion_only=not check.ok, weights_fit=check.ok)
@@ -148,7 +148,7 @@ class FrameToFrame:
         when ICP leaves the motion model's bounds without fitting the previous scan clearly better
         than the prediction does (the pair's RIENet inputs are prepared for that fit, if not yet)."""
         icp, degenerate = self.degeneracy(source, guess, lambda start: self.kiss.align(source, start))
-        if within_motion_bounds(self.fallback, prev_pose @ predicted_rel, icp):
+        if within_motion_bounds(self.fallback, prev_pose @ predicted_rel, icp, bounds_scale(self.fallback, pair.period_s)):
             return RefinedPose(icp, beyond=False, degenerate=degenerate)
         if self.fits_better(relative(prev_pose, icp), predicted_rel, pair.current, pair.previous):
             return RefinedPose(icp, beyond=True, degenerate=degenerate)

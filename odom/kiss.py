@@ -204,6 +204,12 @@ class FrameIntervals:
         lengthens an interval)."""
         return float(np.quantile(np.asarray(self._intervals), 0.5, method="lower"))
 
+    @property
+    def interval(self) -> float | None:
+        """The time between the last two scans given to scale(), in whole sensor periods [s]; None
+        before the second scan or with unusable timestamps."""
+        return self._steps * self.period if self._intervals else None
+
     def scale(self, stamp: float) -> float:
         """The motion to predict for the scan at `stamp`, in units of the previous scan's motion."""
         previous, self._stamp = self._stamp, stamp

@@ -65,7 +65,9 @@ class KissIcpReinitFrontend(KissIcpFrontend):
             trigger = Trigger.ICP_HEALTH
         t0 = time.perf_counter()
         prev_pose = self.kiss.last_pose
-        scan = ScanPair(pre.source, pre.map_points, self._prev_points)
+        iv = self._intervals
+        scan = ScanPair(pre.source, pre.map_points, self._prev_points, interval_s=iv.interval,
+                        period_s=None if iv.interval is None else iv.period)
         ran = None if icp is None else IcpRun(prediction, icp)
         reinit = self.reinitialiser.run(trigger, prev_pose, relative(prev_pose, prediction), scan, ran)
         self.kiss.commit(pre.map_points, reinit.best.pose, reference=prev_pose @ reinit.best.start)

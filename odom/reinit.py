@@ -15,12 +15,13 @@ from typing import Protocol
 import numpy as np
 from scipy.spatial import cKDTree
 
-from odom.checks import within_motion_bounds
+from odom.checks import bounds_scale, within_motion_bounds
 from odom.config import FallbackConfig, ReinitConfig
 from odom.global_registration import FpfhRansac
 from odom.kiss import FrameIntervals, KissOdometry
 from odom.metrics import Trigger
 from odom.scan_input import ScanInput
+from odom.speed_sweep import SpeedSweep
 from odom.trajectory import relative, rotation_angle_deg
 from registration.api import PreparedCloud, Registrar, RegistrationResult
 
@@ -89,6 +90,8 @@ class ScanPair:
     previous_points: np.ndarray  # (k, 3) the previous scan's map points, its sensor frame
     current_input: ScanInput | None = None  # RIENet's input of the scan, prepared on first use
     previous_input: ScanInput | None = None  # and of the previous scan
+    interval_s: float | None = None  # the time between the two scans (whole sensor periods); None: unknown
+    period_s: float | None = None  # the sensor period; None: unknown
 
     @property
     def current(self) -> PreparedCloud:
@@ -113,7 +116,7 @@ class IcpRun:
 
 @dataclass
 class Hypothesis:
-    name: str  # "zero", "prediction", "icp", "global", "motion_model" (the prediction without ICP)
+    name: str  # "zero", "prediction", "icp", "global", "sweep", "motion_model" (the prediction without ICP)
     start: np.ndarray  # (4, 4) T_{j-1, j} ICP started from
     pose: np.ndarray  # (4, 4) the pose ICP reached, kiss-icp's map frame
     fit_m: float  # its fit to the previous scan
@@ -141,6 +144,7 @@ class Reinitialiser:
         # the motion model's bounds (max_prediction_dev_*, icp_beyond_bounds_fit_ratio) that hold the
         # prediction's ICP, as the learned front end holds ICP on every other frame; None: unbounded
         self.bounds = bounds
+        self.sweep = SpeedSweep(config.sweep, config.low_rate_period_s)
 
     def run(self, trigger: Trigger, prev_pose: np.ndarray, predicted_rel: np.ndarray, scan: ScanPair,
             icp: IcpRun | None = None) -> Reinit:
@@ -151,13 +155,15 @@ class Reinitialiser:
         if icp is not None:
             start = relative(prev_pose, icp.start)
             hypotheses.append(Hypothesis("icp", start, icp.pose, fit.error(relative(prev_pose, icp.pose), scan.source)))
-        starts = {"prediction": predicted_rel, "zero": np.eye(4), "global": self.global_registration.estimate(scan)}
-        for name, T in starts.items():
+        starts = [("prediction", predicted_rel), ("zero", np.eye(4)), ("global", self.global_registration.estimate(scan))]
+        if trigger in (Trigger.START, Trigger.LOW_RATE):  # the speed is unknown: forward moves too
+            starts += [("sweep", T) for T in self.sweep.starts(scan.interval_s, scan.source, fit)]
+        for name, T in starts:
             if not any(np.allclose(T, h.start, atol=1e-9) for h in hypotheses):  # ICP from there has run
                 hypotheses.append(self._refined(name, T, prev_pose, scan.source, fit))
         default = hypotheses[0]  # ICP's own result, else the prediction's
         if icp is None:  # the prediction's ICP, held to the motion model's bounds
-            default = hypotheses[0] = self._bounded(default, prev_pose, scan.source, fit)
+            default = hypotheses[0] = self._bounded(default, prev_pose, scan, fit)
         plausible = [h for h in hypotheses if h is default or self._turn_deg(h, prev_pose, predicted_rel) <= self.config.max_turn_deg]
         best = min(plausible, key=lambda h: h.fit_m)
         if best.fit_m >= self.config.switch_fit_ratio * default.fit_m:
@@ -171,15 +177,15 @@ class Reinitialiser:
         pose = self.kiss.align(source, best.pose)
         return Hypothesis(best.name, best.start, pose, fit.error(relative(prev_pose, pose), source))
 
-    def _bounded(self, refined: Hypothesis, prev_pose: np.ndarray, source: np.ndarray, fit: ScanFit) -> Hypothesis:
+    def _bounded(self, refined: Hypothesis, prev_pose: np.ndarray, scan: ScanPair, fit: ScanFit) -> Hypothesis:
         """The prediction's hypothesis, or the prediction unrefined where its ICP left the motion
         model's bounds without fitting below icp_beyond_bounds_fit_ratio of the prediction's fit."""
         b = self.bounds
         if b is None:
             return refined
-        if within_motion_bounds(b, prev_pose @ refined.start, refined.pose):
+        if within_motion_bounds(b, prev_pose @ refined.start, refined.pose, bounds_scale(b, scan.period_s)):
             return refined
-        held = Hypothesis("motion_model", refined.start, prev_pose @ refined.start, fit.error(refined.start, source))
+        held = Hypothesis("motion_model", refined.start, prev_pose @ refined.start, fit.error(refined.start, scan.source))
         if b.icp_beyond_bounds_fit_ratio is not None and refined.fit_m < b.icp_beyond_bounds_fit_ratio * held.fit_m:
             return refined
         return held

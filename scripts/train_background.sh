@@ -3,6 +3,8 @@
 #   scripts/train_background.sh MINUTES [THREADS] [NAME]
 # NAME teacher (default): configs/train_teacher.json, the paper's losses + kiss-icp's trajectory as teacher.
 # NAME paper: the same recipe with the paper's losses alone (teacher off, identity guesses), its ablation.
+# NAME nocrop: the teacher recipe on all 2048 sampled points (no crop nearest the sensor), from the
+# shipped fast_teacher_s16000.pt weights at lr 3e-4 with no curriculum: does the crop hold the global regime back?
 # Resumes from runs/NAME/last.pt, else from the committed state registration/weights/train_state/NAME_last.pt,
 # else starts from the shipped fast weights. Log: runs/NAME/train.log. scripts/save_train_state.sh NAME
 # copies the state for committing. NICE=19 runs it at the lowest priority. `touch runs/NAME/STOP` ends it
@@ -15,16 +17,20 @@ NAME=${3:-teacher}
 PY=${PY:-.venv/bin/python}
 OUT=runs/$NAME
 COMMITTED=registration/weights/train_state/${NAME}_last.pt
+INIT=(--init-weights registration/weights/fast.pt --override huber_beta=0.0225)
 case "$NAME" in
   teacher) RECIPE=() ;;
   paper) RECIPE=(--set teacher=null --set sampler.guess_from_teacher=false) ;;
-  *) echo "error: unknown run name $NAME (teacher or paper)" >&2; exit 2 ;;
+  nocrop) RECIPE=(--set sampler.train_points=null --set lr=0.0003 --set 'lr_milestones=[10000]'
+                  --set sampler.curriculum_steps=0)
+          INIT=(--init-weights registration/weights/fast_teacher_s16000.pt) ;;
+  *) echo "error: unknown run name $NAME (teacher, paper or nocrop)" >&2; exit 2 ;;
 esac
 bash scripts/packs.sh >/dev/null
 mkdir -p "$OUT"
 if [ -f "$OUT/last.pt" ]; then START=(--resume "$OUT/last.pt")
 elif [ -f "$COMMITTED" ]; then START=(--resume "$COMMITTED")
-else START=(--init-weights registration/weights/fast.pt --override huber_beta=0.0225)
+else START=("${INIT[@]}")
 fi
 nohup nice -n "${NICE:-0}" "$PY" tools/train_pack.py --settings configs/train_teacher.json "${RECIPE[@]}" "${START[@]}" \
   --out-dir "$OUT" --max-minutes "$MINUTES" --threads "$THREADS" --no-progress --log-every 100 >> "$OUT/train.log" 2>&1 &

@@ -19,9 +19,10 @@ WEIGHTS = Path(__file__).resolve().parents[1] / "registration" / "weights"
 
 
 def _run(selection: FrameSelection, method: str, weights: str = "default", keyframes: bool = False,
-         schedule: str = "every_frame"):
+         schedule: str = "every_frame", sweep: bool = True):
     """(per-step translation errors [m], end error [m], estimates, front end) of `method`."""
     cfg = load_config(None)
+    cfg.odometry.reinit.sweep.enabled = sweep
     cfg.odometry.method = method
     cfg.odometry.rienet_weights = weights
     cfg.odometry.rienet_schedule = schedule
@@ -48,15 +49,34 @@ def test_a_start_at_speed_at_a_low_rate_recovers_where_kiss_icp_does_not(fast_st
     sel = fast_start_every_4th
     assert len(sel) == 26
     kiss, kiss_end, _, _ = _run(sel, "kiss-icp")
-    # zero velocity to start with, and ICP never leaves it: each 6 m step is lost (5.92-6.08 m measured)
+    # zero velocity to start with, and ICP never leaves it: each 6 m step is lost (5.96-6.09 m measured)
     assert np.median(kiss) > 5.5 and kiss_end > 100.0
     fpfh, fpfh_end, fpfh_est, _ = _run(sel, "kiss-icp+fpfh")
-    assert fpfh.max() < 0.15 and fpfh_end < 1.5  # 0.09 m and 0.47 m measured
+    assert fpfh.max() < 0.15 and fpfh_end < 1.0  # 0.10 m and 0.45 m measured
     assert [e.reinit for e in fpfh_est[1:4]] == [Trigger.START, Trigger.LOW_RATE, Trigger.LOW_RATE]
-    # RIENet's global regime with the teacher-trained weights: lost the first two steps, then tracked
+    # the speed sweep's arcs start ICP near the 6 m moves from the first scan on
     learned, learned_end, _, fe = _run(sel, "rienet", weights=str(WEIGHTS / "fast_teacher.pt"))
-    assert learned[2:].max() < 0.15 and learned_end < 15.0  # 0.05 m and 12.2 m measured
+    assert learned.max() < 0.15 and learned_end < 1.0  # 0.09 m and 0.44 m measured
     assert fe.summary().reinitialisations.start == 1 and fe.summary().reinitialisations.low_rate == 2
+
+
+@pytest.mark.slow
+def test_without_the_speed_sweep_rienets_global_regime_loses_the_start(fast_start_every_4th) -> None:
+    learned, learned_end, _, _ = _run(fast_start_every_4th, "rienet", weights=str(WEIGHTS / "fast_teacher.pt"), sweep=False)
+    # RIENet's estimate from no guess does not reach the 6 m moves: the first steps are lost
+    assert learned[:2].min() > 3.0 and learned_end > 5.0
+
+
+@pytest.mark.slow
+def test_a_start_at_speed_at_every_8th_scan_is_tracked(tmp_path_factory) -> None:
+    """12 m between scans: beyond FPFH's and RIENet's global estimates' reach, within the sweep's."""
+    syn = SyntheticConfig(length_m=150, speed_min_mps=15, speed_max_mps=15, azimuth_steps=1000)
+    seq = get_sequence("synthetic/fast15", synthetic_config=syn, cache_dir=tmp_path_factory.mktemp("cache"))
+    sel = FrameSelection(seq, range(0, len(seq), 8))
+    kiss, kiss_end, _, _ = _run(sel, "kiss-icp")
+    assert np.median(kiss) > 11.0 and kiss_end > 100.0  # 12.0 m a step, 135.5 m measured
+    learned, learned_end, _, _ = _run(sel, "rienet")
+    assert np.median(learned) < 0.1 and learned[:4].max() < 0.1 and learned_end < 30.0  # 0.048, 0.064, 25.0 m measured
 
 
 @pytest.fixture(scope="module")

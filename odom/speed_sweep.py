@@ -1,0 +1,68 @@
+"""Hypotheses for a start at speed at a low sensor rate: the vehicle moved along an arc whose
+length and turn the zero-velocity prediction does not know.
+
+At 1.25 Hz and 10 m/s two scans lie 8 m apart, beyond the basin of ICP from zero motion. A vehicle
+moves along its heading (the sensor's +x axis) and turns about its vertical axis, so between two
+scans its motion is close to an arc: a length d and a turn ψ, with the translation d·(cos ψ/2,
+sin ψ/2, 0). The sweep scores a grid of arcs (0 to max_speed_mps × the interval, by step_m;
+±max_yaw_rate_dps × the interval, by yaw_step_deg) by their fit to the previous scan on a fixed
+sample of the scan's points (odom.reinit.ScanFit: a nearest-neighbour query per point, no ICP), and
+hands the best local minima of that fit to the re-initialisation as ICP starts."""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+from scipy.ndimage import minimum_filter
+
+from odom.config import SpeedSweepConfig
+
+
+class Fit(Protocol):
+    def error(self, T_prev_cur: np.ndarray, points: np.ndarray) -> float: ...
+
+
+def arc(distance_m: float, yaw_rad: float) -> np.ndarray:
+    """(4, 4) T_{j-1, j}: an arc of length distance_m turning by yaw_rad about the sensor's z axis."""
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    T = np.eye(4)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:2, 3] = distance_m * np.cos(yaw_rad / 2), distance_m * np.sin(yaw_rad / 2)
+    return T
+
+
+def local_minima(errors: np.ndarray) -> np.ndarray:
+    """Flat indices of the cells of a 2-D error grid no larger than their 8 neighbours, best first."""
+    is_min = errors <= minimum_filter(errors, size=3, mode="constant", cval=np.inf)
+    idx = np.flatnonzero(is_min)
+    return idx[np.argsort(errors.ravel()[idx], kind="stable")]
+
+
+class SpeedSweep:
+    """A grid of arcs scored by their fit; the best few become ICP starts."""
+
+    def __init__(self, config: SpeedSweepConfig, min_interval_s: float) -> None:
+        self.config = config
+        self.min_interval_s = min_interval_s  # scans at most this far apart get no sweep [s]
+
+    def grid(self, interval_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """The arcs' lengths (k,) [m] and turns (l,) [rad] tried for scans interval_s apart."""
+        c = self.config
+        distances = np.arange(0.0, c.max_speed_mps * interval_s + 0.5 * c.step_m, c.step_m)
+        reach = c.max_yaw_rate_dps * interval_s
+        half = np.arange(c.yaw_step_deg, reach + 0.5 * c.yaw_step_deg, c.yaw_step_deg)
+        return distances, np.deg2rad(np.r_[-half[::-1], 0.0, half])
+
+    def starts(self, interval_s: float | None, source: np.ndarray, fit: Fit) -> list[np.ndarray]:
+        """Up to `starts` (4, 4) T_{j-1, j} for the scan's `source` points (n, 3); none where the
+        sweep is off, the interval unknown or at most min_interval_s."""
+        c = self.config
+        if not c.enabled or interval_s is None or interval_s <= self.min_interval_s or len(source) == 0:
+            return []
+        rng = np.random.default_rng(0)
+        sample = source[rng.choice(len(source), min(c.sample_points, len(source)), replace=False)]  # (s, 3)
+        distances, yaws = self.grid(interval_s)
+        errors = np.array([[fit.error(arc(d, y), sample) for y in yaws] for d in distances])  # (k, l)
+        best = local_minima(errors)[: c.starts]
+        return [arc(distances[i // len(yaws)], yaws[i % len(yaws)]) for i in best]
