@@ -26,7 +26,8 @@
 #|   reinit:
 #|     enabled: false                  # never re-initialise from no guess
 #|     sweep:
-#|       enabled: false                # no arcs tried at a start at a low rate (global estimates only)
+#|       enabled: false                # no arcs tried at a low rate (global estimates only)
+#|       around_prediction: false      # arcs at a low rate's start only, not about each prediction
 #|   startup:
 #|     enabled: false                  # no raised covariances while a start settles
 #| registration:

@@ -284,7 +284,7 @@ groups:
           still sets the odometry factors' covariances where its estimate passes the checks. Every
           round is below 1.5× kiss-icp's time; `--frames 20:40` gives kiss-icp's figures too. At `0:40:2`,
           `0:40:3`, `0:40:4` the start comes from the speed sweep (docs/decisions.md): `rienet` 0.0612° /
-          3.31 cm, 0.0625° / 3.80 cm, 0.0763° / 4.67 cm; kiss-icp 0.0634° / 3.24, 0.0705° / 4.22, 0.0804° / 4.52 cm.
+          3.31 cm, 0.0625° / 3.80 cm, 0.0764° / 4.67 cm; kiss-icp 0.0634° / 3.24, 0.0705° / 4.22, 0.0804° / 4.52 cm.
 
       - name: synthetic-kitti-paths
         title: Synthetic sensor along the KITTI paths
@@ -567,17 +567,16 @@ groups:
         notes: |
           - kiss-icp alone loses KITTI 01 at every 8th frame (8 m and a 21° turn apart). Both
           re-initialisations keep it, from the speed sweep's arcs (docs/decisions.md); at every 2nd
-          and 4th frame they agree within 0.5 %. RIENet's global estimate wins no re-initialisation
-          in this table (`global kept 0`; MODEL_CARD), FPFH's 1–2 per run.
-          - Along the KITTI 08 path `rienet` has the lowest t_rel at every 2nd frame (0.62 %; kiss-icp+fpfh
-          1.41 %, kiss-icp 4.96 %) and with 30 % dropped (1.29 %; 1.47 %, 4.58 %): the motion bounds, the
-          interval-aware prediction and the degeneracy check. At every 4th frame `kiss-icp+fpfh` has the
-          lowest t_rel (7.53 % against `rienet`'s 8.16 %), `rienet` the lowest RPE, ATE and end error
-          (0.286° / 22.1 cm, 1.42 m, 79 m against 0.769° / 60.9 cm, 6.22 m, 111 m). At every 8th
-          frame all three are lost alike (37.7 %) in the start's near-empty scans.
-          - Time per re-initialisation, its ICP and sweep included (training on the other core):
-          `rienet` 0.76–1.23 s on KITTI 01, `kiss-icp+fpfh` 4.9–8.9 s (4.9–10× more); 0.36–1.08 s
-          and 0.34–1.52 s on the synthetic scans.
+          and 4th frame they agree to the printed digits. RIENet's global estimate wins no
+          re-initialisation in this table (`global kept 0`; MODEL_CARD), FPFH's 0–2 per run.
+          - Along the KITTI 08 path `rienet` has the lowest t_rel at every 2nd frame (0.64 %; kiss-icp+fpfh
+          1.42 %, kiss-icp 4.96 %), every 4th (1.41 %; 7.52 %, 28.79 %) and with 30 % dropped (1.29 %;
+          1.47 %, 4.58 %): the motion bounds, the arcs about a low rate's prediction, the interval-aware
+          prediction and the degeneracy check. At every 8th frame `rienet` and `kiss-icp+fpfh` run the
+          same chain (4.35 %, kiss-icp 37.7 %): the arcs, with no global estimate kept.
+          - Time per re-initialisation, its ICP and sweep included (training on the other core, the test
+          suite beside the step 2–8 rows): `rienet` 0.76–3.08 s on KITTI 01, `kiss-icp+fpfh`
+          4.9–11.3 s (3.7–11× more); 0.39–1.08 s and 0.34–1.52 s on the synthetic scans.
           - At full rate on KITTI 01 every method gives kiss-icp's figures. On the 08 path's first 400 scans `rienet`
           halves kiss-icp's RPE, but t_rel is 1.89 % against 0.57 %: its graph turns motions 20–23 ~1.5° each.
 

@@ -101,8 +101,9 @@ class StartupConfig(StrictModel):
 
 
 class SpeedSweepConfig(StrictModel):
-    """Arcs tried where a start or a low rate leaves the motion unknown (odom.speed_sweep): a start
-    at speed at a low sensor rate puts scans metres apart, beyond ICP's basin from zero motion."""
+    """Arcs tried where a low sensor rate leaves the motion unknown (odom.speed_sweep): a start at
+    speed puts scans metres apart, beyond ICP's basin from zero motion, and a turn begun between two
+    scans puts them degrees off the constant-velocity prediction."""
 
     enabled: bool = True
     max_speed_mps: float = Field(35.0, gt=0.0)  # the longest arc tried, per second of interval
@@ -111,6 +112,13 @@ class SpeedSweepConfig(StrictModel):
     yaw_step_deg: float = Field(2.0, gt=0.0)
     sample_points: int = Field(512, ge=16)  # the scan's points that score each arc
     starts: int = Field(3, ge=1)  # the best local minima of the fit that ICP refines
+    # On the other frames at a low rate, arcs around the prediction's own (its length +-around_length_m
+    # by around_step_m, its turn +-max_yaw_rate_dps x the interval by around_yaw_step_deg) replace it
+    # where one fits below reinit.switch_fit_ratio of its fit: a turn begun or ended between two scans
+    around_prediction: bool = True
+    around_length_m: float = Field(2.0, gt=0.0)
+    around_step_m: float = Field(0.5, gt=0.0)
+    around_yaw_step_deg: float = Field(1.0, gt=0.0)
 
 
 class ReinitConfig(StrictModel):

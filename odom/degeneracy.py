@@ -71,6 +71,11 @@ class DegeneracyCheck:
     def __init__(self, config: DegeneracyConfig) -> None:
         self.config = config
 
+    def is_degenerate(self, source: np.ndarray) -> bool:
+        """Whether the scan's registration points (n, 3) pin too few directions, the check enabled or not."""
+        c = self.config
+        return scan_constraint(source, c.lever_m, c.sample_points).weak_directions(c.min_information) > c.max_weak_directions
+
     def __call__(self, source: np.ndarray, start: np.ndarray,
                  align: Callable[[np.ndarray], np.ndarray]) -> tuple[np.ndarray, bool]:
         """(the pose, whether the scan was degenerate) of the scan with registration points

@@ -66,6 +66,8 @@ class FrameToFrame:
         T_{j-1, j} = predicted_rel, or re-initialised on `trigger`."""
         if trigger is not None and self.refine:
             return self._reinitialise(trigger, prev_pose, predicted_rel, pair)
+        if self.refine:  # at a low rate, a turn begun since the last scan (odom.speed_sweep)
+            predicted_rel = self.reinitialiser.corrected_prediction(predicted_rel, pair, self.degeneracy.is_degenerate)
         if not self.every_frame and self.refine:
             return self._icp_only(prev_pose, predicted_rel, pair)
         scan, source, current, previous = pair.points, pair.source, pair.current, pair.previous

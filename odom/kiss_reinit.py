@@ -12,6 +12,7 @@ import numpy as np
 
 from odom.config import PipelineConfig
 from odom.datasets.base import Frame
+from odom.degeneracy import DegeneracyCheck
 from odom.frontend import FrameEstimate, FrontendSummary, KissIcpFrontend
 from odom.kiss import FrameIntervals, Preprocessed
 from odom.metrics import ReinitCounts, StageTimes, Trigger
@@ -29,6 +30,7 @@ class KissIcpReinitFrontend(KissIcpFrontend):
         self.kiss = self._kiss
         self.triggers = Triggers(config.odometry.reinit)
         self.reinitialiser = Reinitialiser(config.odometry.reinit, self.kiss, FpfhGlobal())
+        self._degeneracy = DegeneracyCheck(config.odometry.degeneracy)  # where the sweep about the prediction may run
         self._intervals = FrameIntervals()  # the gap and low-rate triggers
         # as in the learned front end: across a gap the prediction spans its sensor periods, and the
         # motion model learns one period's motion from a re-initialised gap
@@ -54,20 +56,21 @@ class KissIcpReinitFrontend(KissIcpFrontend):
         return FrameEstimate(frame.index, frame.timestamp, pose.copy(), pre.source, ms, reinit=trigger)
 
     def _next_pose(self, j: int, pre: Preprocessed) -> tuple[np.ndarray, Trigger | None]:
-        prediction = self.kiss.prediction
+        prev_pose, prediction = self.kiss.last_pose, self.kiss.prediction
+        iv = self._intervals
+        scan = ScanPair(pre.source, pre.map_points, self._prev_points, interval_s=iv.interval,
+                        period_s=None if iv.interval is None else iv.period)
         trigger = self.triggers.before_icp(len(self._poses) - 1, self._intervals)
         icp = None
-        if trigger is None:
+        if trigger is None:  # at a low rate, a turn begun since the last scan (odom.speed_sweep)
+            prediction = prev_pose @ self.reinitialiser.corrected_prediction(
+                relative(prev_pose, prediction), scan, self._degeneracy.is_degenerate)
             icp = self.kiss.align(pre.source, prediction)
             if not self.triggers.icp_unhealthy(self.kiss, prediction, icp, None):
                 self.kiss.commit(pre.map_points, icp)
                 return icp, None
             trigger = Trigger.ICP_HEALTH
         t0 = time.perf_counter()
-        prev_pose = self.kiss.last_pose
-        iv = self._intervals
-        scan = ScanPair(pre.source, pre.map_points, self._prev_points, interval_s=iv.interval,
-                        period_s=None if iv.interval is None else iv.period)
         ran = None if icp is None else IcpRun(prediction, icp)
         reinit = self.reinitialiser.run(trigger, prev_pose, relative(prev_pose, prediction), scan, ran)
         self.kiss.commit(pre.map_points, reinit.best.pose, reference=prev_pose @ reinit.best.start)

@@ -7,7 +7,12 @@ scans its motion is close to an arc: a length d and a turn ψ, with the translat
 sin ψ/2, 0). The sweep scores a grid of arcs (0 to max_speed_mps × the interval, by step_m;
 ±max_yaw_rate_dps × the interval, by yaw_step_deg) by their fit to the previous scan on a fixed
 sample of the scan's points (odom.reinit.ScanFit: a nearest-neighbour query per point, no ICP), and
-hands the best local minima of that fit to the re-initialisation as ICP starts."""
+hands the best local minima of that fit to the re-initialisation as ICP starts.
+
+On the frames in between, the constant-velocity prediction repeats the last motion's arc, which a
+turn begun or ended since misses by up to max_yaw_rate_dps × the interval. `around` scores arcs
+about the prediction's own and returns the best where it fits clearly better (a non-degenerate
+scan only: odom.degeneracy)."""
 
 from __future__ import annotations
 
@@ -60,9 +65,38 @@ class SpeedSweep:
         c = self.config
         if not c.enabled or interval_s is None or interval_s <= self.min_interval_s or len(source) == 0:
             return []
-        rng = np.random.default_rng(0)
-        sample = source[rng.choice(len(source), min(c.sample_points, len(source)), replace=False)]  # (s, 3)
+        sample = self._sample(source)  # (s, 3)
         distances, yaws = self.grid(interval_s)
         errors = np.array([[fit.error(arc(d, y), sample) for y in yaws] for d in distances])  # (k, l)
         best = local_minima(errors)[: c.starts]
         return [arc(distances[i // len(yaws)], yaws[i % len(yaws)]) for i in best]
+
+    def around(self, prediction: np.ndarray, interval_s: float | None, source: np.ndarray, fit: Fit,
+               switch_ratio: float) -> np.ndarray | None:
+        """(4, 4) the arc about the (4, 4) prediction T_{j-1, j} that fits the scan's `source` points
+        (n, 3) best, where its fit is below switch_ratio × the prediction's; None otherwise, or where
+        the sweep is off or the interval at most min_interval_s. The prediction's height change is kept."""
+        c = self.config
+        if not (c.enabled and c.around_prediction) or interval_s is None or interval_s <= self.min_interval_s \
+                or len(source) == 0:
+            return None
+        sample = self._sample(source)
+        length = float(np.linalg.norm(prediction[:2, 3]))
+        turn = float(np.arctan2(prediction[1, 0], prediction[0, 0]))
+        lengths = length + np.arange(-c.around_length_m, c.around_length_m + 0.5 * c.around_step_m, c.around_step_m)
+        reach = c.max_yaw_rate_dps * interval_s
+        turns = turn + np.deg2rad(np.arange(-reach, reach + 0.5 * c.around_yaw_step_deg, c.around_yaw_step_deg))
+        best, best_error = None, switch_ratio * fit.error(prediction, sample)
+        for d in lengths[lengths >= 0.0]:
+            for y in turns:
+                T = arc(d, y)
+                T[2, 3] = prediction[2, 3]
+                e = fit.error(T, sample)
+                if e < best_error:
+                    best, best_error = T, e
+        return best
+
+    def _sample(self, source: np.ndarray) -> np.ndarray:
+        """(s, 3) a fixed random sample of the scan's points that scores each arc."""
+        rng = np.random.default_rng(0)
+        return source[rng.choice(len(source), min(self.config.sample_points, len(source)), replace=False)]

@@ -126,7 +126,7 @@ def test_rienet_tracks_kitti01_at_every_second_frame(kitti_root: Path, tmp_path:
 
 def test_rienet_tracks_kitti01_at_every_eighth_frame_where_kiss_icp_is_lost(kitti_root: Path, tmp_path: Path) -> None:
     # ~8 m and ~21 deg of turn between scans (1.25 Hz). Measured: kiss-icp 8.97 deg / 4.83 m per
-    # motion, ATE 6.05 m; rienet 0.0875 deg / 6.45 cm, ATE 0.036 m, its start re-initialised from
+    # motion, ATE 6.05 m; rienet 0.0876 deg / 6.45 cm, ATE 0.036 m, its start re-initialised from
     # the speed sweep's arcs (odom.speed_sweep). Without the sweep rienet was kiss-icp's, lost.
     outs = {}
     for method in ("kiss-icp", "rienet"):
@@ -847,3 +847,22 @@ def test_odometry_legs_carry_the_summed_variance_of_their_factors(kitti_root: Pa
         assert leg.var_rot_rad2 == pytest.approx(sum(np.trace(factors[k][:3, :3]) for k in range(lo + 1, hi + 1)), abs=1e-15)
         assert leg.var_trans_m2 == pytest.approx(sum(np.trace(factors[k][3:, 3:]) for k in range(lo + 1, hi + 1)), abs=1e-15)
     assert fe.backend.odometry_leg(0, 11).var_trans_m2 > 0.0
+
+
+@pytest.mark.slow
+def test_rienet_keeps_the_kitti08_path_at_every_fourth_scan_through_its_turns(kitti_gt_poses_dir: Path,
+                                                                             tmp_path: Path) -> None:
+    # The synthetic sensor along KITTI 08's first 400 poses, every 4th scan (2.5 Hz). Measured:
+    # kiss-icp t_rel 28.8 %; rienet 1.41 % (8.16 % without the arcs about the prediction, which
+    # catch the turns begun between scans: odom.speed_sweep).
+    config = tmp_path / "cut.yaml"
+    config.write_text("data:\n  synthetic:\n    max_frames: 400\n")
+    outs = {}
+    for method in ("kiss-icp", "rienet"):
+        outs[method] = tmp_path / method
+        run_tool("synthetic/08", "--path-from", str(kitti_gt_poses_dir), "--config", str(config), "--frames", "::4",
+                 "--method", method, "--output", str(outs[method]))
+    kiss, ours = metrics(outs["kiss-icp"]), metrics(outs["rienet"])
+    assert ours["frames"] == kiss["frames"] == 100
+    assert kiss["kitti_t_rel_pct"] > 20.0
+    assert ours["kitti_t_rel_pct"] < 2.5 and ours["ate_rmse_m"] < 1.5

@@ -83,3 +83,52 @@ def test_a_move_beyond_the_bounds_at_10_hz_is_within_them_at_2_5_hz() -> None:
     moved = arc(4.0, np.deg2rad(15.0))
     assert not within_motion_bounds(fb, np.eye(4), moved, bounds_scale(fb, 0.1))
     assert within_motion_bounds(fb, np.eye(4), moved, bounds_scale(fb, 0.4))  # 6 m / 20 deg
+
+
+def _moved(previous: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """(n, 3) what a sensor moved by T_{j-1, j} = truth sees of the street, within 35 m."""
+    current = (previous - truth[:3, 3]) @ truth[:3, :3]
+    return current[np.linalg.norm(current[:, :2], axis=1) < 35.0]
+
+
+def test_around_the_prediction_a_turn_begun_since_the_last_scan_is_found() -> None:
+    previous = _street(np.random.default_rng(4))
+    truth = arc(6.0, np.deg2rad(9.0))  # 0.4 s at 15 m/s, turning where the last motion went straight
+    prediction = arc(6.0, 0.0)
+    better = SpeedSweep(SpeedSweepConfig(), 0.15).around(prediction, 0.4, _moved(previous, truth),
+                                                         ScanFit(previous, 2.0), switch_ratio=0.8)
+    assert better is not None
+    assert rotation_angle_deg(better[:3, :3].T @ truth[:3, :3]) < 1.0  # the grid's 1 deg spacing
+    assert np.linalg.norm(better[:3, 3] - truth[:3, 3]) < 0.5
+
+
+def test_around_a_right_prediction_nothing_replaces_it() -> None:
+    previous = _street(np.random.default_rng(4))
+    truth = arc(6.0, np.deg2rad(2.0))
+    sweep = SpeedSweep(SpeedSweepConfig(), 0.15)
+    assert sweep.around(truth, 0.4, _moved(previous, truth), ScanFit(previous, 2.0), switch_ratio=0.8) is None
+
+
+@pytest.mark.parametrize(("config", "interval"), [(SpeedSweepConfig(), 0.1), (SpeedSweepConfig(), None),
+                                                  (SpeedSweepConfig(around_prediction=False), 0.4)])
+def test_around_the_prediction_only_at_a_low_rate_and_when_enabled(config, interval) -> None:
+    previous = _street(np.random.default_rng(4))
+    truth = arc(6.0, np.deg2rad(9.0))
+    assert SpeedSweep(config, 0.15).around(arc(6.0, 0.0), interval, _moved(previous, truth),
+                                           ScanFit(previous, 2.0), switch_ratio=0.8) is None
+
+
+@pytest.mark.parametrize(("degenerate", "replaced"), [(False, True), (True, False)])
+def test_a_degenerate_scan_keeps_its_prediction(degenerate: bool, replaced: bool) -> None:
+    from odom.config import ReinitConfig
+    from odom.reinit import Reinitialiser, ScanPair
+
+    previous = _street(np.random.default_rng(4))
+    truth, prediction = arc(6.0, np.deg2rad(9.0)), arc(6.0, 0.0)
+    current = _moved(previous, truth)
+    reinit = Reinitialiser(ReinitConfig(), kiss=None, global_registration=None)  # neither is used here
+    pair = ScanPair(current, current, previous, interval_s=0.4, period_s=0.4)
+    asked = []
+    out = reinit.corrected_prediction(prediction, pair, lambda source: asked.append(len(source)) or degenerate)
+    assert asked == [len(current)]
+    assert (not np.allclose(out, prediction)) == replaced
