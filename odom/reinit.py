@@ -149,14 +149,14 @@ class Reinitialiser:
     def corrected_prediction(self, predicted_rel: np.ndarray, scan: ScanPair,
                              degenerate: Callable[[np.ndarray], bool]) -> np.ndarray:
         """The prediction T_{j-1, j} of a frame without a trigger, or at a low rate the arc about it
-        that fits the previous scan clearly better (odom.speed_sweep), where degenerate(scan.source)
-        (asked at a low rate only) says the scan pins its motion."""
+        that fits the previous scan clearly better (odom.speed_sweep), unless degenerate(scan.source)
+        (asked at a low rate only) says the scan pins too few directions to tell arcs apart."""
         c = self.config
         low_rate = scan.interval_s is not None and scan.interval_s > c.low_rate_period_s
         if not (c.enabled and low_rate) or degenerate(scan.source):
             return predicted_rel
-        fit = ScanFit(scan.previous_points, self.config.fit_max_distance_m)
-        better = self.sweep.around(predicted_rel, scan.period_s, scan.source, fit, self.config.switch_fit_ratio)
+        fit = ScanFit(scan.previous_points, c.fit_max_distance_m)
+        better = self.sweep.around(predicted_rel, scan.interval_s, scan.source, fit, c.switch_fit_ratio)
         return predicted_rel if better is None else better
 
     def run(self, trigger: Trigger, prev_pose: np.ndarray, predicted_rel: np.ndarray, scan: ScanPair,
