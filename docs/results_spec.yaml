@@ -574,9 +574,9 @@ groups:
           1.47 %, 4.58 %): the motion bounds, the arcs about a low rate's prediction, the interval-aware
           prediction and the degeneracy check. At every 8th frame `rienet` and `kiss-icp+fpfh` run the
           same chain (4.35 %, kiss-icp 37.7 %): the arcs, with no global estimate kept.
-          - Time per re-initialisation, its ICP and sweep included (training on the other core, the test
-          suite beside the step 2–8 rows): `rienet` 0.76–3.08 s on KITTI 01, `kiss-icp+fpfh`
-          4.9–11.3 s (3.7–11× more); 0.39–1.08 s and 0.34–1.52 s on the synthetic scans.
+          - Time per re-initialisation, its ICP and sweep included: on KITTI 01 `rienet` 0.48–0.89 s and
+          `kiss-icp+fpfh` 3.0–3.6 s at steps 2–8 (4.0–6.2× more, quiet CPU), 0.76–1.11 s and 4.9–8.5 s
+          elsewhere (training on the other core); 0.39–1.08 s and 0.34–1.52 s on the synthetic scans.
           - At full rate on KITTI 01 every method gives kiss-icp's figures. On the 08 path's first 400 scans `rienet`
           halves kiss-icp's RPE, but t_rel is 1.89 % against 0.57 %: its graph turns motions 20–23 ~1.5° each.
 
