@@ -74,8 +74,8 @@ class EstimateCheck:
         rmse = weighted_rmse(res)
         if rmse > fb.max_rmse_m:
             return failed(FallbackReason.HIGH_RESIDUAL, f"weighted residual {rmse:.2f} m > {fb.max_rmse_m}")
-        dev_m, dev_deg = motion_deviation(guess, res.transform)
-        if dev_m > bounds_scale * fb.max_prediction_dev_m or dev_deg > bounds_scale * fb.max_prediction_dev_deg:
+        if not within_motion_bounds(fb, guess, res.transform, bounds_scale):
+            dev_m, dev_deg = motion_deviation(guess, res.transform)
             return failed(FallbackReason.OFF_MOTION_MODEL,
                           f"disagrees with the motion model by {dev_m:.2f} m / {dev_deg:.2f} deg")
         if fb.better_fit_ratio is not None:

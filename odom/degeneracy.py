@@ -70,11 +70,18 @@ class DegeneracyCheck:
 
     def __init__(self, config: DegeneracyConfig) -> None:
         self.config = config
+        self._scan: np.ndarray | None = None  # the last scan asked about, and its constraint: a low
+        self._constraint: ScanConstraint | None = None  # rate's arcs and ICP ask about the same scan
 
     def is_degenerate(self, source: np.ndarray) -> bool:
         """Whether the scan's registration points (n, 3) pin too few directions, the check enabled or not."""
         c = self.config
-        return scan_constraint(source, c.lever_m, c.sample_points).weak_directions(c.min_information) > c.max_weak_directions
+        return self._constraint_of(source).weak_directions(c.min_information) > c.max_weak_directions
+
+    def _constraint_of(self, source: np.ndarray) -> ScanConstraint:
+        if source is not self._scan:
+            self._scan, self._constraint = source, scan_constraint(source, self.config.lever_m, self.config.sample_points)
+        return self._constraint
 
     def __call__(self, source: np.ndarray, start: np.ndarray,
                  align: Callable[[np.ndarray], np.ndarray]) -> tuple[np.ndarray, bool]:
@@ -84,9 +91,8 @@ class DegeneracyCheck:
         c = self.config
         if not c.enabled:
             return align(start), False
-        constraint = scan_constraint(source, c.lever_m, c.sample_points)
-        if constraint.weak_directions(c.min_information) <= c.max_weak_directions:
+        if not self.is_degenerate(source):
             return align(start), False
         if c.response == "hold":
             return start.copy(), True
-        return constraint.remap(start, align(start), c.min_information), True
+        return self._constraint_of(source).remap(start, align(start), c.min_information), True

@@ -210,6 +210,14 @@ class FrameIntervals:
         before the second scan or with unusable timestamps."""
         return self._steps * self.period if self._intervals else None
 
+    @property
+    def timing(self) -> tuple[float | None, float | None]:
+        """(interval, period) [s] of the last scan, both None where the interval is unknown."""
+        if not self._intervals:
+            return None, None
+        period = self.period
+        return self._steps * period, period
+
     def scale(self, stamp: float) -> float:
         """The motion to predict for the scan at `stamp`, in units of the previous scan's motion."""
         previous, self._stamp = self._stamp, stamp

@@ -57,9 +57,8 @@ class KissIcpReinitFrontend(KissIcpFrontend):
 
     def _next_pose(self, j: int, pre: Preprocessed) -> tuple[np.ndarray, Trigger | None]:
         prev_pose, prediction = self.kiss.last_pose, self.kiss.prediction
-        iv = self._intervals
-        scan = ScanPair(pre.source, pre.map_points, self._prev_points, interval_s=iv.interval,
-                        period_s=None if iv.interval is None else iv.period)
+        interval, period = self._intervals.timing
+        scan = ScanPair(pre.source, pre.map_points, self._prev_points, interval_s=interval, period_s=period)
         trigger = self.triggers.before_icp(len(self._poses) - 1, self._intervals)
         icp = None
         if trigger is None:  # at a low rate, a turn begun since the last scan (odom.speed_sweep)

@@ -115,8 +115,7 @@ class LearnedFrontend:
         j = frame.index
         prev_pose = self.backend.odom[-1]
         predicted_rel = relative(prev_pose, self.kiss.prediction)  # T_{j-1, j}
-        iv = self._intervals
-        interval, period = (None, None) if iv is None or iv.interval is None else (iv.interval, iv.period)
+        interval, period = (None, None) if self._intervals is None else self._intervals.timing
         pair = ScanPair(pre.source, pre.map_points, self._prev_points, current, self._prev, interval, period)
         trigger = self.frame_to_frame.triggers.before_icp(len(self.backend.odom) - 1, self._intervals)
         step = self.frame_to_frame.estimate(prev_pose, predicted_rel, pair, trigger)

@@ -152,8 +152,7 @@ class Reinitialiser:
         that fits the previous scan clearly better (odom.speed_sweep), unless degenerate(scan.source)
         (asked at a low rate only) says the scan pins too few directions to tell arcs apart."""
         c = self.config
-        low_rate = scan.interval_s is not None and scan.interval_s > c.low_rate_period_s
-        if not (c.enabled and low_rate) or degenerate(scan.source):
+        if not (c.enabled and self.sweep.applies(scan.interval_s)) or degenerate(scan.source):
             return predicted_rel
         fit = ScanFit(scan.previous_points, c.fit_max_distance_m)
         better = self.sweep.around(predicted_rel, scan.interval_s, scan.source, fit, c.switch_fit_ratio)

@@ -59,44 +59,54 @@ class SpeedSweep:
         half = np.arange(c.yaw_step_deg, reach + 0.5 * c.yaw_step_deg, c.yaw_step_deg)
         return distances, np.deg2rad(np.r_[-half[::-1], 0.0, half])
 
+    def applies(self, interval_s: float | None) -> bool:
+        """Whether scans interval_s apart (None: unknown) get arcs: the sweep on, the interval known
+        and above min_interval_s."""
+        return self.config.enabled and interval_s is not None and interval_s > self.min_interval_s
+
     def starts(self, interval_s: float | None, source: np.ndarray, fit: Fit) -> list[np.ndarray]:
         """Up to `starts` (4, 4) T_{j-1, j} for the scan's `source` points (n, 3); none where the
-        sweep is off, the interval unknown or at most min_interval_s."""
-        c = self.config
-        if not c.enabled or interval_s is None or interval_s <= self.min_interval_s or len(source) == 0:
+        sweep does not apply (`applies`)."""
+        if not self.applies(interval_s) or len(source) == 0:
             return []
-        sample = self._sample(source)  # (s, 3)
         distances, yaws = self.grid(interval_s)
-        errors = np.array([[fit.error(arc(d, y), sample) for y in yaws] for d in distances])  # (k, l)
-        best = local_minima(errors)[: c.starts]
+        errors = self._errors(distances, yaws, 0.0, self._sample(source), fit)  # (k, l)
+        best = local_minima(errors)[: self.config.starts]
         return [arc(distances[i // len(yaws)], yaws[i % len(yaws)]) for i in best]
 
     def around(self, prediction: np.ndarray, interval_s: float | None, source: np.ndarray, fit: Fit,
                switch_ratio: float) -> np.ndarray | None:
         """(4, 4) the arc about the (4, 4) prediction T_{j-1, j} that fits the scan's `source` points
         (n, 3) best, where its fit is below switch_ratio × the prediction's; None otherwise, or where
-        the sweep is off or the interval at most min_interval_s. The prediction's height change is kept."""
+        the sweep does not apply or around_prediction is off. The prediction's height change is kept."""
         c = self.config
-        if not (c.enabled and c.around_prediction) or interval_s is None or interval_s <= self.min_interval_s \
-                or len(source) == 0:
+        if not (c.around_prediction and self.applies(interval_s)) or len(source) == 0:
             return None
         sample = self._sample(source)
         length = float(np.linalg.norm(prediction[:2, 3]))
         turn = float(np.arctan2(prediction[1, 0], prediction[0, 0]))
         lengths = length + np.arange(-c.around_length_m, c.around_length_m + 0.5 * c.around_step_m, c.around_step_m)
+        lengths = lengths[lengths >= 0.0]
         reach = c.max_yaw_rate_dps * interval_s
         turns = turn + np.deg2rad(np.arange(-reach, reach + 0.5 * c.around_yaw_step_deg, c.around_yaw_step_deg))
-        best, best_error = None, switch_ratio * fit.error(prediction, sample)
-        for d in lengths[lengths >= 0.0]:
-            for y in turns:
-                T = arc(d, y)
-                T[2, 3] = prediction[2, 3]
-                e = fit.error(T, sample)
-                if e < best_error:
-                    best, best_error = T, e
-        return best
+        errors = self._errors(lengths, turns, prediction[2, 3], sample, fit)  # (k, l)
+        i = int(np.argmin(errors))
+        if errors.flat[i] >= switch_ratio * fit.error(prediction, sample):
+            return None
+        return _lifted(arc(lengths[i // len(turns)], turns[i % len(turns)]), prediction[2, 3])
+
+    @staticmethod
+    def _errors(lengths: np.ndarray, turns: np.ndarray, height_m: float, sample: np.ndarray, fit: Fit) -> np.ndarray:
+        """(k, l) the fit of each arc (lengths (k,), turns (l,)), raised by height_m."""
+        return np.array([[fit.error(_lifted(arc(d, y), height_m), sample) for y in turns] for d in lengths])
 
     def _sample(self, source: np.ndarray) -> np.ndarray:
         """(s, 3) a fixed random sample of the scan's points that scores each arc."""
         rng = np.random.default_rng(0)
         return source[rng.choice(len(source), min(self.config.sample_points, len(source)), replace=False)]
+
+
+def _lifted(T: np.ndarray, height_m: float) -> np.ndarray:
+    """(4, 4) T with its translation's z set to height_m."""
+    T[2, 3] = height_m
+    return T

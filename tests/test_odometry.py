@@ -30,6 +30,15 @@ def metrics(out: Path) -> dict:
     return json.loads((out / "metrics.json").read_text())
 
 
+def kiss_and_rienet(tmp_path: Path, *args: str) -> tuple[dict, dict, Path]:
+    """(kiss-icp's metrics, rienet's metrics, rienet's results folder) of run_sequence with `args`."""
+    outs = {}
+    for method in ("kiss-icp", "rienet"):
+        outs[method] = tmp_path / method
+        run_tool(*args, "--method", method, "--output", str(outs[method]))
+    return metrics(outs["kiss-icp"]), metrics(outs["rienet"]), outs["rienet"]
+
+
 @pytest.fixture(scope="module")
 def kitti_runs(kitti_root: Path, tmp_path_factory) -> dict[str, Path]:
     base = tmp_path_factory.mktemp("kitti01")
@@ -109,14 +118,9 @@ def test_rienet_tracks_kitti01_at_every_second_frame(kitti_root: Path, tmp_path:
     # rienet 0.0612 deg / 3.31 cm, ATE 0.042 m (its start from one of the speed sweep's arcs, an ICP
     # noise draw of its own: kiss-icp+fpfh 0.0608 deg / 3.32 cm); kiss-icp 0.0634 deg / 3.24 cm.
     # Without ICP beyond the motion bounds standing on its fit: 4.67 deg / 1.98 m per frame, ATE 10.6 m.
-    outs = {}
-    for method in ("kiss-icp", "rienet"):
-        outs[method] = tmp_path / method
-        run_tool("kitti/01", "--data-root", str(kitti_root), "--frames", "0:40:2", "--method", method,
-                 "--output", str(outs[method]))
-    kiss, ours = metrics(outs["kiss-icp"]), metrics(outs["rienet"])
+    kiss, ours, out = kiss_and_rienet(tmp_path, "kitti/01", "--data-root", str(kitti_root), "--frames", "0:40:2")
     assert ours["frames"] == kiss["frames"] == 20
-    assert read_kitti_poses(outs["rienet"] / "gt_poses_kitti.txt").shape == (20, 4, 4)
+    assert read_kitti_poses(out / "gt_poses_kitti.txt").shape == (20, 4, 4)
     assert ours["rpe_rot_deg"] <= kiss["rpe_rot_deg"] * 1.05 and ours["rpe_trans_m"] <= kiss["rpe_trans_m"] * 1.05
     assert ours["ate_rmse_m"] < 0.06
     # the start is re-initialised: the first motion, and the next two at this 5 Hz rate
@@ -128,12 +132,7 @@ def test_rienet_tracks_kitti01_at_every_eighth_frame_where_kiss_icp_is_lost(kitt
     # ~8 m and ~21 deg of turn between scans (1.25 Hz). Measured: kiss-icp 8.97 deg / 4.83 m per
     # motion, ATE 6.05 m; rienet 0.0876 deg / 6.45 cm, ATE 0.036 m, its start re-initialised from
     # the speed sweep's arcs (odom.speed_sweep). Without the sweep rienet was kiss-icp's, lost.
-    outs = {}
-    for method in ("kiss-icp", "rienet"):
-        outs[method] = tmp_path / method
-        run_tool("kitti/01", "--data-root", str(kitti_root), "--frames", "0:40:8", "--method", method,
-                 "--output", str(outs[method]))
-    kiss, ours = metrics(outs["kiss-icp"]), metrics(outs["rienet"])
+    kiss, ours, _ = kiss_and_rienet(tmp_path, "kitti/01", "--data-root", str(kitti_root), "--frames", "0:40:8")
     assert ours["frames"] == kiss["frames"] == 5
     assert kiss["rpe_trans_m"] > 3.0
     assert ours["rpe_trans_m"] < 0.08 and ours["rpe_rot_deg"] < 0.12 and ours["ate_rmse_m"] < 0.06
@@ -857,12 +856,8 @@ def test_rienet_keeps_the_kitti08_path_at_every_fourth_scan_through_its_turns(ki
     # catch the turns begun between scans: odom.speed_sweep).
     config = tmp_path / "cut.yaml"
     config.write_text("data:\n  synthetic:\n    max_frames: 400\n")
-    outs = {}
-    for method in ("kiss-icp", "rienet"):
-        outs[method] = tmp_path / method
-        run_tool("synthetic/08", "--path-from", str(kitti_gt_poses_dir), "--config", str(config), "--frames", "::4",
-                 "--method", method, "--output", str(outs[method]))
-    kiss, ours = metrics(outs["kiss-icp"]), metrics(outs["rienet"])
+    kiss, ours, _ = kiss_and_rienet(tmp_path, "synthetic/08", "--path-from", str(kitti_gt_poses_dir),
+                                    "--config", str(config), "--frames", "::4")
     assert ours["frames"] == kiss["frames"] == 100
     assert kiss["kitti_t_rel_pct"] > 20.0
     assert ours["kitti_t_rel_pct"] < 2.5 and ours["ate_rmse_m"] < 1.5
