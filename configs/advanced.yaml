@@ -25,6 +25,7 @@
 #|     bounds_period_s: null           # the same bounds at every sensor rate
 #|   reinit:
 #|     enabled: false                  # never re-initialise from no guess
+#|     global_fit_m: null              # the global registration on every re-initialisation, also at 10 Hz
 #|     sweep:
 #|       enabled: false                # no arcs tried at a low rate (global estimates only)
 #|       around_prediction: false      # arcs at a low rate's start only, not about each prediction

@@ -151,6 +151,11 @@ class ReinitConfig(StrictModel):
     # start and low-rate triggers with scans more than low_rate_period_s apart (at 10 Hz ICP converges
     # from zero motion): arcs along the heading as further hypotheses
     sweep: SpeedSweepConfig = Field(default_factory=SpeedSweepConfig)
+    # With scans at most low_rate_period_s apart the global registration (RIENet's or FPFH's) runs only
+    # where no other hypothesis fits the previous scan within this [m]: where ICP from the prediction
+    # or from zero motion already fits, it could not win. Right fits are 0.26-0.45 m at 10 Hz on the
+    # town, the city scans and KITTI 01, wrong ones 0.88-1.35 m (docs/decisions.md). None: always.
+    global_fit_m: float | None = Field(0.5, gt=0.0)
 
 
 class DegeneracyConfig(StrictModel):

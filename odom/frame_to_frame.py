@@ -118,8 +118,8 @@ class FrameToFrame:
             reinit = self.reinitialiser.run(trigger, prev_pose, predicted_rel, pair, icp)
             self.kiss.commit(pair.points, reinit.best.pose, reference=prev_pose @ reinit.best.start)
         log.info("re-initialised (%s): the %s hypothesis, fit %.3f m", trigger.value, reinit.best.name, reinit.best.fit_m)
-        return FrameStep(reinit.best.pose, self.global_rienet.last, PASSED, weights_fit=reinit.kept_global,
-                         reinit=reinit)
+        result = self.global_rienet.last if reinit.ran_global else None  # else the last one is another frame's
+        return FrameStep(reinit.best.pose, result, PASSED, weights_fit=reinit.kept_global, reinit=reinit)
 
     def _icp_rejected(self, step: FrameStep) -> None:
         if step.check.ok:  # RIENet's estimate stands, trusted less

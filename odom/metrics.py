@@ -488,17 +488,20 @@ class Trigger(StrEnum):
 @dataclass
 class ReinitCounts:
     """Re-initialised frames by trigger (Trigger's values); `kept_global`: those whose pose came
-    from the global estimate's hypothesis."""
+    from the global estimate's hypothesis; `global_runs`: those where the global registration ran
+    (odom.config.ReinitConfig.global_fit_m)."""
 
     start: int = 0
     low_rate: int = 0
     gap: int = 0
     icp_health: int = 0
     kept_global: int = 0
+    global_runs: int = 0
 
-    def add(self, trigger: Trigger, kept_global: bool) -> None:
+    def add(self, trigger: Trigger, kept_global: bool, ran_global: bool) -> None:
         setattr(self, trigger.value, getattr(self, trigger.value) + 1)
         self.kept_global += kept_global
+        self.global_runs += ran_global
 
     @property
     def total(self) -> int:

@@ -127,6 +127,7 @@ class Reinit:
     trigger: Trigger
     best: Hypothesis
     hypotheses: list[Hypothesis]
+    ran_global: bool = True  # the global registration ran (odom.config.ReinitConfig.global_fit_m)
 
     @property
     def kept_global(self) -> bool:
@@ -167,12 +168,17 @@ class Reinitialiser:
         if icp is not None:
             start = relative(prev_pose, icp.start)
             hypotheses.append(Hypothesis("icp", start, icp.pose, fit.error(relative(prev_pose, icp.pose), scan.source)))
-        starts = [("prediction", predicted_rel), ("zero", np.eye(4)), ("global", self.global_registration.estimate(scan))]
+        self._add(hypotheses, [("prediction", predicted_rel), ("zero", np.eye(4))], prev_pose, scan.source, fit)
+        before_global = len(hypotheses)
         if trigger in (Trigger.START, Trigger.LOW_RATE):  # the speed is unknown: forward moves too
-            starts += [("sweep", T) for T in self.sweep.starts(scan.interval_s, scan.source, fit)]
-        for name, T in starts:
-            if not any(np.allclose(T, h.start, atol=1e-9) for h in hypotheses):  # ICP from there has run
-                hypotheses.append(self._refined(name, T, prev_pose, scan.source, fit))
+            sweep = [("sweep", T) for T in self.sweep.starts(scan.interval_s, scan.source, fit)]
+            self._add(hypotheses, sweep, prev_pose, scan.source, fit)
+        ran_global = self._needs_global(hypotheses, scan)
+        if ran_global:  # among the hypotheses before the arcs, as ties go to the earlier one
+            found: list[Hypothesis] = []
+            self._add(found, [("global", self.global_registration.estimate(scan))], prev_pose, scan.source, fit,
+                      ran=hypotheses[:before_global])
+            hypotheses[before_global:before_global] = found
         default = hypotheses[0]  # ICP's own result, else the prediction's
         if icp is None:  # the prediction's ICP, held to the motion model's bounds
             default = hypotheses[0] = self._bounded(default, prev_pose, scan, fit)
@@ -180,7 +186,24 @@ class Reinitialiser:
         best = min(plausible, key=lambda h: h.fit_m)
         if best.fit_m >= self.config.switch_fit_ratio * default.fit_m:
             best = default
-        return Reinit(trigger, self._converged(best, prev_pose, scan.source, fit), hypotheses)
+        return Reinit(trigger, self._converged(best, prev_pose, scan.source, fit), hypotheses, ran_global)
+
+    def _add(self, hypotheses: list[Hypothesis], starts: list[tuple[str, np.ndarray]], prev_pose: np.ndarray,
+             source: np.ndarray, fit: ScanFit, ran: list[Hypothesis] | None = None) -> None:
+        """The hypotheses of `starts` (name, T_{j-1, j}) appended, except where ICP from that start
+        has run (in `ran`, default `hypotheses` itself)."""
+        for name, T in starts:
+            if not any(np.allclose(T, h.start, atol=1e-9) for h in (hypotheses if ran is None else ran)):
+                hypotheses.append(self._refined(name, T, prev_pose, source, fit))
+
+    def _needs_global(self, hypotheses: list[Hypothesis], scan: ScanPair) -> bool:
+        """Whether the global registration runs: always with scans more than low_rate_period_s apart
+        (a low rate, a gap) or an unknown interval, else only where no hypothesis so far fits within
+        global_fit_m (odom.config.ReinitConfig)."""
+        c = self.config
+        if c.global_fit_m is None or scan.interval_s is None or scan.interval_s > c.low_rate_period_s:
+            return True
+        return min(h.fit_m for h in hypotheses) > c.global_fit_m
 
     def _converged(self, best: Hypothesis, prev_pose: np.ndarray, source: np.ndarray, fit: ScanFit) -> Hypothesis:
         """The winner with its ICP run on to convergence (an ICP-health trigger's own ICP has)."""

@@ -50,7 +50,7 @@ def test_every_pipeline_preset_sets_only_what_differs(tmp_path: Path) -> None:
 def test_advanced_options_load_and_differ_from_the_defaults(tmp_path: Path) -> None:
     data = _advanced()
     leaves = _leaves(data)
-    assert len(leaves) == 29
+    assert len(leaves) == 30
     for path, value in leaves:
         if path == ("registration", "preset"):
             continue  # a preset name: its values differ, checked below
@@ -66,7 +66,7 @@ def test_the_option_count() -> None:
         return sum(count(v) if isinstance(v, BaseModel) else 1
                    for v in (getattr(model, f) for f in type(model).model_fields))
 
-    assert count(PipelineConfig()) == 197
+    assert count(PipelineConfig()) == 198
 
 
 @pytest.mark.parametrize("key", ["icp_fallback", "refine_method"])

@@ -108,6 +108,7 @@ def test_the_schedule_runs_rienet_on_triggers_and_keyframes_only(tmp_path: Path,
     seq = get_sequence("synthetic/sched", synthetic_config=syn, cache_dir=tmp_path / "cache")
     cfg = load_config(None)
     cfg.odometry.rienet_schedule = schedule
+    cfg.odometry.reinit.global_fit_m = None  # the start's global pass runs (at 10 Hz it is skipped where ICP fits)
     cfg.mapping.loop_closure.enabled = False
     fe = get_frontend(cfg)
     calls: list[int] = []
@@ -146,23 +147,31 @@ class _ScriptedIcp:
 class _FixedGlobal:
     def __init__(self, T: np.ndarray) -> None:
         self.T = T
+        self.calls = 0
 
     def estimate(self, scan) -> np.ndarray:
+        self.calls += 1
         return self.T
 
 
-def _gap_reinit(icp_lands_at: np.ndarray, prediction: np.ndarray, bounded: bool):
-    """A gap re-initialisation of a walled street scan moved 2 m forward, with a scripted ICP."""
-    from odom.reinit import Reinitialiser, ScanPair
-
+def _street(truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(current, previous) (n, 3) sensor-frame scans of a walled street with poles, the current one
+    taken at T_{j-1, j} = truth."""
     rng = np.random.default_rng(3)
     x = rng.uniform(-30.0, 30.0, 3000)
     walls = np.stack([x, np.where(rng.random(3000) < 0.5, -6.0, 6.0), rng.uniform(0.0, 4.0, 3000)], axis=1)
     poles = np.stack([np.repeat(np.arange(-25.0, 26.0, 5.0), 40), np.full(440, 3.0),
                       np.tile(np.linspace(0.0, 4.0, 40), 11)], axis=1)
     previous = np.concatenate([walls, poles])  # (k, 3) the previous scan, its sensor frame
+    return previous @ truth[:3, :3] - truth[:3, 3] @ truth[:3, :3], previous  # the same scene from the new pose
+
+
+def _gap_reinit(icp_lands_at: np.ndarray, prediction: np.ndarray, bounded: bool):
+    """A gap re-initialisation of a walled street scan moved 2 m forward, with a scripted ICP."""
+    from odom.reinit import Reinitialiser, ScanPair
+
     truth = _translation(2.0, 0.0)  # T_{j-1, j}
-    current = previous @ truth[:3, :3] - truth[:3, 3] @ truth[:3, :3]  # the same scene from the new pose
+    current, previous = _street(truth)
     cfg = load_config(None)
     bounds = cfg.odometry.fallback if bounded else None
     global_ = _FixedGlobal(_translation(0.0, 9.0))
@@ -193,3 +202,52 @@ def test_a_gap_keeps_icp_beyond_the_bounds_where_it_fits_clearly_better() -> Non
     out, truth = _gap_reinit(_translation(2.0, 0.0), _translation(-1.0, 0.0), bounded=True)
     assert out.best.name == "prediction"
     np.testing.assert_allclose(out.best.pose, truth, atol=1e-12)
+
+
+@pytest.mark.parametrize("interval_s, icp_off_m, global_fit_m, runs", [
+    (0.1, 0.0, 0.5, False),  # 10 Hz, ICP from the prediction fits: the global pass is skipped
+    (0.1, 1.5, 0.5, True),  # 10 Hz, no hypothesis fits within 0.5 m
+    (0.1, 0.0, None, True),  # the global pass on every re-initialisation
+    (0.4, 0.0, 0.5, True),  # a low rate: always
+    (None, 0.0, 0.5, True),  # an unknown interval: always
+])
+def test_the_global_registration_runs_only_where_no_hypothesis_fits(interval_s, icp_off_m, global_fit_m,
+                                                                     runs: bool) -> None:
+    from odom.reinit import Reinitialiser, ScanPair
+
+    truth = _translation(1.0, 0.0)
+    current, previous = _street(truth)
+    cfg = load_config(None)
+    cfg.odometry.reinit.global_fit_m = global_fit_m
+    cfg.odometry.reinit.sweep.enabled = False
+    global_ = _FixedGlobal(_translation(0.0, 9.0))
+    reinit = Reinitialiser(cfg.odometry.reinit, _ScriptedIcp(_translation(1.0, icp_off_m)), global_)
+    out = reinit.run(Trigger.START, np.eye(4), np.eye(4), ScanPair(current, current, previous, interval_s=interval_s))
+    assert out.ran_global is runs and global_.calls == int(runs)
+    assert ("global" in [h.name for h in out.hypotheses]) is runs
+    assert out.best.fit_m == pytest.approx(0.0, abs=1e-9) if icp_off_m == 0.0 else out.best.fit_m > 0.5
+
+
+def test_a_10_hz_start_skips_the_global_pass_and_keeps_the_same_trajectory(tmp_path: Path) -> None:
+    """Where ICP from zero motion fits at the start, the global estimate could not have won: the
+    trajectory is the one with the global pass, without RIENet running on the start frame."""
+    syn = SyntheticConfig(length_m=30, speed_min_mps=8, speed_max_mps=10, azimuth_steps=1000)
+    seq = get_sequence("synthetic/sched", synthetic_config=syn, cache_dir=tmp_path / "cache")
+    runs = {}
+    for limit in (0.5, None):
+        cfg = load_config(None)
+        cfg.odometry.rienet_schedule = "triggers"
+        cfg.odometry.keyframes.enabled = False
+        cfg.odometry.reinit.global_fit_m = limit
+        cfg.mapping.loop_closure.enabled = False
+        fe = get_frontend(cfg)
+        calls: list[int] = []
+        register = fe.registrar.register
+        fe.registrar.register = lambda *a, **k: (calls.append(1), register(*a, **k))[1]
+        est = [fe.process(seq[k]) for k in range(len(seq))]
+        runs[limit] = (np.array([e.pose for e in est]), len(calls), fe.summary().reinitialisations)
+    (lazy, lazy_calls, lazy_counts), (full, full_calls, full_counts) = runs[0.5], runs[None]
+    assert lazy_counts.start == full_counts.start == 1
+    assert (lazy_counts.global_runs, full_counts.global_runs) == (0, 1)
+    assert (lazy_calls, full_calls) == (0, 1)
+    np.testing.assert_allclose(lazy, full, atol=1e-9)
