@@ -618,9 +618,12 @@ groups:
             - {labels: ["KITTI 01 highway, 40 frames", every_frame], file: kitti01_every_frame.json}
             - {labels: ["", triggers], file: kitti01_triggers.json}
         notes: |
-          Quiet CPU. `triggers` is within 1.2× on KITTI 01 and not on the city scans (1.150× without
-          the start's re-initialisation), where kiss-icp takes 22 ms a frame and the front end's
-          fixed costs weigh more: the degeneracy check alone is 5 % of it there (docs/decisions.md).
+          No other job on the CPU, but the host was slower than in other sections' runs (kiss-icp
+          takes 31–46 ms a frame on the city scans here, 22 ms elsewhere): the ratios are what
+          compare. `triggers` is within 1.2× on both (city 1.113×, KITTI 01 1.187×); `every_frame`
+          is not (2.98× and 1.43×). At 10 Hz the start's re-initialisation runs RIENet's global
+          pass only where ICP from zero motion does not fit within 0.5 m (`reinit.global_fit_m`);
+          on both sequences it fits, so the start costs ICP alone.
 
       - name: registration-speed
         title: Registration
