@@ -448,6 +448,9 @@ class FallbackReason(StrEnum):
     # ICP left the prediction's bounds without fitting better: RIENet's estimate or the prediction stood
     ICP_REJECTED = "icp_rejected"
     BAD_SCAN = "bad_scan"  # unreadable or degenerate scan: the motion model alone
+    # RIENet passed its checks on a scan that pins too few directions (odom.degeneracy): the fit
+    # check means little there, so the estimate neither stands nor seeds ICP
+    DEGENERATE_SCAN = "degenerate_scan"
 
 
 @dataclass
@@ -462,6 +465,7 @@ class FallbackCounts:
     icp_moved_estimate: int = 0
     icp_rejected: int = 0
     bad_scan: int = 0
+    degenerate_scan: int = 0
 
     def add(self, reason: FallbackReason) -> None:
         setattr(self, reason.value, getattr(self, reason.value) + 1)

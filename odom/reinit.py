@@ -5,7 +5,9 @@ on kiss-icp's local map refines each hypothesis (zero motion, the prediction, th
 ICP's own result), and the best fit to the previous scan decides where it is clearly better than
 the default hypothesis's (ICP's own result, else the prediction). Where the learned front end holds
 ICP to the motion model's bounds, the prediction's ICP is held to them here too: beyond them without
-a clearly better fit than the prediction's own, the default is the prediction unrefined."""
+a clearly better fit than the prediction's own, the default is the prediction unrefined. With scans at
+most low_rate_period_s apart the global estimate is computed only where no other hypothesis fits
+within global_fit_m."""
 
 from __future__ import annotations
 

@@ -861,3 +861,18 @@ def test_rienet_keeps_the_kitti08_path_at_every_fourth_scan_through_its_turns(ki
     assert ours["frames"] == kiss["frames"] == 100
     assert kiss["kitti_t_rel_pct"] > 20.0
     assert ours["kitti_t_rel_pct"] < 2.5 and ours["ate_rmse_m"] < 1.5
+
+
+@pytest.mark.slow
+def test_rienet_neither_stands_nor_seeds_icp_on_a_degenerate_scan(kitti_gt_poses_dir: Path, tmp_path: Path) -> None:
+    # The KITTI 08 path's first 40 scans (the 400-scan world): scans 16-24 keep 29-196 registration
+    # points. RIENet's estimate passes its checks on 3 of them, where the fit check means little.
+    # Measured: kept there (as the degenerate scan's held ICP start), RPE 0.380 deg per motion;
+    # rejected, 0.217 deg.
+    config = tmp_path / "cut.yaml"
+    config.write_text("data:\n  synthetic:\n    max_frames: 400\n")
+    run_tool("synthetic/08", "--path-from", str(kitti_gt_poses_dir), "--config", str(config), "--frames", "0:40",
+             "--output", str(tmp_path / "out"))
+    m = metrics(tmp_path / "out")
+    assert m["fallback_reasons"]["degenerate_scan"] == 3 and m["icp_seeded_by_rienet"] == 0
+    assert m["rpe_rot_deg"] < 0.3
