@@ -511,10 +511,9 @@ groups:
       - name: robustness
         title: Frame steps and dropped frames
         intro: |
-          Every method at frame steps 1, 2, 4 and 8 and with 30 % of the frames dropped (seed 0),
-          on KITTI 01's first 40 frames and on the first 400 scans of the synthetic sensor along
-          the KITTI 08 path. RIENet's weights: `registration/weights/fast_teacher_s16000.pt`, the
-          training run's best on its validation packs.
+          Every method at frame steps 1, 2, 4 and 8 and with 30 % of the frames dropped (seed 0), on KITTI
+          01's first 40 frames and on the first 400 scans of the synthetic sensor along the KITTI 08 path.
+          RIENet's weights: `registration/weights/fast_teacher_s16000.pt`, the training run's best.
         commands:
           - >-
             python tools/bench_robustness.py kitti/01 synthetic/08 --data-root ../shared/data/kitti
@@ -565,20 +564,22 @@ groups:
             - {labels: ["synthetic/08, 400 scans", "drop 30 %", kiss-icp+fpfh], file: synthetic_08/drop30pct/kiss-icp+fpfh/metrics.json, method: kiss-icp+fpfh}
             - {labels: ["synthetic/08, 400 scans", "drop 30 %", rienet], file: synthetic_08/drop30pct/rienet/metrics.json, method: rienet}
         notes: |
-          - kiss-icp alone loses KITTI 01 at every 8th frame (8 m and a 21° turn apart). Both
-          re-initialisations keep it, from the speed sweep's arcs (docs/decisions.md); at every 2nd
-          and 4th frame they agree to the printed digits. RIENet's global estimate wins no
-          re-initialisation in this table (`global kept 0`; MODEL_CARD), FPFH's 0–2 per run.
-          - Along the KITTI 08 path `rienet` has the lowest t_rel at every 2nd frame (0.64 %; kiss-icp+fpfh
-          1.42 %, kiss-icp 4.96 %), every 4th (1.41 %; 7.52 %, 28.79 %) and with 30 % dropped (1.29 %;
-          1.47 %, 4.58 %): the motion bounds, the arcs about a low rate's prediction, the interval-aware
-          prediction and the degeneracy check. At every 8th frame `rienet` and `kiss-icp+fpfh` run the
-          same chain (4.35 %, kiss-icp 37.7 %): the arcs, with no global estimate kept.
-          - Time per re-initialisation, its ICP and sweep included: on KITTI 01 `rienet` 0.48–0.89 s and
-          `kiss-icp+fpfh` 3.0–3.6 s at steps 2–8 (4.0–6.2× more, quiet CPU), 0.76–1.11 s and 4.9–8.5 s
-          elsewhere (training on the other core); 0.39–1.08 s and 0.34–1.52 s on the synthetic scans.
-          - At full rate on KITTI 01 every method gives kiss-icp's figures. On the 08 path's first 400 scans `rienet`
-          halves kiss-icp's RPE, but t_rel is 1.89 % against 0.57 %: its graph turns motions 20–23 ~1.5° each.
+          - kiss-icp alone loses KITTI 01 at every 8th frame (8 m, a 21° turn). Both re-initialisations keep
+          it, from the speed sweep's arcs (docs/decisions.md); at every 2nd and 4th frame they agree within
+          0.3 %. RIENet's global estimate wins no re-initialisation here (MODEL_CARD), FPFH's 0–2 per run.
+          - Along the KITTI 08 path `rienet` has the lowest t_rel at every frame (0.40 %; kiss-icp+fpfh and
+          kiss-icp 0.57 %), every 2nd (0.64 %; 1.42 %, 4.96 %), every 4th (1.41 %; 7.52 %, 28.79 %) and with
+          30 % dropped (1.29 %; 1.36 %, 4.58 %): the motion bounds, the arcs about a low rate's prediction,
+          the interval-aware prediction and the degeneracy check. At every 8th frame `rienet` and
+          `kiss-icp+fpfh` run the same chain (4.35 %, kiss-icp 37.7 %): the arcs, no global estimate kept.
+          - Time per re-initialisation, ICP and sweep included (training on the other core, a slow
+          host): on KITTI 01 `rienet` 0.91–1.61 s and `kiss-icp+fpfh` 5.2–7.0 s at steps 2–8 (4.4–5.7×);
+          0.41–0.69 s and 0.34–1.22 s on the synthetic scans. At KITTI 01's 10 Hz start neither global
+          registration runs (`reinit.global_fit_m`): 0.40 s and 0.20 s.
+          - At full rate on KITTI 01 every method gives kiss-icp's figures. On the 08 path's first 400 scans
+          `rienet` has 0.39× kiss-icp's RPE in rotation, its end error (9.40 m against 9.47 m) and a higher
+          ATE (0.713 m against 0.448 m). RIENet's estimate on the degenerate scans of its start is
+          neither kept nor an ICP start (docs/decisions.md); kept, t_rel was 1.89 %, end error 64.1 m.
 
   - title: Speed
     intro: |
@@ -588,13 +589,12 @@ groups:
       - name: frontend-speed
         title: The front ends frame by frame
         intro: |
-          `tools/bench_speed.py` runs both front ends in one process, each taking every frame in
-          turn with the scans read beforehand, so that load drifts hit both alike. The
-          78 real KITTI raw scans are a slow urban drive, KITTI 01 a highway at about 1 m per
-          frame. By stage (medians over rounds): prepare is RIENet's input (voxels, sampling, kNN,
-          DGCNN features), rienet the frame-to-frame match and its checks, refine kiss-icp's ICP.
-          Both schedules (`rienet_schedule`); "without re-initialisation" takes the start's
-          one-off re-initialisation out.
+          `tools/bench_speed.py` runs both front ends in one process, each taking every frame in turn
+          with the scans read beforehand, so that load drifts hit both alike. The 78 real KITTI raw
+          scans are a slow urban drive, KITTI 01 a highway at about 1 m per frame. By stage (medians
+          over rounds): prepare is RIENet's input (voxels, sampling, kNN, DGCNN features), rienet the
+          frame-to-frame match and its checks, refine kiss-icp's ICP. "Without re-initialisation"
+          takes the start's one-off re-initialisation out.
         configs:
           - {name: triggers.yaml, text: "odometry: {rienet_schedule: triggers}"}
         commands:
@@ -618,12 +618,10 @@ groups:
             - {labels: ["KITTI 01 highway, 40 frames", every_frame], file: kitti01_every_frame.json}
             - {labels: ["", triggers], file: kitti01_triggers.json}
         notes: |
-          No other job on the CPU, but the host was slower than in other sections' runs (kiss-icp
-          takes 31–46 ms a frame on the city scans here, 22 ms elsewhere): the ratios are what
-          compare. `triggers` is within 1.2× on both (city 1.113×, KITTI 01 1.187×); `every_frame`
-          is not (2.98× and 1.43×). At 10 Hz the start's re-initialisation runs RIENet's global
-          pass only where ICP from zero motion does not fit within 0.5 m (`reinit.global_fit_m`);
-          on both sequences it fits, so the start costs ICP alone.
+          No other job on the CPU, on a host slower than in other sections' runs (kiss-icp 31–46 ms a
+          frame on the city scans, 22 ms elsewhere): the ratios compare. `triggers` is within 1.2× on
+          both, `every_frame` is not. At both 10 Hz starts ICP from zero motion fits within 0.5 m, so
+          RIENet's global pass does not run (`reinit.global_fit_m`).
 
       - name: registration-speed
         title: Registration
