@@ -78,6 +78,10 @@ class DegeneracyCheck:
         c = self.config
         return self._constraint_of(source).weak_directions(c.min_information) > c.max_weak_directions
 
+    def holds(self, source: np.ndarray) -> bool:
+        """Whether the check is on and the scan (n, 3) is degenerate: its ICP is not used as it is."""
+        return self.config.enabled and self.is_degenerate(source)
+
     def _constraint_of(self, source: np.ndarray) -> ScanConstraint:
         if source is not self._scan:
             self._scan, self._constraint = source, scan_constraint(source, self.config.lever_m, self.config.sample_points)
@@ -89,9 +93,7 @@ class DegeneracyCheck:
         `source` (n, 3), sensor frame: align(start) is ICP from `start` (both (4, 4)), not run
         where the start is held."""
         c = self.config
-        if not c.enabled:
-            return align(start), False
-        if not self.is_degenerate(source):
+        if not self.holds(source):
             return align(start), False
         if c.response == "hold":
             return start.copy(), True

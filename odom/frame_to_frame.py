@@ -74,7 +74,7 @@ class FrameToFrame:
         with self.clock.timed("rienet_ms"):
             res = self.registrar.register(current, previous, init=predicted_rel, candidates=self.candidates)
             check = self.check(res, predicted_rel, current, previous, bounds_scale(self.fallback, pair.period_s))
-            if check.ok and self.degeneracy.config.enabled and self.degeneracy.is_degenerate(source):
+            if check.ok and self.degeneracy.holds(source):
                 check = failed(FallbackReason.DEGENERATE_SCAN, "the scan pins too few directions to check the estimate")
         estimate = prev_pose @ (res.transform if check.ok else predicted_rel)  # without ICP
         step = FrameStep(estimate, res, check, self.fallback.icp_downweight if not check.ok else 1.0,

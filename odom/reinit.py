@@ -177,10 +177,9 @@ class Reinitialiser:
             self._add(hypotheses, sweep, prev_pose, scan.source, fit)
         ran_global = self._needs_global(hypotheses, scan)
         if ran_global:  # among the hypotheses before the arcs, as ties go to the earlier one
-            found: list[Hypothesis] = []
-            self._add(found, [("global", self.global_registration.estimate(scan))], prev_pose, scan.source, fit,
-                      ran=hypotheses[:before_global])
-            hypotheses[before_global:before_global] = found
+            T = self.global_registration.estimate(scan)
+            if not _has_run(T, hypotheses[:before_global]):
+                hypotheses.insert(before_global, self._refined("global", T, prev_pose, scan.source, fit))
         default = hypotheses[0]  # ICP's own result, else the prediction's
         if icp is None:  # the prediction's ICP, held to the motion model's bounds
             default = hypotheses[0] = self._bounded(default, prev_pose, scan, fit)
@@ -191,11 +190,10 @@ class Reinitialiser:
         return Reinit(trigger, self._converged(best, prev_pose, scan.source, fit), hypotheses, ran_global)
 
     def _add(self, hypotheses: list[Hypothesis], starts: list[tuple[str, np.ndarray]], prev_pose: np.ndarray,
-             source: np.ndarray, fit: ScanFit, ran: list[Hypothesis] | None = None) -> None:
-        """The hypotheses of `starts` (name, T_{j-1, j}) appended, except where ICP from that start
-        has run (in `ran`, default `hypotheses` itself)."""
+             source: np.ndarray, fit: ScanFit) -> None:
+        """The hypotheses of `starts` (name, T_{j-1, j}) appended, except where ICP from that start has run."""
         for name, T in starts:
-            if not any(np.allclose(T, h.start, atol=1e-9) for h in (hypotheses if ran is None else ran)):
+            if not _has_run(T, hypotheses):
                 hypotheses.append(self._refined(name, T, prev_pose, source, fit))
 
     def _needs_global(self, hypotheses: list[Hypothesis], scan: ScanPair) -> bool:
@@ -235,6 +233,11 @@ class Reinitialiser:
     def _refined(self, name: str, start: np.ndarray, prev_pose: np.ndarray, source: np.ndarray, fit: ScanFit) -> Hypothesis:
         pose = self.kiss.align(source, prev_pose @ start, self.config.hypothesis_icp_iterations)
         return Hypothesis(name, start, pose, fit.error(relative(prev_pose, pose), source))
+
+
+def _has_run(start: np.ndarray, hypotheses: list[Hypothesis]) -> bool:
+    """Whether ICP has run from `start` (4, 4) T_{j-1, j} for one of `hypotheses`."""
+    return any(np.allclose(start, h.start, atol=1e-9) for h in hypotheses)
 
 
 class RienetGlobal:
