@@ -86,7 +86,9 @@ class FallbackConfig(StrictModel):
     # uncertainty, not a scaled registration covariance (docs/decisions.md).
     motion_sigma_rot_rad: float = 0.05
     motion_sigma_trans_m: float = 0.5
-    icp_downweight: float = 4.0  # covariance scale when RIENet failed but ICP from the prediction held
+    # covariance scale of a frame whose ICP from the prediction held without RIENet's estimate: its
+    # check failed, or on the triggers schedule it did not run
+    icp_downweight: float = 4.0
 
 
 class StartupConfig(StrictModel):

@@ -29,6 +29,8 @@ class ScanConstraint:
     eigenvalues: np.ndarray  # (6,) ascending, in points' worth of planar evidence
     eigenvectors: np.ndarray  # (6, 6) unit columns, in the scaled tangent
     lever_m: float
+    points: np.ndarray  # (s, 3) the sampled points, sensor frame
+    normals: np.ndarray  # (s, 3) their planarity-scaled normals (zero off a surface)
 
     def weak_directions(self, min_information: float) -> int:
         """How many directions carry less than min_information points' worth of evidence."""
@@ -51,7 +53,7 @@ def scan_constraint(points: np.ndarray, lever_m: float = 10.0, sample: int = 256
     points = np.ascontiguousarray(points, dtype=np.float64)
     n = len(points)
     if n <= k:
-        return ScanConstraint(np.zeros(6), np.eye(6), lever_m)
+        return ScanConstraint(np.zeros(6), np.eye(6), lever_m, np.zeros((0, 3)), np.zeros((0, 3)))
     at = np.linspace(0, n - 1, min(sample, n)).astype(np.int64)  # (s,) an even subsample
     _, knn = KDTree(points, leafsize=32).query(points[at], k=k + 1)  # (s, k + 1), the point itself among them
     hood = points[knn.astype(np.int64)]  # (s, k + 1, 3)
@@ -61,7 +63,7 @@ def scan_constraint(points: np.ndarray, lever_m: float = 10.0, sample: int = 256
     p = points[at]
     rows = np.concatenate([np.cross(p, normals) / lever_m, normals], axis=1)  # (s, 6)
     vals, vecs = np.linalg.eigh(rows.T @ rows * (n / len(at)))
-    return ScanConstraint(np.maximum(vals, 0.0), vecs, lever_m)
+    return ScanConstraint(np.maximum(vals, 0.0), vecs, lever_m, p, normals)
 
 
 class DegeneracyCheck:
@@ -76,13 +78,14 @@ class DegeneracyCheck:
     def is_degenerate(self, source: np.ndarray) -> bool:
         """Whether the scan's registration points (n, 3) pin too few directions, the check enabled or not."""
         c = self.config
-        return self._constraint_of(source).weak_directions(c.min_information) > c.max_weak_directions
+        return self.constraint(source).weak_directions(c.min_information) > c.max_weak_directions
 
     def holds(self, source: np.ndarray) -> bool:
         """Whether the check is on and the scan (n, 3) is degenerate: its ICP is not used as it is."""
         return self.config.enabled and self.is_degenerate(source)
 
-    def _constraint_of(self, source: np.ndarray) -> ScanConstraint:
+    def constraint(self, source: np.ndarray) -> ScanConstraint:
+        """The constraint of the scan's registration points (n, 3), computed once per scan."""
         if source is not self._scan:
             self._scan, self._constraint = source, scan_constraint(source, self.config.lever_m, self.config.sample_points)
         return self._constraint
@@ -97,4 +100,4 @@ class DegeneracyCheck:
             return align(start), False
         if c.response == "hold":
             return start.copy(), True
-        return self._constraint_of(source).remap(start, align(start), c.min_information), True
+        return self.constraint(source).remap(start, align(start), c.min_information), True

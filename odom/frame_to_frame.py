@@ -107,8 +107,9 @@ class FrameToFrame:
         if icp is None:  # ICP left the motion model's bounds without fitting better: the prediction
             step = FrameStep(start, None, PASSED, motion_only=True, weights_fit=False)
             self._icp_rejected(step)  # counted as the icp_rejected fallback
-        else:
-            step = FrameStep(icp.pose, None, PASSED, weights_fit=False, beyond=icp.beyond, degenerate=icp.degenerate)
+        else:  # as on the every-frame schedule where ICP from the prediction stands without RIENet
+            step = FrameStep(icp.pose, None, PASSED, self.fallback.icp_downweight, weights_fit=False,
+                             beyond=icp.beyond, degenerate=icp.degenerate)
         self.kiss.commit(pair.points, step.pose)
         return step
 

@@ -74,11 +74,6 @@ class Keyframes:
         """(4, 4) T_kf_j of the newest frame j from odometry."""
         return relative(self.current.odom_pose, self.backend.odom[-1])
 
-    def fit_covariance(self, current: PreparedCloud) -> np.ndarray | None:
-        """(6, 6) network-free covariance of the newest frame's odometry pose against the current
-        keyframe (Registrar.fit_covariance), or None where too few points lie close."""
-        return self.registrar.fit_covariance(self.guess(), current, self.current.prepared)
-
     def _refine(self, kf: Keyframe, source: np.ndarray, T: np.ndarray) -> np.ndarray | None:
         """T_kf_j refined by kiss-icp from T; None when ICP moves the guess beyond the bounds."""
         if kf.matcher is None:  # built on first use: most keyframes are never refined against

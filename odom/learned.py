@@ -17,6 +17,7 @@ from mapping.loop_closure import LoopClosureDetector
 from odom.backend import Backend
 from odom.config import PipelineConfig
 from odom.datasets.base import Frame
+from odom.fit_covariance import SAMPLE_INFORMATION, ScanFitCovariance
 from odom.frame_to_frame import FrameStep, FrameToFrame
 from odom.frontend import BAD_SCAN_DETAIL, FrameEstimate, FrontendSummary
 from odom.keyframes import Keyframes
@@ -77,9 +78,10 @@ class LearnedFrontend:
         self._counts = StepCounts()
         # On the every-frame schedule each scan is prepared with its target features at once; on the
         # triggers schedule only where RIENet runs (odom.scan_input), and frames where ICP suffices
-        # reuse the latest network-free fit covariance, refreshed at each keyframe.
+        # take their fit covariance from kiss-icp's points instead (odom.fit_covariance).
         self._every_frame = odo.rienet_schedule == "every_frame"
-        self._fit_cov: np.ndarray | None = None
+        reg = config.registration
+        self._scan_fit = ScanFitCovariance(round(SAMPLE_INFORMATION * reg.num_points), reg.sigma_floor)
 
     # -- per frame -------------------------------------------------------------------------------
     def process(self, frame: Frame) -> FrameEstimate:
@@ -124,7 +126,7 @@ class LearnedFrontend:
         # later. synthetic/08 rienet-only reached a singular rotation at frame 121.
         pose = orthonormalize(step.pose)
         with self.clock.timed("covariance_ms"):
-            cov, scale, raised = self._odometry_covariance(step, relative(prev_pose, pose), predicted_rel, current)
+            cov, scale, raised = self._odometry_covariance(step, relative(prev_pose, pose), predicted_rel, pair)
         self.backend.add_frame(j, frame.timestamp, pose, cov, scale, raised)
         is_keyframe, loop = self._keyframe_step(j, frame.timestamp, pre, current)
         with self.clock.timed("graph_ms"):
@@ -132,16 +134,16 @@ class LearnedFrontend:
         return self._estimate(frame, pre.source, step, is_keyframe, loop)
 
     def _odometry_covariance(self, step: FrameStep, rel: np.ndarray, predicted_rel: np.ndarray,
-                             current: ScanInput) -> tuple[np.ndarray, float, bool]:
+                             pair: ScanPair) -> tuple[np.ndarray, float, bool]:
         """The odometry factor's (6, 6) covariance, its scale, and whether the start-up term raised it."""
         if step.motion_only:
             return self.backend.motion_model_covariance(), 1.0, False
         # a failed RIENet match says nothing about the ICP fit: then every correspondence counts alike
         if step.result is not None:
-            cov = self.registrar.covariance_at(step.result, rel, current.get(), self._prev.get(),
+            cov = self.registrar.covariance_at(step.result, rel, pair.current, pair.previous,
                                                trust_weights=step.weights_fit)
         else:
-            cov = self._fit_covariance(rel, current)
+            cov = self._fit_covariance(rel, pair)
             if cov is None:
                 return self.backend.motion_model_covariance(), 1.0, False
         cov = self.backend.odometry_covariance(cov)
@@ -151,12 +153,14 @@ class LearnedFrontend:
         # Divided by the scale, which the graph applies after clamping: the floor stays as measured.
         return cov + self._startup.extra_covariance(relative(predicted_rel, rel)) / step.scale, step.scale, True
 
-    def _fit_covariance(self, rel: np.ndarray, current: ScanInput) -> np.ndarray | None:
-        """The network-free covariance of T_{j-1, j} = rel from the two scans' fit where both are
-        prepared (always on the every-frame schedule), else the latest one."""
-        if (current.ready and self._prev.ready) or self._fit_cov is None:
-            self._fit_cov = self.registrar.fit_covariance(rel, current.get(), self._prev.get())
-        return self._fit_cov
+    def _fit_covariance(self, rel: np.ndarray, pair: ScanPair) -> np.ndarray | None:
+        """The network-free covariance of T_{j-1, j} = rel from the two scans' fit: on their RIENet
+        inputs where both are prepared (always on the every-frame schedule), else on kiss-icp's
+        points (odom.fit_covariance)."""
+        if pair.current_input.ready and pair.previous_input.ready:
+            return self.registrar.fit_covariance(rel, pair.current, pair.previous)
+        constraint = self.frame_to_frame.degeneracy.constraint(pair.source)
+        return self._scan_fit(rel, constraint, pair.previous_points)
 
     def _keyframe_step(self, j: int, stamp: float, pre: Preprocessed,
                        current: ScanInput) -> tuple[bool, tuple[int, int] | None]:
@@ -166,9 +170,6 @@ class LearnedFrontend:
         with self.clock.timed("keyframe_ms"):
             new = self.keyframes.step(j, pre.source, current)
             if new:
-                cov = None if self._every_frame else self.keyframes.fit_covariance(current.get())
-                if cov is not None:  # the geometry of the stretch to the next keyframe
-                    self._fit_cov = cov
                 self.keyframes.add(j, stamp, pre.map_points, current.get())
         if not new:
             return False, None

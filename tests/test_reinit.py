@@ -126,8 +126,8 @@ def test_the_schedule_runs_rienet_on_triggers_and_keyframes_only(tmp_path: Path,
     if schedule == "triggers":
         assert set(calls) == triggered | keyframes
         assert len(calls) == len(triggered) + len(keyframes)  # one RIENet pass each
-        # RIENet's input only where it runs, and frame 2 for the first fit covariance; once each
-        assert sorted(prepared) == sorted({0, 1, 2} | keyframes)
+        # RIENet's input only where it runs (the others' fit covariance is odom.fit_covariance's); once each
+        assert sorted(prepared) == sorted({0, 1} | keyframes)
     else:
         assert set(range(1, len(seq))) <= set(calls)  # every frame after the first
         assert len(calls) > len(seq)  # and the keyframe matches besides
