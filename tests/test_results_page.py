@@ -266,3 +266,37 @@ def test_the_page_describes_the_present_and_gives_every_table_its_command() -> N
         for command in section.commands:
             assert display_command(command, f"results/bench/{section.name}") in block
     assert len(text.splitlines()) < 800
+
+
+def test_render_only_with_some_outputs_keeps_the_pages_rows_for_the_others(tmp_path: Path) -> None:
+    spec = tmp_path / "spec.yaml"
+    spec.write_text(SMALL_SPEC.replace(
+        "            - {labels: [rienet], file: odometry.json, method: rienet}\n",
+        "            - {labels: [rienet], file: odometry.json, method: rienet}\n"
+        "            - {labels: [rienet seed 1], file: seed1/odometry.json, method: rienet}\n"))
+    results, page = tmp_path / "results", tmp_path / "page.md"
+    kept = ("| method | ATE [m] | RPE trans [cm] | time vs kiss-icp (rounds) | loop closures |\n|---|---|---|---|---|\n"
+            "| kiss-icp | 0.05 | 4.00 | 1.0 | – |\n| rienet | 0.06 | 5.00 | 2.0 | 1 |")
+    page.write_text(f"<!-- table: bench -->\n{kept}\n<!-- /table: bench -->\n")
+    write_json(results / "bench" / "seed1" / "odometry.json", ODOMETRY_ROWS)
+    proc = tool("--render-only", "--spec", str(spec), "--page", str(page), "--results", str(results))
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.splitlines()[0] == "bench: outputs, 1 kept from the page"
+    assert page_tables(page.read_text())["bench"].splitlines()[2:] == [
+        "| kiss-icp | 0.05 | 4.00 | 1.0 | – |", "| rienet | 0.06 | 5.00 | 2.0 | 1 |",
+        "| rienet seed 1 | 0.04607 | 3.82 | 1.352 (1.247–1.431) | 0 |"]
+    (results / "bench" / "seed1" / "odometry.json").unlink()
+    write_json(results / "bench" / "odometry.json", ODOMETRY_ROWS)
+    page.write_text(f"<!-- table: bench -->\n{kept}\n<!-- /table: bench -->\n")
+    proc = tool("--render-only", "--spec", str(spec), "--page", str(page), "--results", str(results))
+    assert proc.returncode == 1
+    assert proc.stderr.startswith("error: section bench: row rienet seed 1 has no stored output and the page's table "
+                                  "has no such row")
+
+
+def test_label_paths_fill_a_blank_label_from_the_row_above() -> None:
+    from tools.results_page import label_paths, table_rows
+    assert label_paths([["town", "kiss-icp"], ["", "rienet"], ["08", "rienet"], ["", ""]]) == [
+        ("town", "kiss-icp"), ("town", "rienet"), ("08", "rienet"), ("08", "rienet")]
+    header, rows = table_rows("| a | b | c |\n|---|---|---|\n| x | y | 1 |\n|  | z | 2 |", 2)
+    assert header == "| a | b | c |" and rows == {("x", "y"): ["x", "y", "1"], ("x", "z"): ["", "z", "2"]}

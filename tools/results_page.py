@@ -8,8 +8,9 @@
 The spec declares each section's commands and how its table is made from the JSON files they
 write under results/bench/SECTION/ (written {out} in the commands). --run renders the sections it
 ran from their fresh outputs and keeps every other section's table from the existing page;
---render-only renders each section whose outputs are all stored and keeps the page's table for
-the others. A static section's table is the spec's own (its command prints the figures): --list
+--render-only renders each section from its stored outputs and keeps the page's table for the
+others; where only some of a section's outputs are stored, each row without one keeps the page's
+row of the same labels (after a run of some of the section's commands). A static section's table is the spec's own (its command prints the figures): --list
 marks it and --run does not run it. `make bench` is --run of every section (hours on 2 cores).
 """
 
@@ -626,22 +627,54 @@ def markdown_table(headers: Sequence[str], rows: Sequence[Sequence[str]]) -> str
     return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in rows])
 
 
-def missing_outputs(section: Section, folder: Path) -> list[Path]:
-    """The files its table reads that the section folder lacks (none for a static section)."""
+def output_paths(section: Section, folder: Path) -> list[Path]:
+    """The files its table reads, once each (none for a static section)."""
     if section.table is None:
         return []
-    paths = dict.fromkeys(folder / f.path for row in section.table.rows for f in row.files)
-    return [p for p in paths if not p.is_file()]
+    return list(dict.fromkeys(folder / f.path for row in section.table.rows for f in row.files))
 
 
-def render_table(section: Section, folder: Path) -> str:
-    """The section's markdown table from its stored outputs under `folder`."""
+def missing_outputs(section: Section, folder: Path) -> list[Path]:
+    """The files its table reads that the section folder lacks."""
+    return [p for p in output_paths(section, folder) if not p.is_file()]
+
+
+def label_paths(rows: Sequence[Sequence[str]]) -> list[tuple[str, ...]]:
+    """Each row's full labels: a blank label repeats the one above it, as the page reads."""
+    paths, above = [], ()
+    for labels in rows:
+        path = tuple(label or (above[i] if i < len(above) else "") for i, label in enumerate(labels))
+        paths.append(path)
+        above = path
+    return paths
+
+
+def table_rows(table: str, label_count: int) -> tuple[str, dict[tuple[str, ...], list[str]]]:
+    """A markdown table's header line and its rows' cells, by each row's full labels."""
+    lines = table.strip().splitlines()
+    cells = [line.strip().strip("|").split(" | ") for line in lines[2:]]
+    cells = [[c.strip() for c in row] for row in cells]
+    paths = label_paths([row[:label_count] for row in cells])
+    return (lines[0] if lines else ""), dict(zip(paths, cells))
+
+
+def render_table(section: Section, folder: Path, kept: str | None = None) -> str:
+    """The section's markdown table from its stored outputs under `folder`. With `kept` (the page's
+    table), a row whose outputs are absent keeps that table's row of the same labels."""
     table = section.table
     if table is None:
         raise ResultsPageError(f"section {section.name} is static: it has no outputs to render")
     source = SOURCES[table.source]
+    header = markdown_table([*table.labels, *(c.header for c in table.columns)], []).splitlines()[0]
+    kept_header, kept_rows = table_rows(kept, len(table.labels)) if kept is not None else ("", {})
     body = []
-    for row in table.rows:
+    for row, path in zip(table.rows, label_paths([r.labels for r in table.rows])):
+        if kept is not None and any(not (folder / f.path).is_file() for f in row.files):
+            if kept_header != header or path not in kept_rows:
+                raise ResultsPageError(f"section {section.name}: row {' / '.join(path)} has no stored output "
+                                       f"and the page's table has no such row")
+            body.append([*row.labels, *kept_rows[path][len(table.labels):]])
+            continue
         records = {f.alias: (folder / f.path, source.load(folder / f.path, row)) for f in row.files}
         cells = []
         for column in table.columns:
@@ -712,17 +745,22 @@ def out_folder(results: Path, section: Section) -> str:
 @dataclass(frozen=True)
 class SectionTable:
     text: str
-    origin: str  # "static", "outputs" (rendered from the stored outputs), "page" (kept) or "missing"
+    origin: str  # "static", "outputs" (rendered from the stored outputs), "outputs, N kept from the page"
+    # (the rows of N absent outputs from the page's table), "page" (kept) or "missing"
 
 
 def section_table(section: Section, folder: Path, kept: Mapping[str, str], prefer_outputs: bool) -> SectionTable:
     """The section's table: the spec's when static; rendered from its outputs when they are all stored
-    and preferred (or the page has none); else the page's."""
+    and preferred (or the page has none); when only some are stored and preferred, those rows rendered
+    and the others kept from the page's table; else the page's."""
     if section.static is not None:
         return SectionTable(section.static, "static")
     missing = missing_outputs(section, folder)
     if not missing and (prefer_outputs or section.name not in kept):
         return SectionTable(render_table(section, folder), "outputs")
+    some_stored = len(missing) < len(output_paths(section, folder))
+    if prefer_outputs and some_stored and section.name in kept:
+        return SectionTable(render_table(section, folder, kept[section.name]), f"outputs, {len(missing)} kept from the page")
     if section.name in kept:
         return SectionTable(kept[section.name], "page")
     return SectionTable(f"No table: `tools/results_page.py --run {section.name}` measures it "
