@@ -493,7 +493,7 @@ class Trigger(StrEnum):
 class ReinitCounts:
     """Re-initialised frames by trigger (Trigger's values); `kept_global`: those whose pose came
     from the global estimate's hypothesis; `global_runs`: those where the global registration ran
-    (odom.config.ReinitConfig.global_fit_m)."""
+    (odom.config.ReinitConfig.global_fit_m); `global_ms`: the wall time of those runs, summed."""
 
     start: int = 0
     low_rate: int = 0
@@ -501,11 +501,19 @@ class ReinitCounts:
     icp_health: int = 0
     kept_global: int = 0
     global_runs: int = 0
+    global_ms: float = 0.0
 
-    def add(self, trigger: Trigger, kept_global: bool, ran_global: bool) -> None:
+    def add(self, trigger: Trigger, kept_global: bool, ran_global: bool, global_ms: float = 0.0) -> None:
         setattr(self, trigger.value, getattr(self, trigger.value) + 1)
         self.kept_global += kept_global
         self.global_runs += ran_global
+        self.global_ms += global_ms
+
+    @property
+    def ms_per_global_run(self) -> float | None:
+        """Mean wall time of one global registration [ms] (RIENet from no guess, or FPFH+RANSAC);
+        None where none ran."""
+        return self.global_ms / self.global_runs if self.global_runs else None
 
     @property
     def total(self) -> int:

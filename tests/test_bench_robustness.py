@@ -32,15 +32,19 @@ def test_each_condition_becomes_run_sequence_options(tmp_path: Path) -> None:
 def test_a_row_and_its_table_line(tmp_path: Path) -> None:
     metrics = {"frames": 10, "kitti_t_rel_pct": None, "rpe_rot_deg": 0.08, "rpe_trans_m": 0.046, "ate_rmse_m": 0.035,
                "end_error_m": 0.19, "seconds_per_frame": 0.5,
-               "reinitialisations": {"start": 1, "low_rate": 2, "gap": 0, "icp_health": 1, "kept_global": 2},
+               "reinitialisations": {"start": 1, "low_rate": 2, "gap": 0, "icp_health": 1, "kept_global": 2,
+                                     "global_runs": 3, "global_ms": 450.0},
                "stage_ms": {"reinit_ms": 120.0}}
     row = rb.row_of("kitti/01", rb.CONDITIONS[2], "kiss-icp+fpfh", metrics, base_s=0.25)
     assert row.time_ratio == 2.0 and row.ms_per_reinit == pytest.approx(300.0)  # 120 ms x 10 frames / 4
+    assert row.ms_per_global == pytest.approx(150.0)  # 450 ms over 3 global runs
     lines = rb.markdown([row]).splitlines()
     assert lines[2] == ("| kitti/01 | step 4 | kiss-icp+fpfh | 10 | n/a | 0.0800 / 4.60 | 0.035 | 0.19 | 500 | 2.00 "
-                        "| start 1, low_rate 2, icp_health 1 (global kept 2) | 300 |")
+                        "| start 1, low_rate 2, icp_health 1 (global kept 2) | 300 | 150 |")
     kiss = rb.row_of("kitti/01", rb.CONDITIONS[2], "kiss-icp", dict(metrics, reinitialisations=None), base_s=0.5)
-    assert kiss.reinit == "n/a" and kiss.ms_per_reinit is None and kiss.time_ratio == 1.0
+    assert kiss.reinit == "n/a" and kiss.ms_per_reinit is None and kiss.ms_per_global is None and kiss.time_ratio == 1.0
+    no_global = dict(metrics, reinitialisations=dict(metrics["reinitialisations"], global_runs=0, global_ms=0.0))
+    assert rb.row_of("kitti/01", rb.CONDITIONS[2], "rienet", no_global, base_s=0.5).ms_per_global is None
 
 
 def test_unknown_methods_and_conditions_are_named() -> None:

@@ -224,6 +224,7 @@ def test_the_global_registration_runs_only_where_no_hypothesis_fits(interval_s, 
     reinit = Reinitialiser(cfg.odometry.reinit, _ScriptedIcp(_translation(1.0, icp_off_m)), global_)
     out = reinit.run(Trigger.START, np.eye(4), np.eye(4), ScanPair(current, current, previous, interval_s=interval_s))
     assert out.ran_global is runs and global_.calls == int(runs)
+    assert (out.global_ms > 0.0) is runs  # its wall time, timed only where it ran
     assert ("global" in [h.name for h in out.hypotheses]) is runs
     assert out.best.fit_m == pytest.approx(0.0, abs=1e-9) if icp_off_m == 0.0 else out.best.fit_m > 0.5
 
@@ -249,5 +250,6 @@ def test_a_10_hz_start_skips_the_global_pass_and_keeps_the_same_trajectory(tmp_p
     (lazy, lazy_calls, lazy_counts), (full, full_calls, full_counts) = runs[0.5], runs[None]
     assert lazy_counts.start == full_counts.start == 1
     assert (lazy_counts.global_runs, full_counts.global_runs) == (0, 1)
+    assert lazy_counts.ms_per_global_run is None and full_counts.ms_per_global_run == full_counts.global_ms > 0.0
     assert (lazy_calls, full_calls) == (0, 1)
     np.testing.assert_allclose(lazy, full, atol=1e-9)

@@ -300,3 +300,15 @@ def test_label_paths_fill_a_blank_label_from_the_row_above() -> None:
         ("town", "kiss-icp"), ("town", "rienet"), ("08", "rienet"), ("08", "rienet")]
     header, rows = table_rows("| a | b | c |\n|---|---|---|\n| x | y | 1 |\n|  | z | 2 |", 2)
     assert header == "| a | b | c |" and rows == {("x", "y"): ["x", "y", "1"], ("x", "z"): ["", "z", "2"]}
+
+
+def test_an_odometry_record_gives_the_time_per_reinitialisation_and_per_global_estimate(tmp_path: Path) -> None:
+    from tools.results_page import OdometryRecord, Row, RowFile
+
+    metrics = write_json(tmp_path / "metrics.json", {
+        "method": "rienet", "frames": 10, "stage_ms": {"reinit_ms": 120.0},
+        "reinitialisations": {"start": 1, "low_rate": 2, "gap": 0, "icp_health": 1, "kept_global": 0,
+                              "global_runs": 3, "global_ms": 270.0}})
+    record = OdometryRecord.load(metrics, Row(("x",), (RowFile("", "metrics.json"),), method="rienet"))
+    assert record.reinit_summary == "start 1, low_rate 2, icp_health 1 (global kept 0)"
+    assert record.ms_per_reinit == pytest.approx(300.0) and record.ms_per_global_estimate == pytest.approx(90.0)

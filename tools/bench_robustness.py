@@ -52,6 +52,7 @@ class Row:
     time_ratio: float | None  # to kiss-icp on the same sequence and condition
     reinit: str  # re-initialisations by trigger, or n/a
     ms_per_reinit: float | None  # mean wall time of one re-initialisation
+    ms_per_global: float | None = None  # mean wall time of one global registration within them
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -106,7 +107,8 @@ def row_of(spec: str, condition: Condition, method: str, m: dict, base_s: float 
         per_reinit = m["stage_ms"]["reinit_ms"] * m["frames"] / reinit.total
     return Row(spec, condition.name, method, m["frames"], m.get("kitti_t_rel_pct"), m.get("rpe_rot_deg"),
                m.get("rpe_trans_m"), m.get("ate_rmse_m"), m.get("end_error_m"), m["seconds_per_frame"] * 1e3, ratio,
-               "n/a" if reinit is None else reinit.summary(), per_reinit)
+               "n/a" if reinit is None else reinit.summary(), per_reinit,
+               None if reinit is None else reinit.ms_per_global_run)
 
 
 def markdown(rows: list[Row]) -> str:
@@ -114,13 +116,14 @@ def markdown(rows: list[Row]) -> str:
         return "n/a" if v is None else format(v, digits)
 
     head = ("| sequence | condition | method | frames | t_rel [%] | RPE [deg / cm] | ATE [m] | end error [m] "
-            "| ms/frame | × kiss-icp | re-initialisations | ms per re-init |")
-    lines = [head, "|" + "---|" * 12]
+            "| ms/frame | × kiss-icp | re-initialisations | ms per re-init | ms per global estimate |")
+    lines = [head, "|" + "---|" * 13]
     for r in rows:
         rpe = "n/a" if r.rpe_rot_deg is None else f"{r.rpe_rot_deg:.4f} / {r.rpe_trans_m * 100:.2f}"
         lines.append(f"| {r.sequence} | {r.condition} | {r.method} | {r.frames} | {cell(r.t_rel_pct, '.2f')} | {rpe} "
                      f"| {cell(r.ate_m, '.3f')} | {cell(r.end_error_m, '.2f')} | {r.ms_per_frame:.0f} "
-                     f"| {cell(r.time_ratio, '.2f')} | {r.reinit} | {cell(r.ms_per_reinit, '.0f')} |")
+                     f"| {cell(r.time_ratio, '.2f')} | {r.reinit} | {cell(r.ms_per_reinit, '.0f')} "
+                     f"| {cell(r.ms_per_global, '.0f')} |")
     return "\n".join(lines) + "\n"
 
 

@@ -128,7 +128,7 @@ def _reinit_fields(reinit: dict, data: dict, path: Path) -> dict:
     per = None
     if counts.total and _is_number(stage.get("reinit_ms")) and _is_number(data.get("frames")):
         per = stage["reinit_ms"] * data["frames"] / counts.total
-    return {"reinit_summary": counts.summary(), "ms_per_reinit": per}
+    return {"reinit_summary": counts.summary(), "ms_per_reinit": per, "ms_per_global_estimate": counts.ms_per_global_run}
 
 
 @dataclass(frozen=True)
@@ -160,9 +160,10 @@ class OdometryRecord:
     closure_max_trans_m: float | None = None
     closure_mean_mahalanobis2: float | None = None
     # metrics.json's reinitialisations: by trigger ("start 1, gap 6 (global kept 3)"), and the mean
-    # wall time of one (its stage_ms.reinit_ms over the frames)
+    # wall time of one (its stage_ms.reinit_ms over the frames), and of one global registration in them
     reinit_summary: str | None = None
     ms_per_reinit: float | None = None
+    ms_per_global_estimate: float | None = None
 
     @classmethod
     def load(cls, path: Path, row: Row) -> OdometryRecord:
