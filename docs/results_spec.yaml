@@ -41,12 +41,11 @@ groups:
       - name: train-step
         title: Training throughput
         intro: |
-          `tools/bench_train_step.py` times two training steps of the fast preset (batch 2) in one
-          process, in alternating rounds: the scan-folder step that trained `fast.pt`
-          (`odom.rienet_train.Trainer` on the 78 real scans: 2048 points, dense matching, the
-          paper's losses) and the pack step (crops of 1024 of the 2048 points, half the steps
-          guided, the teacher's losses added). The dense (B, N, M) matching maps and their
-          backward dominate the scan-folder step; at 1024 points they are 4× smaller.
+          `tools/bench_train_step.py` times two training steps of the fast preset (batch 2) in one process, in alternating
+          rounds: the scan-folder step that trained `fast.pt` (`odom.rienet_train.Trainer` on the 78 real scans: 2048 points,
+          dense matching, the paper's losses) and the pack step (crops of 1024 of the 2048 points, half the steps guided, the
+          teacher's losses added). The dense (B, N, M) matching maps and their backward dominate the scan-folder step; at 1024
+          points they are 4× smaller.
         commands:
           - python tools/bench_train_step.py --threads 2 --rounds 3 --steps 6 --json {out}/threads2.json
           - python tools/bench_train_step.py --threads 1 --rounds 3 --steps 6 --json {out}/threads1.json
@@ -62,10 +61,9 @@ groups:
             - {labels: ["2, the other core idle"], file: threads2.json}
             - {labels: ["1, the other core idle"], file: threads1.json}
         notes: |
-          With one thread beside a training run on the other core, the pack step takes 407 ms
-          (611 / 217) against 2195 ms: 1,640 → 8,848 steps per hour, 5.16× (rounds 4.59–5.82).
-          The long run trains on one thread beside other work, at 5,200–6,800 steps per hour with
-          its validation.
+          With one thread beside a training run on the other core, the pack step takes 407 ms (611 / 217) against 2195 ms:
+          1,640 → 8,848 steps per hour, 5.16× (rounds 4.59–5.82). The long run trains on one thread beside other work, at
+          5,200–6,800 steps per hour with its validation.
 
       - name: train-point-count
         title: The point count
@@ -121,9 +119,8 @@ groups:
       - name: registration-gap10
         title: KITTI 01 registration at gap 10, no guess
         intro: |
-          The paper's protocol on KITTI 01 (evaluation data: no weight file was chosen on it): the
-          30 pairs (i, i + 10) of the 40-frame sample, 2048 points, no initial guess.
-          ms/pair with two training runs on the CPU.
+          The paper's protocol on KITTI 01 (evaluation data: no weight file was chosen on it): the 30 pairs (i, i + 10) of the
+          40-frame sample, 2048 points, no initial guess. ms/pair with two training runs on the CPU.
         commands:
           - >-
             python tools/bench_registration.py kitti/01 --data-root ../shared/data/kitti --gap 10
@@ -147,16 +144,14 @@ groups:
             - {labels: ["`fast_paperloss.pt`"], file: gap10/paperloss.json}
             - {labels: [FPFH+RANSAC], file: gap10/fpfh-ransac.json}
         notes: |
-          "right" is the share of correspondences whose pseudo target lies within 0.6 m of where
-          the ground truth puts the source point; the inlier AUC is the inlier weights' ROC AUC for
-          right against wrong ones.
+          "right" is the share of correspondences whose pseudo target lies within 0.6 m of where the ground truth puts the
+          source point; the inlier AUC is the inlier weights' ROC AUC for right against wrong ones.
 
       - name: registration-gap1
         title: KITTI 01 registration at gap 1, guided
         intro: |
-          The 38 pairs (i, i + 1), each started from the constant-velocity guess (the previous
-          pair's true motion, as odometry's motion model predicts it); "the guess" scores the
-          guess itself.
+          The 38 pairs (i, i + 1), each started from the constant-velocity guess (the previous pair's true motion, as
+          odometry's motion model predicts it); "the guess" scores the guess itself.
         commands:
           - >-
             python tools/bench_registration.py kitti/01 --data-root ../shared/data/kitti --gap 1
@@ -179,16 +174,15 @@ groups:
             - {labels: ["`fast_paperloss.pt` guided"], file: gap1/paperloss-guided.json}
             - {labels: [ICP], file: gap1/icp.json}
         notes: |
-          Guided, `fast_teacher.pt` has the lowest rotation error and the highest inlier AUC of the
-          three weight files; none of them is closer to the truth than the guess in translation.
+          Guided, `fast_teacher.pt` has the lowest rotation error and the highest inlier AUC of the three weight files; none
+          of them is closer to the truth than the guess in translation.
 
       - name: rienet-only-weights
         title: "`rienet-only` odometry by weight file"
         intro: |
-          `rienet-only` is the learned front end without kiss-icp's refinement, so its odometry is
-          the network's. KITTI 01's 40 frames, and the first 300 frames of the demo town (264 m,
-          held out of every training set) without loop closure. The config files set
-          `odometry.rienet_weights`; without one the run uses the shipped `fast.pt`.
+          `rienet-only` is the learned front end without kiss-icp's refinement, so its odometry is the network's. KITTI 01's
+          40 frames, and the first 300 frames of the demo town (264 m, held out of every training set) without loop closure.
+          The config files set `odometry.rienet_weights`; without one the run uses the shipped `fast.pt`.
         configs:
           - {name: teacher.yaml, text: "odometry: {rienet_weights: registration/weights/fast_teacher.pt}"}
           - {name: paperloss.yaml, text: "odometry: {rienet_weights: registration/weights/fast_paperloss.pt}"}
@@ -216,9 +210,9 @@ groups:
             - {labels: ["`fast_paperloss.pt`"], files: {kitti: k01_only_paperloss/metrics.json, town: town_only_paperloss/metrics.json}}
             - {labels: [kiss-icp], files: {kitti: k01_kiss/metrics.json, town: town_kiss/metrics.json}}
         notes: |
-          In `rienet-only` the constant-velocity prediction stands wherever RIENet's estimate does
-          not fit the previous scan clearly better (270–279 of the town's 300 frames), so these
-          rows measure the frames where it does as much as the network.
+          In `rienet-only` the constant-velocity prediction stands wherever RIENet's estimate does not fit the previous scan
+          clearly better (270–279 of the town's 300 frames), so these rows measure the frames where it does as much as the
+          network.
 
       - name: highway-validation
         title: A synthetic highway
@@ -257,9 +251,9 @@ groups:
       - name: kitti01
         title: KITTI 01 (40 frames, ~39 m of highway)
         intro: |
-          Five alternating rounds on a quiet CPU: times and ratios are medians over the rounds,
-          each round's ratio against the kiss-icp run just before it (accuracy is round 1's; the
-          runs are deterministic). Each frame's time includes reading its scan.
+          Five alternating rounds on a quiet CPU: times and ratios are medians over the rounds, each round's ratio against the
+          kiss-icp run just before it (accuracy is round 1's; the runs are deterministic). Each frame's time includes reading
+          its scan.
         commands:
           - python tools/bench_odometry.py kitti/01 --data-root ../shared/data/kitti --methods kiss-icp,rienet --repeat 5 --output {out}
         table:
@@ -278,19 +272,18 @@ groups:
             - {labels: [kiss-icp], file: odometry.json, method: kiss-icp}
             - {labels: [rienet], file: odometry.json, method: rienet}
         notes: |
-          No accepted RIENet estimate departs from the constant-velocity prediction by 3 kiss-icp
-          thresholds here (`fallback.seed_icp_beyond_thresholds`), so ICP always starts from the
-          prediction and the chain is kiss-icp's: the RPE agrees to 13 significant digits. RIENet
-          still sets the odometry factors' covariances where its estimate passes the checks. Every
-          round is below 1.5× kiss-icp's time; `--frames 20:40` gives kiss-icp's figures too. At `0:40:2`,
-          `0:40:3`, `0:40:4` the start comes from the speed sweep (docs/decisions.md): `rienet` 0.0612° /
-          3.31 cm, 0.0625° / 3.80 cm, 0.0764° / 4.67 cm; kiss-icp 0.0634° / 3.24, 0.0705° / 4.22, 0.0804° / 4.52 cm.
+          No accepted RIENet estimate departs from the constant-velocity prediction by 3 kiss-icp thresholds here
+          (`fallback.seed_icp_beyond_thresholds`), so ICP always starts from the prediction and the chain is kiss-icp's: the
+          RPE agrees to 13 significant digits. RIENet still sets the odometry factors' covariances where its estimate passes
+          the checks. Every round is below 1.5× kiss-icp's time; `--frames 20:40` gives kiss-icp's figures too. At `0:40:2`,
+          `0:40:3`, `0:40:4` the start comes from the speed sweep (docs/decisions.md): `rienet` 0.0612° / 3.31 cm, 0.0625° /
+          3.80 cm, 0.0764° / 4.67 cm; kiss-icp 0.0634° / 3.24, 0.0705° / 4.22, 0.0804° / 4.52 cm.
 
       - name: synthetic-kitti-paths
         title: Synthetic sensor along the KITTI paths
         intro: |
-          Eight KITTI ground-truth paths (`../shared/data/kitti-gt-poses/NN.txt`), held out but for the degeneracy
-          check's thresholds (set on 08's start); only 08's `rienet` row has that check and the bounded re-initialisation.
+          Eight KITTI ground-truth paths (`../shared/data/kitti-gt-poses/NN.txt`), held out but for the degeneracy check's
+          thresholds (set on 08's start); only 08's `rienet` row has that check and the bounded re-initialisation.
         commands:
           - >-
             python tools/bench_odometry.py synthetic/00 synthetic/02 synthetic/05 synthetic/06
@@ -325,26 +318,24 @@ groups:
             - {labels: ["10: 1201 frames, 0.92 km", kiss-icp], file: odometry.json, sequence: synthetic/10, method: kiss-icp}
             - {labels: ["", rienet], file: odometry.json, sequence: synthetic/10, method: rienet}
         notes: |
-          - Where the path revisits itself (00, 05, 06, 07, 08) `rienet`'s ATE is below kiss-icp's.
-            On 09 and 10 (no revisits) it is kiss-icp's chain with the few ICP starts that RIENet
-            moves beyond kiss-icp's correspondence window; each changes the map that later frames
-            register against, so the two chains are independent draws of the same ICP noise.
-          - synthetic/08 starts degenerate (scans 16–24 keep 29–196 registration points, 0.2–0.4 m
-            per frame): kiss-icp's ICP diverges there and keeps its results, while the learned front
-            end keeps ICP's start on those 9 scans (`odometry.degeneracy`). kiss-icp from frame 30
-            (`--method kiss-icp --frames 30:4071`) reaches t_rel 0.189 % and ATE 1.125 m. `rienet`'s
-            end error (9.13 m against kiss-icp's 6.60 m) is a heading offset from that start, which
-            ATE and t_rel do not see.
-          - On synthetic/02 `rienet` is behind kiss-icp, per frame not significantly (paired +0.00016 ±
-            0.00019°, +0.00003 ± 0.00011 m); its 8 right closures come too late (frames 4595–4623).
-            Both lose ~3° at frames 921 and 949 (scans of 18.7k and 13.1k points), most of both ATEs.
+          - Where the path revisits itself (00, 05, 06, 07, 08) `rienet`'s ATE is below kiss-icp's. On 09 and 10 (no revisits)
+          it is kiss-icp's chain with the few ICP starts that RIENet moves beyond kiss-icp's correspondence window; each
+          changes the map that later frames register against, so the two chains are independent draws of the same ICP noise.
+          - synthetic/08 starts degenerate (scans 16–24 keep 29–196 registration points, 0.2–0.4 m per frame): kiss-icp's ICP
+          diverges there and keeps its results, while the learned front end keeps ICP's start on those 9 scans
+          (`odometry.degeneracy`). kiss-icp from frame 30 (`--method kiss-icp --frames 30:4071`) reaches t_rel 0.189 % and ATE
+          1.125 m. `rienet`'s end error (9.13 m against kiss-icp's 6.60 m) is a heading offset from that start, which ATE and
+          t_rel do not see.
+          - On synthetic/02 `rienet` is behind kiss-icp, per frame not significantly (paired +0.00016 ± 0.00019°, +0.00003 ±
+          0.00011 m); its 8 right closures come too late (frames 4595–4623). Both lose ~3° at frames 921 and 949 (scans of
+          18.7k and 13.1k points), most of both ATEs.
 
       - name: town
         title: The synthetic town (1 km with a revisit)
         intro: |
-          `synthetic/town` is the demo (`make demo`): 1028 frames, 999.8 m, a lap of a procedural
-          town and a revisit of its start, 64 beams. `synthetic/town16` is the same town seen by a
-          16-beam sensor (`configs/sparse16.yaml`, 1046 frames), on which kiss-icp drifts more.
+          `synthetic/town` is the demo (`make demo`): 1028 frames, 999.8 m, a lap of a procedural town and a revisit of its
+          start, 64 beams. `synthetic/town16` is the same town seen by a 16-beam sensor (`configs/sparse16.yaml`, 1046
+          frames), on which kiss-icp drifts more.
         commands:
           - python tools/bench_odometry.py synthetic/town --methods kiss-icp,rienet --output {out}/town
           - python tools/bench_odometry.py synthetic/town16 --config configs/sparse16.yaml --methods kiss-icp,rienet --output {out}/town16
@@ -358,20 +349,23 @@ groups:
             - {labels: [synthetic/town16, kiss-icp], file: town16/odometry.json, method: kiss-icp}
             - {labels: [synthetic/town16, rienet], file: town16/odometry.json, method: rienet}
         notes: |
-          The closures cut the town's end error to a third of kiss-icp's and ATE by less: kiss-icp's
-          error there is mostly height that comes and goes with the terrain.
+          The closures cut the town's end error to a third of kiss-icp's and ATE by less: kiss-icp's error there is mostly
+          height that comes and goes with the terrain.
 
       - name: schedule-accuracy
         title: RIENet only where it can change the outcome (`rienet_schedule`)
         intro: |
-          `every_frame` (the default) runs RIENet on every frame; `triggers` only on
-          re-initialisations and keyframes (docs/decisions.md). Other jobs shared the CPU.
+          `every_frame` (the default) runs RIENet on every frame; `triggers` only on re-initialisations and keyframes
+          (docs/decisions.md). Other jobs shared the CPU. `registration.seed` draws RIENet's 2048 points from each scan's
+          voxels: the seed-1 runs repeat the 08 path with other draws, everything else the same.
         configs:
           - {name: triggers.yaml, text: "odometry: {rienet_schedule: triggers}"}
           - {name: sparse16_triggers.yaml, text: "{data: {synthetic: {beams: 16, azimuth_steps: 1000}}, odometry: {rienet_schedule: triggers}}"}
           - {name: sweep_triggers.yaml, text: "{data: {synthetic: {seed: 1290192804, sweep_distortion: true}}, odometry: {rienet_schedule: triggers}}"}
           - name: skewed_triggers.yaml
             text: "{data: {synthetic: {seed: 1290192804, sweep_distortion: true}}, odometry: {rienet_schedule: triggers, kiss_icp: {deskew: false}}}"
+          - {name: seed1.yaml, text: "registration: {seed: 1}"}
+          - {name: triggers_seed1.yaml, text: "{odometry: {rienet_schedule: triggers}, registration: {seed: 1}}"}
         commands:
           - python tools/run_sequence.py synthetic/town --method kiss-icp --no-progress --output {out}/town_kiss-icp
           - python tools/run_sequence.py synthetic/town --no-progress --output {out}/town_every_frame
@@ -382,6 +376,12 @@ groups:
           - >-
             python tools/run_sequence.py synthetic/08 --path-from ../shared/data/kitti-gt-poses --config {out}/triggers.yaml
             --no-progress --output {out}/syn08_triggers
+          - >-
+            python tools/run_sequence.py synthetic/08 --path-from ../shared/data/kitti-gt-poses --config {out}/seed1.yaml
+            --no-progress --output {out}/syn08_every_frame_seed1
+          - >-
+            python tools/run_sequence.py synthetic/08 --path-from ../shared/data/kitti-gt-poses --config {out}/triggers_seed1.yaml
+            --no-progress --output {out}/syn08_triggers_seed1
           - python tools/bench_odometry.py kitti/01 --data-root ../shared/data/kitti --drop-frames 0.3 --drop-seed 1 --methods rienet --output {out}/ef_drop_kitti01
           - python tools/bench_odometry.py kitti/01 --data-root ../shared/data/kitti --drop-frames 0.3 --drop-seed 1 --methods rienet --config {out}/triggers.yaml --output {out}/drop_kitti01
           - python tools/bench_odometry.py synthetic/town --drop-frames 0.3 --drop-seed 1 --methods rienet,rienet-no-loop-closure --output {out}/ef_drop_town
@@ -414,6 +414,8 @@ groups:
             - {labels: ["", "rienet, triggers"], file: town_triggers/metrics.json, method: rienet}
             - {labels: ["synthetic/08, 4071 frames", "rienet, every_frame"], file: syn08_every_frame/metrics.json, method: rienet}
             - {labels: ["", "rienet, triggers"], file: syn08_triggers/metrics.json, method: rienet}
+            - {labels: ["synthetic/08, RIENet's sampling seed 1", "rienet, every_frame"], file: syn08_every_frame_seed1/metrics.json, method: rienet}
+            - {labels: ["", "rienet, triggers"], file: syn08_triggers_seed1/metrics.json, method: rienet}
             - {labels: ["KITTI 01, 30 % dropped (29 of 40)", "rienet, every_frame"], file: ef_drop_kitti01/odometry.json, method: rienet}
             - {labels: ["", "rienet, triggers"], file: drop_kitti01/odometry.json, method: rienet}
             - {labels: ["synthetic/town, 30 % dropped (719 of 1028)", "rienet, every_frame"], file: ef_drop_town/odometry.json, method: rienet}
@@ -425,22 +427,25 @@ groups:
             - {labels: ["synthetic/town-sweep, deskewed", "rienet, triggers"], file: deskewed/odometry.json, method: rienet}
             - {labels: ["synthetic/town-sweep, left skewed", "rienet, triggers"], file: skewed/odometry.json, method: rienet}
         notes: |
-          - On KITTI 01 both give kiss-icp's trajectory, also with 30 % dropped (`triggers` in 0.51×
-          the time). On the town `triggers` is slightly better in every column (0.40× the time), and
-          within 1 % of `every_frame` with 30 % dropped.
-          - The 16-beam and deskewing rows compare with their sections' tables: within ±2 % or better in
-          t_rel and ATE (16 beams 0.437 % against 0.442 %, with drops 0.501 % against 0.506 %, deskewed 0.132 % against 0.140 %).
-          - Along the KITTI 08 path `triggers` loses 16 % of t_rel (0.140 % against 0.121 %); with 30 %
-          dropped 5 % (0.144 % against 0.137 %) while its ATE is 2 % lower (0.405 m against 0.415 m).
+          - On KITTI 01 both give kiss-icp's trajectory, also with 30 % dropped. On the town `triggers` is slightly better in
+          t_rel, ATE and end error and within 0.2 % in RPE; with 30 % dropped it is better in t_rel and ATE (0.142 % against
+          0.143 %, 0.207 m against 0.209 m). The rows' times come from runs under different loads: the speed of the two
+          schedules is measured in "The front ends frame by frame".
+          - The 16-beam and deskewing rows compare with their sections' tables: within ±2 % or better in t_rel and ATE (16
+          beams 0.440 % against 0.442 %, with drops 0.500 % against 0.506 %, deskewed 0.130 % against 0.140 %).
+          - Along the KITTI 08 path the sampling seed moves t_rel as much as the schedule does: `every_frame` 0.121 % and
+          0.140 % (seeds 0 and 1), `triggers` 0.141 % and 0.132 %. Over the two seeds `triggers` has a 5 % higher t_rel (0.137
+          % against 0.130 %) and a 6 % lower ATE (0.592 m against 0.631 m); RPE is within 0.5 % in every run. The loop
+          closures differ run to run (28–30), and with them the segment errors t_rel sees. With 30 % dropped (seed 0)
+          `triggers` has a 2 % higher t_rel (0.140 % against 0.137 %), the same ATE (0.415 m) and end error (10.2 m).
 
       - name: dropped-frames
         title: A lossy sensor link (30 % of the frames dropped)
         intro: |
-          `--drop-frames 0.3 --drop-seed 1` drops each frame but the first with probability 0.3,
-          the same frames for every method. kiss-icp predicts one scan's motion for the next
-          whatever time has passed; the learned front end predicts over as many sensor periods as
-          the timestamps say have passed (`odometry.interval_aware_prediction`), and keeps an ICP
-          result beyond its motion bounds when it fits the previous scan clearly better
+          `--drop-frames 0.3 --drop-seed 1` drops each frame but the first with probability 0.3, the same frames for every
+          method. kiss-icp predicts one scan's motion for the next whatever time has passed; the learned front end predicts
+          over as many sensor periods as the timestamps say have passed (`odometry.interval_aware_prediction`), and keeps an
+          ICP result beyond its motion bounds when it fits the previous scan clearly better
           (`fallback.icp_beyond_bounds_fit_ratio`). Single rounds, accuracy only.
         commands:
           - python tools/bench_odometry.py kitti/01 --data-root ../shared/data/kitti --drop-frames 0.3 --drop-seed 1 --methods kiss-icp,rienet --output {out}/kitti01
@@ -469,16 +474,15 @@ groups:
             - {labels: [synthetic/08 (2834 of 4071), kiss-icp], file: syn08/odometry.json, method: kiss-icp}
             - {labels: [synthetic/08 (2834 of 4071), rienet], file: syn08/odometry.json, method: rienet}
         notes: |
-          With every frame kiss-icp's t_rel is 0.469 % on synthetic/08 and 0.1438 % on the town.
-          On KITTI 01 (about 1 m per frame, inside kiss-icp's threshold) the gaps cost it little.
+          With every frame kiss-icp's t_rel is 0.469 % on synthetic/08 and 0.1438 % on the town. On KITTI 01 (about 1 m per
+          frame, inside kiss-icp's threshold) the gaps cost it little.
 
       - name: deskewing
         title: Scans with per-point times (deskewing)
         intro: |
-          `.pcd` and `.ply` scans with a per-point time field (kiss-icp's names: `t`, `timestamp`,
-          `timestamps`, `time`, `stamps`) reach kiss-icp's deskewing in both front ends. With
-          `data.synthetic.sweep_distortion: true` the synthetic sensor spins while it moves and
-          writes each point's time. The 1 km town's drive (by its seed) with such a sensor,
+          `.pcd` and `.ply` scans with a per-point time field (kiss-icp's names: `t`, `timestamp`, `timestamps`, `time`,
+          `stamps`) reach kiss-icp's deskewing in both front ends. With `data.synthetic.sweep_distortion: true` the synthetic
+          sensor spins while it moves and writes each point's time. The 1 km town's drive (by its seed) with such a sensor,
           deskewed and left skewed (`odometry.kiss_icp.deskew: false`); accuracy only.
         configs:
           - {name: sweep.yaml, text: "data: {synthetic: {seed: 1290192804, sweep_distortion: true}}"}
@@ -497,8 +501,8 @@ groups:
             - {labels: [left skewed, kiss-icp], file: skewed/odometry.json, method: kiss-icp}
             - {labels: [left skewed, rienet], file: skewed/odometry.json, method: rienet}
         notes: |
-          Deskewed, `rienet`'s per-frame RPE equals kiss-icp's (paired −0.00008 ± 0.00019°, −0.004 ±
-          0.24 mm); it deskews once, by the previous frame's motion, as kiss-icp does.
+          Deskewed, `rienet`'s per-frame RPE equals kiss-icp's (paired −0.00008 ± 0.00019°, −0.004 ± 0.24 mm); it deskews
+          once, by the previous frame's motion, as kiss-icp does.
 
   - title: Where the motion model breaks
     intro: |
@@ -511,9 +515,9 @@ groups:
       - name: robustness
         title: Frame steps and dropped frames
         intro: |
-          Every method at frame steps 1, 2, 4 and 8 and with 30 % of the frames dropped (seed 0), on KITTI
-          01's first 40 frames and on the first 400 scans of the synthetic sensor along the KITTI 08 path.
-          RIENet's weights: `registration/weights/fast_teacher_s16000.pt`, the training run's best.
+          Every method at frame steps 1, 2, 4 and 8 and with 30 % of the frames dropped (seed 0), on KITTI 01's first 40
+          frames and on the first 400 scans of the synthetic sensor along the KITTI 08 path. RIENet's weights:
+          `registration/weights/fast_teacher_s16000.pt`, the training run's best.
         commands:
           - >-
             python tools/bench_robustness.py kitti/01 synthetic/08 --data-root ../shared/data/kitti
@@ -532,6 +536,7 @@ groups:
             - {header: "ms/frame", cell: "{ms_per_frame:.0f}"}
             - {header: re-initialisations, cell: "{reinit_summary}"}
             - {header: "ms per re-initialisation", cell: "{ms_per_reinit:.0f}"}
+            - {header: "ms per global estimate", cell: "{ms_per_global_estimate:.0f}"}
           rows:
             - {labels: ["KITTI 01, frames 0–39", "step 1", kiss-icp], file: kitti_01/step1/kiss-icp/metrics.json, method: kiss-icp}
             - {labels: ["KITTI 01, frames 0–39", "step 1", kiss-icp+fpfh], file: kitti_01/step1/kiss-icp+fpfh/metrics.json, method: kiss-icp+fpfh}
@@ -564,22 +569,24 @@ groups:
             - {labels: ["synthetic/08, 400 scans", "drop 30 %", kiss-icp+fpfh], file: synthetic_08/drop30pct/kiss-icp+fpfh/metrics.json, method: kiss-icp+fpfh}
             - {labels: ["synthetic/08, 400 scans", "drop 30 %", rienet], file: synthetic_08/drop30pct/rienet/metrics.json, method: rienet}
         notes: |
-          - kiss-icp alone loses KITTI 01 at every 8th frame (8 m, a 21° turn). Both re-initialisations keep
-          it, from the speed sweep's arcs (docs/decisions.md); at every 2nd and 4th frame they agree within
-          0.3 %. RIENet's global estimate wins no re-initialisation here (MODEL_CARD), FPFH's 0–2 per run.
-          - Along the KITTI 08 path `rienet` has the lowest t_rel at every frame (0.40 %; kiss-icp+fpfh and
-          kiss-icp 0.57 %), every 2nd (0.64 %; 1.42 %, 4.96 %), every 4th (1.41 %; 7.52 %, 28.79 %) and with
-          30 % dropped (1.29 %; 1.36 %, 4.58 %): the motion bounds, the arcs about a low rate's prediction,
-          the interval-aware prediction and the degeneracy check. At every 8th frame `rienet` and
-          `kiss-icp+fpfh` run the same chain (4.35 %, kiss-icp 37.7 %): the arcs, no global estimate kept.
-          - Time per re-initialisation, ICP and sweep included (training on the other core, a slow
-          host): on KITTI 01 `rienet` 0.91–1.61 s and `kiss-icp+fpfh` 5.2–7.0 s at steps 2–8 (4.4–5.7×);
-          0.41–0.69 s and 0.34–1.22 s on the synthetic scans. At KITTI 01's 10 Hz start neither global
-          registration runs (`reinit.global_fit_m`): 0.40 s and 0.20 s.
-          - At full rate on KITTI 01 every method gives kiss-icp's figures. On the 08 path's first 400 scans
-          `rienet` has 0.39× kiss-icp's RPE in rotation, its end error (9.40 m against 9.47 m) and a higher
-          ATE (0.713 m against 0.448 m). RIENet's estimate on the degenerate scans of its start is
-          neither kept nor an ICP start (docs/decisions.md); kept, t_rel was 1.89 %, end error 64.1 m.
+          - kiss-icp alone loses KITTI 01 at every 8th frame (8 m, a 21° turn). Both re-initialisations keep it, from the
+          speed sweep's arcs (docs/decisions.md); at every 2nd and 4th frame they agree within 0.3 %. RIENet's global estimate
+          wins no re-initialisation here (MODEL_CARD), FPFH's 0–2 per run.
+          - Along the KITTI 08 path `rienet` has the lowest t_rel at every frame (0.40 %; kiss-icp+fpfh and kiss-icp 0.57 %),
+          every 2nd (0.64 %; 1.42 %, 4.96 %), every 4th (1.41 %; 7.52 %, 28.79 %) and with 30 % dropped (1.29 %; 1.36 %, 4.58
+          %): the motion bounds, the arcs about a low rate's prediction, the interval-aware prediction and the degeneracy
+          check. At every 8th frame `rienet` and `kiss-icp+fpfh` run the same chain (4.35 %, kiss-icp 37.7 %): the arcs, no
+          global estimate kept.
+          - Time per re-initialisation, the speed sweep and the hypotheses' ICP included (two other benchmarks and training
+          shared the 2 cores): on KITTI 01 `rienet` 1.68–2.65 s and `kiss-icp+fpfh` 6.69–8.72 s at steps 2–8 (3.3–4.4×). The
+          global registration alone, RIENet from no guess (both scans' input prepared) against FPFH+RANSAC: 0.77–0.88 s
+          against 5.90–6.95 s (7.7–8.5×), and 0.34 s against 4.94 s with 30 % dropped. On the smaller synthetic scans FPFH is
+          the faster, 0.37–1.08 s against 0.48–0.88 s. At KITTI 01's 10 Hz start neither global registration runs
+          (`reinit.global_fit_m`): 0.39 s and 0.29 s.
+          - At full rate on KITTI 01 every method gives kiss-icp's figures. On the 08 path's first 400 scans `rienet` has
+          0.39× kiss-icp's RPE in rotation, its end error (9.40 m against 9.47 m) and a higher ATE (0.713 m against 0.448 m).
+          RIENet's estimate on the degenerate scans of its start is neither kept nor an ICP start (docs/decisions.md); kept,
+          t_rel was 1.89 %, end error 64.1 m.
 
   - title: Speed
     intro: |
@@ -589,11 +596,10 @@ groups:
       - name: frontend-speed
         title: The front ends frame by frame
         intro: |
-          `tools/bench_speed.py` runs both front ends in one process, each taking every frame in turn
-          with the scans read beforehand, so that load drifts hit both alike. The 78 real KITTI raw
-          scans are a slow urban drive, KITTI 01 a highway at about 1 m per frame. By stage (medians
-          over rounds): prepare is RIENet's input (voxels, sampling, kNN, DGCNN features), rienet the
-          frame-to-frame match and its checks, refine kiss-icp's ICP. "Without re-initialisation"
+          `tools/bench_speed.py` runs both front ends in one process, each taking every frame in turn with the scans read
+          beforehand, so that load drifts hit both alike. The 78 real KITTI raw scans are a slow urban drive, KITTI 01 a
+          highway at about 1 m per frame. By stage (medians over rounds): prepare is RIENet's input (voxels, sampling, kNN,
+          DGCNN features), rienet the frame-to-frame match and its checks, refine kiss-icp's ICP. "Without re-initialisation"
           takes the start's one-off re-initialisation out.
         configs:
           - {name: triggers.yaml, text: "odometry: {rienet_schedule: triggers}"}
@@ -618,19 +624,19 @@ groups:
             - {labels: ["KITTI 01 highway, 40 frames", every_frame], file: kitti01_every_frame.json}
             - {labels: ["", triggers], file: kitti01_triggers.json}
         notes: |
-          No other job on the CPU, on a host slower than in other sections' runs (kiss-icp 31–46 ms a
-          frame on the city scans, 22 ms elsewhere): the ratios compare. `triggers` is within 1.2× on
-          both, `every_frame` is not. At both 10 Hz starts ICP from zero motion fits within 0.5 m, so
+          No other job on the CPU. `triggers` is within 1.2× on KITTI 01 (1.18×) and misses it on the city scans (1.28×):
+          there kiss-icp takes 27 ms a frame and `triggers` adds a fixed 7.6 ms, of which 1.5 ms is the ICP-only frames'
+          fit covariance (docs/decisions.md), the rest the degeneracy and motion checks, keyframes, the graph and
+          bookkeeping. `every_frame` takes 2.65× and 1.46×. At both 10 Hz starts ICP from zero motion fits within 0.5 m, so
           RIENet's global pass does not run (`reinit.global_fit_m`).
 
       - name: registration-speed
         title: Registration
         intro: |
-          `register()` on KITTI 01 pairs with the fast preset: 2048 points, the target's features
-          cached, median timings; random-init weights, since the speed does not depend on the
-          weight values. Each run also times kiss-icp's registration of the same pairs. Quiet CPU.
-          In odometry every scan is prepared once (it is the next frame's target), so the per-frame
-          network cost is the "source already prepared" column.
+          `register()` on KITTI 01 pairs with the fast preset: 2048 points, the target's features cached, median timings;
+          random-init weights, since the speed does not depend on the weight values. Each run also times kiss-icp's
+          registration of the same pairs. Quiet CPU. In odometry every scan is prepared once (it is the next frame's target),
+          so the per-frame network cost is the "source already prepared" column.
         commands:
           - python tools/bench_registration.py --speed --preset fast --json {out}/run1.json
           - python tools/bench_registration.py --speed --preset fast --json {out}/run2.json
@@ -654,8 +660,8 @@ groups:
       - name: rerun-logging
         title: rerun logging
         intro: |
-          `odom.rerun_viz.benchmark_logging`: the rerun visualizer (mode save) on 300 synthetic frames,
-          a 120k-point scan, 1024 inliers and a 300k-point map every 5th frame; logging calls only.
+          `odom.rerun_viz.benchmark_logging`: the rerun visualizer (mode save) on 300 synthetic frames, a 120k-point scan,
+          1024 inliers and a 300k-point map every 5th frame; logging calls only.
         commands:
           - argv: >-
               python -c "import dataclasses, json; from odom.rerun_viz import benchmark_logging;
@@ -679,11 +685,10 @@ groups:
       - name: ablation-seed-gate
         title: ICP seeds only beyond kiss-icp's correspondence window
         intro: |
-          An accepted RIENet estimate seeds kiss-icp's ICP only where it departs from the prediction
-          by more than 3 kiss-icp adaptive thresholds (`fallback.seed_icp_beyond_thresholds: 3.0`, in
-          kiss-icp's model error): within the 3 thresholds kiss-icp matches, ICP from the prediction
-          reaches the same correspondences (set from that window, not tuned). `null` lets every
-          accepted estimate seed ICP. Each cell is every seed / the default.
+          An accepted RIENet estimate seeds kiss-icp's ICP only where it departs from the prediction by more than 3 kiss-icp
+          adaptive thresholds (`fallback.seed_icp_beyond_thresholds: 3.0`, in kiss-icp's model error): within the 3 thresholds
+          kiss-icp matches, ICP from the prediction reaches the same correspondences (set from that window, not tuned). `null`
+          lets every accepted estimate seed ICP. Each cell is every seed / the default.
         configs:
           - {name: every_seed.yaml, text: "odometry: {fallback: {seed_icp_beyond_thresholds: null}}"}
           - {name: every_seed16.yaml, text: "{data: {synthetic: {beams: 16, azimuth_steps: 1000}}, odometry: {fallback: {seed_icp_beyond_thresholds: null}}}"}
@@ -723,22 +728,19 @@ groups:
             - {labels: [synthetic/town], files: {every: every_seed_town/odometry.json, gate: default_town/odometry.json}, method: rienet}
             - {labels: [synthetic/town16], files: {every: every_seed_town16/odometry.json, gate: default_town16/odometry.json}, method: rienet}
         notes: |
-          t_rel falls on five of the nine sequences, rises on three and is unchanged on the town.
-          On KITTI 01 every seed gives RPE 0.04778° / 3.834 cm against kiss-icp's 0.04773° /
-          3.821 cm, which the default matches exactly (above). synthetic/08's ATE doubles with the
-          same 27 closures while its per-frame figures and t_rel stay: which of two chains, each
-          an independent draw of the same ICP noise, the closures correct best is not a property
-          of the gate.
+          t_rel falls on five of the nine sequences, rises on three and is unchanged on the town. On KITTI 01 every seed gives
+          RPE 0.04778° / 3.834 cm against kiss-icp's 0.04773° / 3.821 cm, which the default matches exactly (above).
+          synthetic/08's ATE doubles with the same 27 closures while its per-frame figures and t_rel stay: which of two
+          chains, each an independent draw of the same ICP noise, the closures correct best is not a property of the gate.
 
       - name: ablation-consistency-check
         title: Loop closures checked against each other
         intro: |
-          `mapping.loop_closure.consistency_check` composes each verified closure with the closures
-          of the same revisit already in the graph (both ends within 40 frames) around their cycle,
-          through the odometry between their ends. The discrepancy must stay within 0.15 m and 0.3° plus one
-          standard deviation of that odometry, from the odometry factors' covariances. Of closures
-          that disagree the largest agreeing set stays in the graph. synthetic/08, whose two wrong
-          closures (revisits in the opposite direction) pass every registration gate:
+          `mapping.loop_closure.consistency_check` composes each verified closure with the closures of the same revisit
+          already in the graph (both ends within 40 frames) around their cycle, through the odometry between their ends. The
+          discrepancy must stay within 0.15 m and 0.3° plus one standard deviation of that odometry, from the odometry
+          factors' covariances. Of closures that disagree the largest agreeing set stays in the graph. synthetic/08, whose two
+          wrong closures (revisits in the opposite direction) pass every registration gate:
         configs:
           - {name: no_check.yaml, text: "mapping: {loop_closure: {consistency_check: false}}"}
         commands:
@@ -758,9 +760,9 @@ groups:
             - {labels: ["`consistency_check: false`"], file: off/odometry.json, method: rienet}
             - {labels: [default], file: default/odometry.json, method: rienet}
         notes: |
-          The check withdraws exactly the two wrong closures: 247 → 1631 (49 cm off) disagrees with its
-          three neighbours by 0.48–0.49 m (bounds 0.29–0.46 m), 232 → 1659 (0.84° off) with all three
-          it is compared against. Squared Mahalanobis errors average 6 when covariances are right.
+          The check withdraws exactly the two wrong closures: 247 → 1631 (49 cm off) disagrees with its three neighbours by
+          0.48–0.49 m (bounds 0.29–0.46 m), 232 → 1659 (0.84° off) with all three it is compared against. Squared Mahalanobis
+          errors average 6 when covariances are right.
 
       - name: ablation-startup
         title: Odometry covariances while a start settles
@@ -801,10 +803,9 @@ groups:
       - name: ablation-motion-prior
         title: A smooth-motion prior in the pose graph (opt-in)
         intro: |
-          `mapping.pose_graph.motion_prior` adds a factor on every four consecutive poses (the
-          change of acceleration, sigmas from the KITTI ground-truth paths) to the final batch
-          optimisation, and gives the odometry factors a running geometric average of the
-          registration covariances. It halves the per-frame translation error but raises the KITTI
+          `mapping.pose_graph.motion_prior` adds a factor on every four consecutive poses (the change of acceleration, sigmas
+          from the KITTI ground-truth paths) to the final batch optimisation, and gives the odometry factors a running
+          geometric average of the registration covariances. It halves the per-frame translation error but raises the KITTI
           drift on the long synthetic paths, so it is off by default.
         configs:
           - {name: prior.yaml, text: "mapping: {pose_graph: {motion_prior: {enabled: true}}}"}
@@ -840,17 +841,15 @@ groups:
             - {labels: [KITTI 01, without the prior], file: kitti01/odometry.json, method: rienet}
             - {labels: [KITTI 01, prior], file: kitti01_prior/odometry.json, method: rienet}
         notes: |
-          On KITTI 01 the prior's translation RPE is 1.56 cm against kiss-icp's 3.82 cm (paired
-          −2.26 ± 0.28 cm), and its rotation RPE +0.0002 ± 0.0020° from kiss-icp's: a tenth of its
-          standard error. On synthetic/08 the prior gives the lowest per-frame rotation error but
-          raises t_rel and ATE; on synthetic/00 it raises both with the same 139 closures.
+          On KITTI 01 the prior's translation RPE is 1.56 cm against kiss-icp's 3.82 cm (paired −2.26 ± 0.28 cm), and its
+          rotation RPE +0.0002 ± 0.0020° from kiss-icp's: a tenth of its standard error. On synthetic/08 the prior gives the
+          lowest per-frame rotation error but raises t_rel and ATE; on synthetic/00 it raises both with the same 139 closures.
 
       - name: ablation-speed
         title: Speed options on the city scans
         intro: |
-          The city command of "The front ends frame by frame" with one option each: half of
-          RIENet's points (the same weights; accuracy not evaluated), no frame-to-keyframe
-          matches, and OpenMP thread settings. Quiet CPU, one command at a time.
+          The city command of "The front ends frame by frame" with one option each: half of RIENet's points (the same weights;
+          accuracy not evaluated), no frame-to-keyframe matches, and OpenMP thread settings. Quiet CPU, one command at a time.
         configs:
           - {name: points1024.yaml, text: "registration: {num_points: 1024}"}
         commands:
@@ -879,6 +878,6 @@ groups:
             - {labels: ["`GOMP_SPINCOUNT=10000`"], file: spin10000.json}
             - {labels: ["`OMP_NUM_THREADS=1`"], file: threads1.json}
         notes: |
-          Half the points saves ~10 ms of the ~34 ms above kiss-icp (2.08×); no keyframe matches, 0.1.
-          `ACTIVE` slows both front ends (torch's spinning threads take ICP's cores); threads that
-          sleep at once make ICP faster and the network slower. No thread setting beats the default.
+          Half the points saves ~10 ms of the ~34 ms above kiss-icp (2.08×); no keyframe matches, 0.1. `ACTIVE` slows both
+          front ends (torch's spinning threads take ICP's cores); threads that sleep at once make ICP faster and the network
+          slower. No thread setting beats the default.
