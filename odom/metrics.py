@@ -503,7 +503,7 @@ class ReinitCounts:
     global_runs: int = 0
     global_ms: float = 0.0
 
-    def add(self, trigger: Trigger, kept_global: bool, ran_global: bool, global_ms: float = 0.0) -> None:
+    def add(self, trigger: Trigger, kept_global: bool, ran_global: bool, global_ms: float) -> None:
         setattr(self, trigger.value, getattr(self, trigger.value) + 1)
         self.kept_global += kept_global
         self.global_runs += ran_global

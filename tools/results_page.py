@@ -10,8 +10,9 @@ write under results/bench/SECTION/ (written {out} in the commands). --run render
 ran from their fresh outputs and keeps every other section's table from the existing page;
 --render-only renders each section from its stored outputs and keeps the page's table for the
 others; where only some of a section's outputs are stored, each row without one keeps the page's
-row of the same labels (after a run of some of the section's commands). A static section's table is the spec's own (its command prints the figures): --list
-marks it and --run does not run it. `make bench` is --run of every section (hours on 2 cores).
+row of the same labels (after a run of some of the section's commands). A static section's table
+is the spec's own (its command prints the figures): --list marks it and --run does not run it.
+`make bench` is --run of every section (hours on 2 cores).
 """
 
 from __future__ import annotations
@@ -653,8 +654,7 @@ def label_paths(rows: Sequence[Sequence[str]]) -> list[tuple[str, ...]]:
 def table_rows(table: str, label_count: int) -> tuple[str, dict[tuple[str, ...], list[str]]]:
     """A markdown table's header line and its rows' cells, by each row's full labels."""
     lines = table.strip().splitlines()
-    cells = [line.strip().strip("|").split(" | ") for line in lines[2:]]
-    cells = [[c.strip() for c in row] for row in cells]
+    cells = [[c.strip() for c in line.strip().strip("|").split(" | ")] for line in lines[2:]]
     paths = label_paths([row[:label_count] for row in cells])
     return (lines[0] if lines else ""), dict(zip(paths, cells))
 
@@ -666,7 +666,8 @@ def render_table(section: Section, folder: Path, kept: str | None = None) -> str
     if table is None:
         raise ResultsPageError(f"section {section.name} is static: it has no outputs to render")
     source = SOURCES[table.source]
-    header = markdown_table([*table.labels, *(c.header for c in table.columns)], []).splitlines()[0]
+    headers = [*table.labels, *(c.header for c in table.columns)]
+    header = markdown_table(headers, []).splitlines()[0]
     kept_header, kept_rows = table_rows(kept, len(table.labels)) if kept is not None else ("", {})
     body = []
     for row, path in zip(table.rows, label_paths([r.labels for r in table.rows])):
@@ -688,7 +689,7 @@ def render_table(section: Section, folder: Path, kept: str | None = None) -> str
                 files = ", ".join(str(p) for p, _ in records.values())
                 raise ResultsPageError(f"{files}: section {section.name}, column '{column.header}': {exc}") from exc
         body.append([*row.labels, *cells])
-    return markdown_table([*table.labels, *(c.header for c in table.columns)], body)
+    return markdown_table(headers, body)
 
 
 def display_command(command: Command, out: str) -> str:
