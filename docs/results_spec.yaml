@@ -624,11 +624,12 @@ groups:
             - {labels: ["KITTI 01 highway, 40 frames", every_frame], file: kitti01_every_frame.json}
             - {labels: ["", triggers], file: kitti01_triggers.json}
         notes: |
-          No other job on the CPU. `triggers` is within 1.2× on KITTI 01 (1.18×) and misses it on the city scans (1.28×):
-          there kiss-icp takes 27 ms a frame and `triggers` adds a fixed 7.6 ms, of which 1.5 ms is the ICP-only frames'
-          fit covariance (docs/decisions.md), the rest the degeneracy and motion checks, keyframes, the graph and
-          bookkeeping. `every_frame` takes 2.65× and 1.46×. At both 10 Hz starts ICP from zero motion fits within 0.5 m, so
-          RIENet's global pass does not run (`reinit.global_fit_m`).
+          No other job on the CPU. `triggers` is within 1.2× on KITTI 01 (1.18×) and misses it on the city scans (1.24×):
+          there kiss-icp takes 24 ms a frame and `triggers` adds about 5.5 ms: the ICP-only frames' fit covariance (1.9
+          ms, docs/decisions.md), the degeneracy check's normals and information (in refine), keyframes, the graph and
+          bookkeeping. Both build a KD-tree per scan and query it single-threaded: OpenMP queries of a few hundred points
+          cost more than they save, the more so with the other core busy. `every_frame` takes 2.42× and 1.45×. At both
+          10 Hz starts ICP from zero motion fits within 0.5 m, so RIENet's global pass does not run (`reinit.global_fit_m`).
 
       - name: registration-speed
         title: Registration

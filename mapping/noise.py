@@ -18,16 +18,14 @@ _TRANS = slice(3, 6)
 _MAX_CROSS_CORRELATION = 0.99
 
 
-def _sym_sqrt(C: np.ndarray, floor: float) -> np.ndarray:
-    """Symmetric square root of a symmetric 3x3 matrix, eigenvalues floored at ``floor``."""
+def _block_roots(C: np.ndarray, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
+    """Of a symmetric 3x3 block, from one eigen-decomposition: the inverse of its symmetric square
+    root (eigenvalues floored at a tiny value), and the symmetric square root of the block with its
+    eigenvalues (per-axis variances) clamped into [lo^2, hi^2]."""
     w, V = np.linalg.eigh(C)  # (3,), (3, 3)
-    return (V * np.sqrt(np.maximum(w, floor))) @ V.T
-
-
-def _clamped_block(C: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    """3x3 block with its eigenvalues (per-axis variances) clamped into [lo^2, hi^2]."""
-    w, V = np.linalg.eigh(C)  # (3,), (3, 3)
-    return (V * np.clip(w, lo * lo, hi * hi)) @ V.T
+    root = np.sqrt(np.maximum(w, 1e-24))
+    clamped = np.sqrt(np.clip(w, lo * lo, hi * hi))
+    return (V / root) @ V.T, (V * clamped) @ V.T
 
 
 def clamp_covariance(covariance: np.ndarray, config: PoseGraphConfig) -> np.ndarray:
@@ -46,12 +44,9 @@ def clamp_covariance(covariance: np.ndarray, config: PoseGraphConfig) -> np.ndar
 
     # Normalise with the old block square roots: N = A_old^-1 C A_old^-T has identity
     # diagonal blocks and the rotation/translation correlation K off the diagonal.
-    tiny = 1e-24
-    A_old = np.zeros((6, 6))
-    A_old[_ROT, _ROT] = _sym_sqrt(C[_ROT, _ROT], tiny)
-    A_old[_TRANS, _TRANS] = _sym_sqrt(C[_TRANS, _TRANS], tiny)
-    A_old_inv = np.linalg.inv(A_old)  # (6, 6)
-    K = (A_old_inv @ C @ A_old_inv.T)[_ROT, _TRANS]  # (3, 3)
+    rot_inv, rot_new = _block_roots(C[_ROT, _ROT], config.min_sigma_rot, config.max_sigma_rot)
+    trans_inv, trans_new = _block_roots(C[_TRANS, _TRANS], config.min_sigma_trans, config.max_sigma_trans)
+    K = rot_inv @ C[_ROT, _TRANS] @ trans_inv.T  # (3, 3)
     k_max = np.linalg.norm(K, 2)
     if k_max > _MAX_CROSS_CORRELATION:
         K = K * (_MAX_CROSS_CORRELATION / k_max)
@@ -60,12 +55,8 @@ def clamp_covariance(covariance: np.ndarray, config: PoseGraphConfig) -> np.ndar
     N[_TRANS, _ROT] = K.T
 
     A_new = np.zeros((6, 6))
-    A_new[_ROT, _ROT] = _sym_sqrt(
-        _clamped_block(C[_ROT, _ROT], config.min_sigma_rot, config.max_sigma_rot), 0.0
-    )
-    A_new[_TRANS, _TRANS] = _sym_sqrt(
-        _clamped_block(C[_TRANS, _TRANS], config.min_sigma_trans, config.max_sigma_trans), 0.0
-    )
+    A_new[_ROT, _ROT] = rot_new
+    A_new[_TRANS, _TRANS] = trans_new
     out = A_new @ N @ A_new.T
     return 0.5 * (out + out.T)
 

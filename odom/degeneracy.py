@@ -16,7 +16,7 @@ from typing import Callable
 
 import gtsam
 import numpy as np
-from pykdtree.kdtree import KDTree
+from scipy.spatial import cKDTree
 
 from odom.config import DegeneracyConfig
 from registration.covariance import smallest_eigenpairs
@@ -55,8 +55,11 @@ def scan_constraint(points: np.ndarray, lever_m: float = 10.0, sample: int = 256
     if n <= k:
         return ScanConstraint(np.zeros(6), np.eye(6), lever_m, np.zeros((0, 3)), np.zeros((0, 3)))
     at = np.linspace(0, n - 1, min(sample, n)).astype(np.int64)  # (s,) an even subsample
-    _, knn = KDTree(points, leafsize=32).query(points[at], k=k + 1)  # (s, k + 1), the point itself among them
-    hood = points[knn.astype(np.int64)]  # (s, k + 1, 3)
+    # single-threaded (cKDTree's workers=1): pykdtree's OpenMP query of these few points took 4.4 ms
+    # a frame in the front end with the other core busy, against 1.6 ms here (odom.fit_covariance)
+    tree = cKDTree(points, leafsize=32, balanced_tree=False, compact_nodes=False)
+    _, knn = tree.query(points[at], k=k + 1)  # (s, k + 1), the point itself among them
+    hood = points[knn]  # (s, k + 1, 3)
     hood = hood - hood.mean(axis=1, keepdims=True)
     vals, normal = smallest_eigenpairs(hood.transpose(0, 2, 1) @ hood)  # (s, 3) ascending, (s, 3)
     normals = normal * ((vals[:, 1] - vals[:, 0]) / np.maximum(vals[:, 2], 1e-12))[:, None]  # planarity-scaled

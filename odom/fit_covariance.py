@@ -15,7 +15,7 @@ scales num_points by that ratio.
 from __future__ import annotations
 
 import numpy as np
-from pykdtree.kdtree import KDTree
+from scipy.spatial import cKDTree
 
 from odom.degeneracy import ScanConstraint
 from registration.covariance import registration_covariance
@@ -32,7 +32,7 @@ class ScanFitCovariance:
         self.sigma_floor = sigma_floor
         self.max_distance_m = max_distance_m
         self._target: np.ndarray | None = None  # the previous scan's map points, and their tree
-        self._tree: KDTree | None = None
+        self._tree: cKDTree | None = None
 
     def __call__(self, rel: np.ndarray, constraint: ScanConstraint, previous_points: np.ndarray) -> np.ndarray | None:
         """The covariance of rel (4, 4), which takes the scan's sample into the previous scan's
@@ -54,8 +54,11 @@ class ScanFitCovariance:
         weights = np.full(int(close.sum()), self.equivalent_points / len(p))  # far points count as none
         return registration_covariance(rel, p[close], onto_plane, weights, self.sigma_floor, normals[close])
 
-    def _tree_of(self, points: np.ndarray) -> KDTree:
+    def _tree_of(self, points: np.ndarray) -> cKDTree:
+        # single-threaded: pykdtree's OpenMP query of a 256-point sample cost more than it saved, the
+        # more so with the other core busy (the front end's frame took 1.32x kiss-icp's time, 1.20x so)
         if points is not self._target:
             self._target = points
-            self._tree = KDTree(np.ascontiguousarray(points, dtype=np.float64), leafsize=32)
+            self._tree = cKDTree(np.ascontiguousarray(points, dtype=np.float64), leafsize=32,
+                                 balanced_tree=False, compact_nodes=False)
         return self._tree
