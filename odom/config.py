@@ -114,6 +114,9 @@ class SpeedSweepConfig(StrictModel):
     yaw_step_deg: float = Field(2.0, gt=0.0)
     sample_points: int = Field(512, ge=16)  # the scan's points that score each arc
     starts: int = Field(3, ge=1)  # the best local minima of the fit that ICP refines
+    # coarse to fine: the fit on every coarse_step-th length and turn, then each minimum's neighbours
+    # on the full grid (at every 8th frame of KITTI 01: 725 arcs, at most 219 so); 1: every arc
+    coarse_step: int = Field(2, ge=1)
     # On the other frames at a low rate, arcs around the prediction's own (its length +-around_length_m
     # by around_step_m, its turn +-max_yaw_rate_dps x the interval by around_yaw_step_deg) replace it
     # where one fits below reinit.switch_fit_ratio of its fit: a turn begun or ended between two scans

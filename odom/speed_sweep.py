@@ -70,9 +70,9 @@ class SpeedSweep:
         if not self.applies(interval_s) or len(source) == 0:
             return []
         distances, yaws = self.grid(interval_s)
-        errors = self._errors(distances, yaws, 0.0, self._sample(source), fit)  # (k, l)
-        best = local_minima(errors)[: self.config.starts]
-        return [arc(distances[i // len(yaws)], yaws[i % len(yaws)]) for i in best]
+        grid = _ArcGrid(distances, yaws, 0.0, self._sample(source), fit)
+        best = grid.minima(self.config.coarse_step, self.config.starts)
+        return [arc(distances[i], yaws[j]) for i, j in best]
 
     def around(self, prediction: np.ndarray, interval_s: float | None, source: np.ndarray, fit: Fit,
                switch_ratio: float) -> np.ndarray | None:
@@ -89,21 +89,48 @@ class SpeedSweep:
         lengths = lengths[lengths >= 0.0]
         reach = c.max_yaw_rate_dps * interval_s
         turns = turn + np.deg2rad(np.arange(-reach, reach + 0.5 * c.around_yaw_step_deg, c.around_yaw_step_deg))
-        errors = self._errors(lengths, turns, prediction[2, 3], sample, fit)  # (k, l)
-        i = int(np.argmin(errors))
-        if errors.flat[i] >= switch_ratio * fit.error(prediction, sample):
+        grid = _ArcGrid(lengths, turns, prediction[2, 3], sample, fit)
+        (i, j), = grid.minima(c.coarse_step, 1)
+        if grid.error(i, j) >= switch_ratio * fit.error(prediction, sample):
             return None
-        return _lifted(arc(lengths[i // len(turns)], turns[i % len(turns)]), prediction[2, 3])
-
-    @staticmethod
-    def _errors(lengths: np.ndarray, turns: np.ndarray, height_m: float, sample: np.ndarray, fit: Fit) -> np.ndarray:
-        """(k, l) the fit of each arc (lengths (k,), turns (l,)), raised by height_m."""
-        return np.array([[fit.error(_lifted(arc(d, y), height_m), sample) for y in turns] for d in lengths])
+        return _lifted(arc(lengths[i], turns[j]), prediction[2, 3])
 
     def _sample(self, source: np.ndarray) -> np.ndarray:
         """(s, 3) a fixed random sample of the scan's points that scores each arc."""
         rng = np.random.default_rng(0)
         return source[rng.choice(len(source), min(self.config.sample_points, len(source)), replace=False)]
+
+
+class _ArcGrid:
+    """The fit of arcs on a grid of lengths (k,) [m] and turns (l,) [rad], raised by height_m,
+    each scored once, when first asked for."""
+
+    def __init__(self, lengths: np.ndarray, turns: np.ndarray, height_m: float, sample: np.ndarray, fit: Fit) -> None:
+        self.lengths, self.turns, self.height_m = lengths, turns, height_m
+        self.sample, self.fit = sample, fit
+        self._errors: dict[tuple[int, int], float] = {}
+
+    def error(self, i: int, j: int) -> float:
+        if (i, j) not in self._errors:
+            T = _lifted(arc(self.lengths[i], self.turns[j]), self.height_m)
+            self._errors[i, j] = self.fit.error(T, self.sample)
+        return self._errors[i, j]
+
+    def minima(self, coarse_step: int, count: int) -> list[tuple[int, int]]:
+        """Up to `count` (length, turn) indices, best first: the best local minima of the fit on
+        every coarse_step-th length and turn, each moved to the best cell of the full grid within
+        coarse_step - 1 cells of it (coarse_step 1: the local minima of the full grid)."""
+        rows, cols = np.arange(0, len(self.lengths), coarse_step), np.arange(0, len(self.turns), coarse_step)
+        coarse = np.array([[self.error(i, j) for j in cols] for i in rows])  # (k', l')
+        found: list[tuple[int, int]] = []
+        for flat in local_minima(coarse)[:count]:
+            i0, j0 = rows[flat // len(cols)], cols[flat % len(cols)]
+            near = [(i, j) for i in range(max(i0 - coarse_step + 1, 0), min(i0 + coarse_step, len(self.lengths)))
+                    for j in range(max(j0 - coarse_step + 1, 0), min(j0 + coarse_step, len(self.turns)))]
+            best = min(near, key=lambda ij: (self.error(*ij), ij != (i0, j0)))  # ties keep the coarse cell
+            if best not in found:
+                found.append(best)
+        return sorted(found, key=lambda ij: self.error(*ij))
 
 
 def _lifted(T: np.ndarray, height_m: float) -> np.ndarray:

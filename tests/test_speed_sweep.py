@@ -58,6 +58,29 @@ def test_the_sweep_finds_a_start_near_an_unknown_arc_beyond_icps_basin() -> None
     assert rotation_angle_deg(best[:3, :3].T @ truth[:3, :3]) < 1.5
 
 
+class _CountingFit:
+    def __init__(self, fit: ScanFit) -> None:
+        self.fit, self.calls = fit, 0
+
+    def error(self, T: np.ndarray, points: np.ndarray) -> float:
+        self.calls += 1
+        return self.fit.error(T, points)
+
+
+def test_coarse_to_fine_finds_the_exhaustive_sweeps_start_from_under_a_third_of_the_arcs() -> None:
+    rng = np.random.default_rng(3)
+    previous = _street(rng)
+    truth = arc(8.0, np.deg2rad(-12.0))
+    current = _moved(previous, truth)
+    found = {}
+    for step in (1, 2):
+        fit = _CountingFit(ScanFit(previous, max_distance_m=2.0))
+        found[step] = (SpeedSweep(SpeedSweepConfig(coarse_step=step), 0.15).starts(0.8, current, fit), fit.calls)
+    assert found[1][1] == 29 * 25  # 0-28 m by 1 m, +-24 deg by 2 deg
+    assert found[2][1] <= 15 * 13 + 3 * 8  # every 2nd length and turn, then each minimum's 8 neighbours
+    np.testing.assert_allclose(found[2][0][0], found[1][0][0], atol=1e-12)  # the same best start
+
+
 @pytest.mark.parametrize("interval", [None, 0.1, 0.15])
 def test_no_sweep_at_full_rate_or_without_timestamps(interval) -> None:
     points = _street(np.random.default_rng(0))
