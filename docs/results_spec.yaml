@@ -509,7 +509,7 @@ groups:
       Low frame rates, dropped frames and starts at speed, where kiss-icp's constant-velocity
       prediction is wrong (`odom/reinit.py`; the triggers and the choice of hypothesis:
       docs/decisions.md). `kiss-icp+fpfh` is kiss-icp re-initialised by FPFH+RANSAC (open3d), the
-      classical peer; `rienet` re-initialises with RIENet's global regime. Other jobs shared the
+      classical peer; `rienet` re-initialises with RIENet's global regime. Training shared the
       CPU: the ratios are per run against kiss-icp in the same condition.
     sections:
       - name: robustness
@@ -571,18 +571,19 @@ groups:
         notes: |
           - kiss-icp alone loses KITTI 01 at every 8th frame (8 m, a 21° turn). Both re-initialisations keep it, from the
           speed sweep's arcs (docs/decisions.md); at every 2nd and 4th frame they agree within 0.3 %. RIENet's global estimate
-          wins no re-initialisation here (MODEL_CARD), FPFH's 0–2 per run.
+          wins no re-initialisation here (MODEL_CARD), FPFH's 0–1 per run.
           - Along the KITTI 08 path `rienet` has the lowest t_rel at every frame (0.40 %; kiss-icp+fpfh and kiss-icp 0.57 %),
           every 2nd (0.64 %; 1.42 %, 4.96 %), every 4th (1.41 %; 7.52 %, 28.79 %) and with 30 % dropped (1.29 %; 1.36 %, 4.58
           %): the motion bounds, the arcs about a low rate's prediction, the interval-aware prediction and the degeneracy
           check. At every 8th frame `rienet` and `kiss-icp+fpfh` run the same chain (4.35 %, kiss-icp 37.7 %): the arcs, no
           global estimate kept.
-          - Time per re-initialisation, the speed sweep and the hypotheses' ICP included (two other benchmarks and training
-          shared the 2 cores): on KITTI 01 `rienet` 1.68–2.65 s and `kiss-icp+fpfh` 6.69–8.72 s at steps 2–8 (3.3–4.4×). The
-          global registration alone, RIENet from no guess (both scans' input prepared) against FPFH+RANSAC: 0.77–0.88 s
-          against 5.90–6.95 s (7.7–8.5×), and 0.34 s against 4.94 s with 30 % dropped. On the smaller synthetic scans FPFH is
-          the faster, 0.37–1.08 s against 0.48–0.88 s. At KITTI 01's 10 Hz start neither global registration runs
-          (`reinit.global_fit_m`): 0.39 s and 0.29 s.
+          - Time per re-initialisation, the speed sweep and the hypotheses' ICP included (training shared the 2 cores): on
+          KITTI 01 `rienet` 0.60, 0.65 and 0.93 s and `kiss-icp+fpfh` 3.06, 2.83 and 3.45 s at steps 2, 4 and 8 (5.1×, 4.3×,
+          3.7×), 0.70 s against 2.67 s with 30 % dropped (3.8×). The global registration alone, RIENet from no guess (both
+          scans' input prepared) against FPFH+RANSAC: 0.13–0.21 s against 2.47–2.75 s (13–21×), 0.18 s against 2.49 s
+          with drops. The rest, the same for both, is the hypotheses' ICP and the sweep. On the smaller synthetic scans
+          the global registrations take 0.10–0.16 s and 0.27–0.47 s. At KITTI 01's 10 Hz start neither global registration runs
+          (`reinit.global_fit_m`): 0.20 s and 0.18 s.
           - At full rate on KITTI 01 every method gives kiss-icp's figures. On the 08 path's first 400 scans `rienet` has
           0.39× kiss-icp's RPE in rotation, its end error (9.40 m against 9.47 m) and a higher ATE (0.713 m against 0.448 m).
           RIENet's estimate on the degenerate scans of its start is neither kept nor an ICP start (docs/decisions.md); kept,

@@ -7,7 +7,8 @@ scans its motion is close to an arc: a length d and a turn ψ, with the translat
 sin ψ/2, 0). The sweep scores a grid of arcs (0 to max_speed_mps × the interval, by step_m;
 ±max_yaw_rate_dps × the interval, by yaw_step_deg) by their fit to the previous scan on a fixed
 sample of the scan's points (odom.reinit.ScanFit: a nearest-neighbour query per point, no ICP), and
-hands the best local minima of that fit to the re-initialisation as ICP starts.
+hands the best local minima of that fit to the re-initialisation as ICP starts. It scores coarse
+to fine: every coarse_step-th length and turn, then the full grid's cells about each minimum.
 
 On the frames in between, the constant-velocity prediction repeats the last motion's arc, which a
 turn begun or ended since misses by up to max_yaw_rate_dps × the interval. `around` scores arcs
