@@ -29,6 +29,23 @@ def test_each_condition_becomes_run_sequence_options(tmp_path: Path) -> None:
     assert rb.run_args(_args(tmp_path), "kitti/01", step8).config is None  # nothing to set
 
 
+def test_a_config_is_the_base_of_every_runs_config(tmp_path: Path) -> None:
+    import yaml
+
+    base = tmp_path / "triggers.yaml"
+    base.write_text("odometry: {rienet_schedule: triggers}\ndata: {synthetic: {beams: 16}}\n")
+    args = _args(tmp_path, "--weights", "w.pt", "--config", str(base))
+    assert yaml.safe_load(rb.run_args(args, "synthetic/08", rb.CONDITIONS[0]).config.read_text()) == {
+        "odometry": {"rienet_schedule": "triggers", "rienet_weights": str(Path("w.pt").resolve())},
+        "data": {"synthetic": {"beams": 16, "max_frames": 120}}}
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("- a list\n")
+    from odom.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="bad.yaml"):
+        rb.run_args(_args(tmp_path, "--config", str(bad)), "kitti/01", rb.CONDITIONS[0])
+
+
 def test_a_row_and_its_table_line(tmp_path: Path) -> None:
     metrics = {"frames": 10, "kitti_t_rel_pct": None, "rpe_rot_deg": 0.08, "rpe_trans_m": 0.046, "ate_rmse_m": 0.035,
                "end_error_m": 0.19, "seconds_per_frame": 0.5,

@@ -66,6 +66,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--frames", default=None, help="A:B of the real sequences before the step (e.g. 0:40)")
     p.add_argument("--max-frames", type=int, default=400, help="synthetic sequences: this many scans before the step")
     p.add_argument("--weights", default=None, help="RIENet weights for rienet (default: the shipped default)")
+    p.add_argument("--config", type=Path, default=None,
+                   help="pipeline YAML every run starts from (--weights and --max-frames set over it)")
     p.add_argument("--drop-seed", type=int, default=0)
     p.add_argument("--output", type=Path, default=REPO_ROOT / "results" / "robustness")
     p.add_argument("--table", type=Path, default=None, help="also write the markdown table here")
@@ -74,12 +76,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def run_config(args: argparse.Namespace, spec: str) -> Path | None:
-    """The pipeline YAML every run of `spec` gets: the weights and the synthetic cut."""
-    data: dict = {}
+    """The pipeline YAML every run of `spec` gets: --config's, with the weights and the synthetic cut."""
+    from odom.yamlio import read_yaml_mapping
+
+    data: dict = {} if args.config is None else read_yaml_mapping(args.config)
     if args.weights is not None:
-        data["odometry"] = {"rienet_weights": str(Path(args.weights).resolve())}
+        data.setdefault("odometry", {})["rienet_weights"] = str(Path(args.weights).resolve())
     if spec.startswith("synthetic/"):
-        data["data"] = {"synthetic": {"max_frames": args.max_frames}}
+        data.setdefault("data", {}).setdefault("synthetic", {})["max_frames"] = args.max_frames
     if not data:
         return None
     path = args.output / spec.replace("/", "_") / "config.yaml"
