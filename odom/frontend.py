@@ -33,7 +33,8 @@ class FrameEstimate:
     is_keyframe: bool = False
     inlier_points: np.ndarray | None = None  # (n, 3) RIENet sampled source points, sensor frame
     inlier_weights: np.ndarray | None = None  # (n,)
-    pseudo_targets: np.ndarray | None = None  # (n, 3) in the previous scan's frame (RIENet's target)
+    pseudo_targets: np.ndarray | None = None  # (n, 3) in RIENet's target's frame: pseudo_target_frame's
+    pseudo_target_frame: int | None = None  # the frame RIENet matched against (a keyframe); None: the previous one
     mean_inlier_weight: float | None = None
     inlier_ratio: float | None = None
     loop_closure: tuple[int, int] | None = None  # frame indices (old, new) closed at this frame

@@ -15,7 +15,7 @@ from odom.config import PipelineConfig
 from odom.kiss import KissOdometry, ScanMatcher
 from odom.scan_input import ScanInput
 from odom.trajectory import relative, rotation_angle_deg
-from registration.api import PreparedCloud, Registrar
+from registration.api import PreparedCloud, RegistrationResult, Registrar
 from registration.preprocess import voxel_downsample
 
 
@@ -29,6 +29,15 @@ class Keyframe:
     # grows by the down-sampled scan alone per keyframe on long sequences.
     prepared: PreparedCloud | None
     matcher: ScanMatcher | None  # ICP target, built on the first refinement against it
+
+
+@dataclass
+class KeyframeStep:
+    """What frame j's keyframe step did."""
+
+    new: bool  # j should become the next keyframe
+    result: RegistrationResult | None = None  # RIENet's match of j against the current keyframe, where it ran
+    keyframe_index: int | None = None  # the frame index of that keyframe: the result's pseudo targets are in its frame
 
 
 class Keyframes:
@@ -51,7 +60,7 @@ class Keyframes:
     def current(self) -> Keyframe:
         return self.all[-1]
 
-    def step(self, j: int, source: np.ndarray, scan: ScanInput) -> bool:
+    def step(self, j: int, source: np.ndarray, scan: ScanInput) -> KeyframeStep:
         """Frame j against the current keyframe: a factor when due, and whether j should become
         the next keyframe (it moved on, or the match degraded)."""
         kf, kcfg = self.current, self.config
@@ -59,7 +68,7 @@ class Keyframes:
         dist_m, rot_deg = np.linalg.norm(guess[:3, 3]), float(rotation_angle_deg(guess[:3, :3]))
         moved_on = dist_m > kcfg.distance_m or rot_deg > kcfg.rotation_deg
         if not moved_on and (not self.every_frame or (j - kf.frame_index) % kcfg.match_every != 0):
-            return False
+            return KeyframeStep(False)
         current = scan.get()
         res = self.registrar.register(current, kf.prepared, init=guess, candidates=self.candidates)
         T = res.transform if self.check(res, guess, current, kf.prepared).ok else None
@@ -68,7 +77,7 @@ class Keyframes:
         if T is not None and not (dist_m < 1e-3 and rot_deg < 1e-3):
             cov = self.registrar.covariance_at(res, T, current, kf.prepared)
             self.backend.graph.add_between(kf.frame_index, j, T, cov, FactorKind.KEYFRAME)
-        return moved_on or res.fitness.inlier_ratio < kcfg.min_inlier_ratio
+        return KeyframeStep(moved_on or res.fitness.inlier_ratio < kcfg.min_inlier_ratio, res, kf.frame_index)
 
     def guess(self) -> np.ndarray:
         """(4, 4) T_kf_j of the newest frame j from odometry."""

@@ -20,7 +20,7 @@ from odom.datasets.base import Frame
 from odom.fit_covariance import SAMPLE_INFORMATION, ScanFitCovariance
 from odom.frame_to_frame import FrameStep, FrameToFrame
 from odom.frontend import BAD_SCAN_DETAIL, FrameEstimate, FrontendSummary
-from odom.keyframes import Keyframes
+from odom.keyframes import Keyframes, KeyframeStep
 from odom.kiss import FrameIntervals, KissOdometry, Preprocessed
 from odom.loops import LoopCloser
 from odom.metrics import FallbackCounts, FallbackReason, ReinitCounts, StageTimes
@@ -128,10 +128,10 @@ class LearnedFrontend:
         with self.clock.timed("covariance_ms"):
             cov, scale, raised = self._odometry_covariance(step, relative(prev_pose, pose), predicted_rel, pair)
         self.backend.add_frame(j, frame.timestamp, pose, cov, scale, raised)
-        is_keyframe, loop = self._keyframe_step(j, frame.timestamp, pre, current)
+        match, loop = self._keyframe_step(j, frame.timestamp, pre, current)
         with self.clock.timed("graph_ms"):
             self.backend.graph.update()
-        return self._estimate(frame, pre.source, step, is_keyframe, loop)
+        return self._estimate(frame, pre.source, step, match, loop)
 
     def _odometry_covariance(self, step: FrameStep, rel: np.ndarray, predicted_rel: np.ndarray,
                              pair: ScanPair) -> tuple[np.ndarray, float, bool]:
@@ -163,33 +163,36 @@ class LearnedFrontend:
         return self._scan_fit(rel, constraint, pair.previous_points)
 
     def _keyframe_step(self, j: int, stamp: float, pre: Preprocessed,
-                       current: ScanInput) -> tuple[bool, tuple[int, int] | None]:
-        """Whether frame j became a keyframe, and the loop it closed as one."""
+                       current: ScanInput) -> tuple[KeyframeStep, tuple[int, int] | None]:
+        """What frame j's keyframe step did, and the loop it closed as a new keyframe."""
         if not self.config.odometry.keyframes.enabled:
-            return False, None
+            return KeyframeStep(False), None
         with self.clock.timed("keyframe_ms"):
-            new = self.keyframes.step(j, pre.source, current)
-            if new:
+            match = self.keyframes.step(j, pre.source, current)
+            if match.new:
                 self.keyframes.add(j, stamp, pre.map_points, current.get())
-        if not new:
-            return False, None
+        if not match.new:
+            return match, None
         with self.clock.timed("loop_closure_ms"):
-            return True, self.loops.close(j)
+            return match, self.loops.close(j)
 
-    def _estimate(self, frame: Frame, source: np.ndarray, step: FrameStep, is_keyframe: bool,
+    def _estimate(self, frame: Frame, source: np.ndarray, step: FrameStep, match: KeyframeStep,
                   loop: tuple[int, int] | None) -> FrameEstimate:
         est = FrameEstimate(
             index=frame.index, timestamp=frame.timestamp, pose=self.backend.graph.estimate(frame.index),
             scan_local=source, runtime_ms=0.0,
             fallback_reason=step.check.kind if step.fallback else None,
             fallback_detail=step.check.reason if step.fallback else None,
-            is_keyframe=is_keyframe, loop_closure=loop, map_changed=is_keyframe or loop is not None,
+            is_keyframe=match.new, loop_closure=loop, map_changed=match.new or loop is not None,
             reinit=step.reinit.trigger if step.reinit is not None else None,
         )
-        res = step.result
+        # the inlier map: the frame-to-frame match, else (the triggers schedule's ICP-only frames) the
+        # match against the keyframe where one ran, its pseudo targets in that keyframe's frame
+        res, target = (step.result, None) if step.result is not None else (match.result, match.keyframe_index)
         if res is not None:
             est.inlier_points, est.inlier_weights, est.pseudo_targets = res.source_points, res.inlier_weights, res.pseudo_targets
             est.mean_inlier_weight, est.inlier_ratio = res.fitness.mean_weight, res.fitness.inlier_ratio
+            est.pseudo_target_frame = target
         return est
 
     def skip(self, index: int, timestamp: float) -> FrameEstimate:

@@ -151,8 +151,9 @@ class StopOnInterrupt:
 def frame_view(est: FrameEstimate, online: list[np.ndarray], gt: np.ndarray | None) -> FrameView:
     """The viewer's record of frame `est.index`; `online` holds the online poses up to it."""
     i = est.index
-    previous = online[i - 1] if i > 0 else None  # RIENet's target: the previous scan
-    view = FrameView(estimate=est, gt_pose=gt[i] if gt is not None else None, pseudo_target_pose=previous)
+    previous = online[i - 1] if i > 0 else None
+    target = previous if est.pseudo_target_frame is None else online[est.pseudo_target_frame]  # RIENet's target
+    view = FrameView(estimate=est, gt_pose=gt[i] if gt is not None else None, pseudo_target_pose=target)
     if gt is not None and previous is not None:
         err = relative(relative(previous, est.pose), relative(gt[i - 1], gt[i]))
         view.trans_err_m = float(np.linalg.norm(err[:3, 3]))

@@ -54,7 +54,7 @@ class FrameView:
 
     The estimate's points are in its sensor frame; the visualizer maps them with ``estimate.pose``.
     Its ``pseudo_targets`` are in the frame whose world pose is ``pseudo_target_pose`` (RIENet's
-    target scan, the previous frame); None means the current frame.
+    target scan: the previous frame, or a keyframe); None means the current frame.
     """
 
     estimate: FrameEstimate

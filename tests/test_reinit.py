@@ -13,6 +13,7 @@ from odom.datasets import FrameSelection, get_sequence
 from odom.datasets.synthetic import SyntheticConfig
 from odom.frontend import get_frontend
 from odom.metrics import Trigger
+from odom.pipeline import frame_view
 from odom.trajectory import relative
 
 WEIGHTS = Path(__file__).resolve().parents[1] / "registration" / "weights"
@@ -128,6 +129,17 @@ def test_the_schedule_runs_rienet_on_triggers_and_keyframes_only(tmp_path: Path,
         assert len(calls) == len(triggered) + len(keyframes)  # one RIENet pass each
         # RIENet's input only where it runs (the others' fit covariance is odom.fit_covariance's); once each
         assert sorted(prepared) == sorted({0, 1} | keyframes)
+        # the inlier map shown live: the re-initialisation's match, and each keyframe's against the one before
+        assert {e.index for e in est if e.inlier_weights is not None} == triggered | keyframes
+        starts = sorted({0} | keyframes)
+        for e in est:
+            if e.index in keyframes - triggered:  # matched against the keyframe before it, whose frame holds the targets
+                assert e.pseudo_target_frame == max(k for k in starts if k < e.index)
+                assert e.inlier_points.shape == e.pseudo_targets.shape == (len(e.inlier_weights), 3)
+        online = [e.pose for e in est]
+        k = min(keyframes - triggered)
+        assert frame_view(est[k], online, None).pseudo_target_pose is online[est[k].pseudo_target_frame]
+        assert est[1].pseudo_target_frame is None  # the re-initialisation matched the previous scan
     else:
         assert set(range(1, len(seq))) <= set(calls)  # every frame after the first
         assert len(calls) > len(seq)  # and the keyframe matches besides
