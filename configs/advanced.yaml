@@ -29,6 +29,7 @@
 #|     sweep:
 #|       enabled: false                # no arcs tried at a low rate (global estimates only)
 #|       around_prediction: false      # arcs at a low rate's start only, not about each prediction
+#|       coarse_step: 1                # score every arc of the grid, not coarse to fine
 #|   startup:
 #|     enabled: false                  # no raised covariances while a start settles
 #| registration:
