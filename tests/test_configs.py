@@ -50,7 +50,7 @@ def test_every_pipeline_preset_sets_only_what_differs(tmp_path: Path) -> None:
 def test_advanced_options_load_and_differ_from_the_defaults(tmp_path: Path) -> None:
     data = _advanced()
     leaves = _leaves(data)
-    assert len(leaves) == 30
+    assert len(leaves) == 31
     for path, value in leaves:
         if path == ("registration", "preset"):
             continue  # a preset name: its values differ, checked below
