@@ -18,25 +18,22 @@
 
 title: Measured results
 intro: |
-  Every figure was measured in this repository on a shared 2-core CPU without a GPU, by the
-  commands above its table; each section writes its outputs to `results/bench/SECTION/`. Where
-  other jobs shared the CPU the section says so: absolute times are then pessimistic, and only
-  ratios timed in one process count.
+  Every figure was measured in this repository on a shared 2-core CPU without a GPU, by the commands above its table;
+  each section writes its outputs to `results/bench/SECTION/`. Where other jobs shared the CPU the section says so:
+  absolute times are then pessimistic, and only ratios timed in one process count.
 
-  `tools/results_page.py` writes this page from `docs/results_spec.yaml`, which declares each
-  section's commands and how its table is made from the files they write. `make bench` runs every
-  command (hours on this CPU) and rewrites the page; `--run SECTION` runs one section, `--list`
-  prints the commands and `--render-only` rebuilds the page from the stored outputs. A static
-  table's command prints its figures instead of writing a file, so the spec keeps them.
+  `tools/results_page.py` writes this page from `docs/results_spec.yaml`, which declares each section's commands and how
+  its table is made from the files they write. `make bench` runs every command (hours on this CPU) and rewrites the
+  page; `--run SECTION` runs one section, `--list` prints the commands and `--render-only` rebuilds the page from the
+  stored outputs. A static table's command prints its figures instead of writing a file, so the spec keeps them.
 
 groups:
   - title: RIENet training (the pack recipe)
     intro: |
-      The recipe, the weight files and the full validation curves are in
-      `registration/weights/MODEL_CARD.md`. `fast.pt` is the shipped default; `fast_teacher.pt`
-      (step 6000) and `fast_paperloss.pt` (step 2480) are the pack recipe with and without the
-      teacher's losses. The validation score is the mean over the validation sets of
-      MIE(R)° + 10·MIE(t) m + 10·(1 − inlier AUC): lower is better.
+      The recipe, the weight files and the full validation curves are in `registration/weights/MODEL_CARD.md`. `fast.pt` is
+      the shipped default; `fast_teacher.pt` (step 6000) and `fast_paperloss.pt` (step 2480) are the pack recipe with and
+      without the teacher's losses. The validation score is the mean over the validation sets of MIE(R)° + 10·MIE(t) m +
+      10·(1 − inlier AUC): lower is better.
     sections:
       - name: train-step
         title: Training throughput
@@ -61,17 +58,16 @@ groups:
             - {labels: ["2, the other core idle"], file: threads2.json}
             - {labels: ["1, the other core idle"], file: threads1.json}
         notes: |
-          With one thread beside a training run on the other core, the pack step takes 407 ms (611 / 217) against 2195 ms:
-          1,640 → 8,848 steps per hour, 5.16× (rounds 4.59–5.82). The long run trains on one thread beside other work, at
-          5,200–6,800 steps per hour with its validation.
+          With one thread beside a training run on the other core, the pack step takes 407 ms (611 / 217) against 2195 ms: 1,640
+          → 8,848 steps per hour, 5.16× (rounds 4.59–5.82). The long run trains on one thread beside other work, at 5,200–6,800
+          steps per hour with its validation.
 
       - name: train-point-count
         title: The point count
         intro: |
-          Training sees 1024 of the 2048 sampled points (the crop nearest the sensor); validation
-          and inference see all 2048. Against a run at 2048 points, the recipe otherwise the same,
-          compared at equal steps on validation at 2048 points, the crops cost nothing on the city
-          scans. The command is the 2048-point run's, stopped at step 600:
+          Training sees 1024 of the 2048 sampled points (the crop nearest the sensor); validation and inference see all 2048.
+          Against a run at 2048 points, the recipe otherwise the same, compared at equal steps on validation at 2048 points, the
+          crops cost nothing on the city scans. The command is the 2048-point run's, stopped at step 600:
         commands:
           - >-
             python tools/train_pack.py --settings configs/train_teacher.json
@@ -84,16 +80,15 @@ groups:
           | 400 | 49.09 | 0.734 / 0.776 | 54.55 | 0.678 / 0.733 |
           | 600 | 51.36 | 0.728 / 0.805 | 56.14 | 0.691 / 0.748 |
         notes: |
-          On the KITTI 01 highway the pack-trained weights lose accuracy from no guess (below), and
-          the crop is one of the two suspected causes.
+          On the KITTI 01 highway the pack-trained weights lose accuracy from no guess (below), and the crop is one of the two
+          suspected causes.
 
       - name: train-teacher
         title: The teacher against the paper's losses alone
         intro: |
-          Both runs start from `fast.pt` with the same recipe, seeds and data order, one thread
-          each, side by side on the 2-core CPU; the second turns the teacher's losses off. Their
-          validation (`history.json`, `tools/training_curve.py`) on the held-out real drive
-          `extra_b`, whose gap-10 motion is about 8 m, and on the synthetic `val-a`:
+          Both runs start from `fast.pt` with the same recipe, seeds and data order, one thread each, side by side on the 2-core
+          CPU; the second turns the teacher's losses off. Their validation (`history.json`, `tools/training_curve.py`) on the
+          held-out real drive `extra_b`, whose gap-10 motion is about 8 m, and on the synthetic `val-a`:
         commands:
           - >-
             python tools/train_pack.py --settings configs/train_teacher.json
@@ -112,9 +107,9 @@ groups:
           | paper's losses only | 2480 | 2.30° / 6.55 m | 0.723 | 0.23° / 0.10 m | 0.711 | 6.02° / 7.84 m | 0.773 |
           | + teacher | 2448 | 3.04° / 6.10 m | 0.853 | 0.25° / 0.10 m | 0.802 | 6.19° / 8.36 m | 0.833 |
         notes: |
-          Within 25 minutes of training the teacher moves the inlier AUC on the held-out real pairs
-          from 0.59 to 0.85 (no guess) and from 0.69 to 0.80 (guided), where the paper's losses
-          alone reach 0.72 and 0.71. Both lower MIE(t) at gap 10 by about 2 m.
+          Within 25 minutes of training the teacher moves the inlier AUC on the held-out real pairs from 0.59 to 0.85 (no guess)
+          and from 0.69 to 0.80 (guided), where the paper's losses alone reach 0.72 and 0.71. Both lower MIE(t) at gap 10 by
+          about 2 m.
 
       - name: registration-gap10
         title: KITTI 01 registration at gap 10, no guess
@@ -150,8 +145,8 @@ groups:
       - name: registration-gap1
         title: KITTI 01 registration at gap 1, guided
         intro: |
-          The 38 pairs (i, i + 1), each started from the constant-velocity guess (the previous pair's true motion, as
-          odometry's motion model predicts it); "the guess" scores the guess itself.
+          The 38 pairs (i, i + 1), each started from the constant-velocity guess (the previous pair's true motion, as odometry's
+          motion model predicts it); "the guess" scores the guess itself.
         commands:
           - >-
             python tools/bench_registration.py kitti/01 --data-root ../shared/data/kitti --gap 1
@@ -174,15 +169,15 @@ groups:
             - {labels: ["`fast_paperloss.pt` guided"], file: gap1/paperloss-guided.json}
             - {labels: [ICP], file: gap1/icp.json}
         notes: |
-          Guided, `fast_teacher.pt` has the lowest rotation error and the highest inlier AUC of the three weight files; none
-          of them is closer to the truth than the guess in translation.
+          Guided, `fast_teacher.pt` has the lowest rotation error and the highest inlier AUC of the three weight files; none of
+          them is closer to the truth than the guess in translation.
 
       - name: rienet-only-weights
         title: "`rienet-only` odometry by weight file"
         intro: |
-          `rienet-only` is the learned front end without kiss-icp's refinement, so its odometry is the network's. KITTI 01's
-          40 frames, and the first 300 frames of the demo town (264 m, held out of every training set) without loop closure.
-          The config files set `odometry.rienet_weights`; without one the run uses the shipped `fast.pt`.
+          `rienet-only` is the learned front end without kiss-icp's refinement, so its odometry is the network's. KITTI 01's 40
+          frames, and the first 300 frames of the demo town (264 m, held out of every training set) without loop closure. The
+          config files set `odometry.rienet_weights`; without one the run uses the shipped `fast.pt`.
         configs:
           - {name: teacher.yaml, text: "odometry: {rienet_weights: registration/weights/fast_teacher.pt}"}
           - {name: paperloss.yaml, text: "odometry: {rienet_weights: registration/weights/fast_paperloss.pt}"}
@@ -217,9 +212,9 @@ groups:
       - name: highway-validation
         title: A synthetic highway
         intro: |
-          The synthetic sensor along the KITTI 01 ground-truth path (not KITTI 01's scans): 240
-          frames, 486 m, about 2 m per frame, so gap 10 spans ~20 m. It is the pack
-          `data_packs/val_highway.npz` of `scripts/packs.sh`, one of the recipe's validation sets.
+          The synthetic sensor along the KITTI 01 ground-truth path (not KITTI 01's scans): 240 frames, 486 m, about 2 m per
+          frame, so gap 10 spans ~20 m. It is the pack `data_packs/val_highway.npz` of `scripts/packs.sh`, one of the recipe's
+          validation sets.
         commands:
           - >-
             python tools/train_pack.py --settings configs/train_teacher.json
@@ -232,21 +227,18 @@ groups:
           | `fast_teacher.pt` | 28.98° / 21.84 m | 0.846 | 0.65° / 0.29 m | 0.832 |
           | `fast_paperloss.pt` | 29.85° / 17.85 m | 0.635 | 0.69° / 0.33 m | 0.778 |
         notes: |
-          It agrees with KITTI 01: at highway displacements no weight file registers from no guess,
-          and the pack-trained ones lose rotation accuracy there, while guided `fast_teacher.pt` is
-          the best of the three.
+          It agrees with KITTI 01: at highway displacements no weight file registers from no guess, and the pack-trained ones
+          lose rotation accuracy there, while guided `fast_teacher.pt` is the best of the three.
 
   - title: Odometry
     intro: |
-      `rienet` is the default pipeline: RIENet frame to frame (guided matching and its checks),
-      kiss-icp's refinement on its local map, keyframes, loop closure and the GTSAM pose graph;
-      `kiss-icp` is kiss-icp alone. RPE is per frame; t_rel [%] and r_rel [deg/100 m] are the
-      KITTI devkit's drift over segments of 100–800 m (KITTI 01's 39 m sample has none); ATE is
-      after SE(3) alignment; the end error is the last frame's position error with the first poses
-      made to coincide, the drift a loop closure removes and ATE's alignment spreads out.
-      `synthetic/NN` is a simulated 64-beam sensor driven through a procedural town along the
-      ground-truth path of KITTI sequence NN: the same path and devkit metric as the real sequence,
-      not comparable with published figures on its real scans.
+      `rienet` is the default pipeline: RIENet frame to frame (guided matching and its checks), kiss-icp's refinement on its
+      local map, keyframes, loop closure and the GTSAM pose graph; `kiss-icp` is kiss-icp alone. RPE is per frame; t_rel [%]
+      and r_rel [deg/100 m] are the KITTI devkit's drift over segments of 100–800 m (KITTI 01's 39 m sample has none); ATE
+      is after SE(3) alignment; the end error is the last frame's position error with the first poses made to coincide, the
+      drift a loop closure removes and ATE's alignment spreads out. `synthetic/NN` is a simulated 64-beam sensor driven
+      through a procedural town along the ground-truth path of KITTI sequence NN: the same path and devkit metric as the
+      real sequence, not comparable with published figures on its real scans.
     sections:
       - name: kitti01
         title: KITTI 01 (40 frames, ~39 m of highway)
@@ -273,9 +265,9 @@ groups:
             - {labels: [rienet], file: odometry.json, method: rienet}
         notes: |
           No accepted RIENet estimate departs from the constant-velocity prediction by 3 kiss-icp thresholds here
-          (`fallback.seed_icp_beyond_thresholds`), so ICP always starts from the prediction and the chain is kiss-icp's: the
-          RPE agrees to 13 significant digits. RIENet still sets the odometry factors' covariances where its estimate passes
-          the checks. Every round is below 1.5× kiss-icp's time; `--frames 20:40` gives kiss-icp's figures too. At `0:40:2`,
+          (`fallback.seed_icp_beyond_thresholds`), so ICP always starts from the prediction and the chain is kiss-icp's: the RPE
+          agrees to 13 significant digits. RIENet still sets the odometry factors' covariances where its estimate passes the
+          checks. Every round is below 1.5× kiss-icp's time; `--frames 20:40` gives kiss-icp's figures too. At `0:40:2`,
           `0:40:3`, `0:40:4` the start comes from the speed sweep (docs/decisions.md): `rienet` 0.0612° / 3.31 cm, 0.0625° /
           3.80 cm, 0.0764° / 4.67 cm; kiss-icp 0.0634° / 3.24, 0.0705° / 4.22, 0.0804° / 4.52 cm.
 
@@ -334,8 +326,8 @@ groups:
         title: The synthetic town (1 km with a revisit)
         intro: |
           `synthetic/town` is the demo (`make demo`): 1028 frames, 999.8 m, a lap of a procedural town and a revisit of its
-          start, 64 beams. `synthetic/town16` is the same town seen by a 16-beam sensor (`configs/sparse16.yaml`, 1046
-          frames), on which kiss-icp drifts more.
+          start, 64 beams. `synthetic/town16` is the same town seen by a 16-beam sensor (`configs/sparse16.yaml`, 1046 frames),
+          on which kiss-icp drifts more.
         commands:
           - python tools/bench_odometry.py synthetic/town --methods kiss-icp,rienet --output {out}/town
           - python tools/bench_odometry.py synthetic/town16 --config configs/sparse16.yaml --methods kiss-icp,rienet --output {out}/town16
@@ -431,21 +423,21 @@ groups:
           t_rel, ATE and end error and within 0.2 % in RPE; with 30 % dropped it is better in t_rel and ATE (0.142 % against
           0.143 %, 0.207 m against 0.209 m). The rows' times come from runs under different loads: the speed of the two
           schedules is measured in "The front ends frame by frame".
-          - The 16-beam and deskewing rows compare with their sections' tables: within ±2 % or better in t_rel and ATE (16
-          beams 0.440 % against 0.442 %, with drops 0.500 % against 0.506 %, deskewed 0.130 % against 0.140 %).
-          - Along the KITTI 08 path the sampling seed moves t_rel as much as the schedule does: `every_frame` 0.121 % and
-          0.140 % (seeds 0 and 1), `triggers` 0.141 % and 0.132 %. Over the two seeds `triggers` has a 5 % higher t_rel (0.137
-          % against 0.130 %) and a 6 % lower ATE (0.592 m against 0.631 m); RPE is within 0.5 % in every run. The loop
-          closures differ run to run (28–30), and with them the segment errors t_rel sees. With 30 % dropped (seed 0)
-          `triggers` has a 2 % higher t_rel (0.140 % against 0.137 %), the same ATE (0.415 m) and end error (10.2 m).
+          - The 16-beam and deskewing rows compare with their sections' tables: within ±2 % or better in t_rel and ATE (16 beams
+          0.440 % against 0.442 %, with drops 0.500 % against 0.506 %, deskewed 0.130 % against 0.140 %).
+          - Along the KITTI 08 path the sampling seed moves t_rel as much as the schedule does: `every_frame` 0.121 % and 0.140
+          % (seeds 0 and 1), `triggers` 0.141 % and 0.132 %. Over the two seeds `triggers` has a 5 % higher t_rel (0.137 %
+          against 0.130 %) and a 6 % lower ATE (0.592 m against 0.631 m); RPE is within 0.5 % in every run. The loop closures
+          differ run to run (28–30), and with them the segment errors t_rel sees. With 30 % dropped (seed 0) `triggers` has a
+          2 % higher t_rel (0.140 % against 0.137 %), the same ATE (0.415 m) and end error (10.2 m).
 
       - name: dropped-frames
         title: A lossy sensor link (30 % of the frames dropped)
         intro: |
           `--drop-frames 0.3 --drop-seed 1` drops each frame but the first with probability 0.3, the same frames for every
-          method. kiss-icp predicts one scan's motion for the next whatever time has passed; the learned front end predicts
-          over as many sensor periods as the timestamps say have passed (`odometry.interval_aware_prediction`), and keeps an
-          ICP result beyond its motion bounds when it fits the previous scan clearly better
+          method. kiss-icp predicts one scan's motion for the next whatever time has passed; the learned front end predicts over
+          as many sensor periods as the timestamps say have passed (`odometry.interval_aware_prediction`), and keeps an ICP
+          result beyond its motion bounds when it fits the previous scan clearly better
           (`fallback.icp_beyond_bounds_fit_ratio`). Single rounds, accuracy only.
         commands:
           - python tools/bench_odometry.py kitti/01 --data-root ../shared/data/kitti --drop-frames 0.3 --drop-seed 1 --methods kiss-icp,rienet --output {out}/kitti01
@@ -501,22 +493,21 @@ groups:
             - {labels: [left skewed, kiss-icp], file: skewed/odometry.json, method: kiss-icp}
             - {labels: [left skewed, rienet], file: skewed/odometry.json, method: rienet}
         notes: |
-          Deskewed, `rienet`'s per-frame RPE equals kiss-icp's (paired −0.00008 ± 0.00019°, −0.004 ± 0.24 mm); it deskews
-          once, by the previous frame's motion, as kiss-icp does.
+          Deskewed, `rienet`'s per-frame RPE equals kiss-icp's (paired −0.00008 ± 0.00019°, −0.004 ± 0.24 mm); it deskews once,
+          by the previous frame's motion, as kiss-icp does.
 
   - title: Where the motion model breaks
     intro: |
-      Low frame rates, dropped frames and starts at speed, where kiss-icp's constant-velocity
-      prediction is wrong (`odom/reinit.py`; the triggers and the choice of hypothesis:
-      docs/decisions.md). `kiss-icp+fpfh` is kiss-icp re-initialised by FPFH+RANSAC (open3d), the
-      classical peer; `rienet` re-initialises with RIENet's global regime. Training shared the
-      CPU: the ratios are per run against kiss-icp in the same condition.
+      Low frame rates, dropped frames and starts at speed, where kiss-icp's constant-velocity prediction is wrong
+      (`odom/reinit.py`; the triggers and the choice of hypothesis: docs/decisions.md). `kiss-icp+fpfh` is kiss-icp
+      re-initialised by FPFH+RANSAC (open3d), the classical peer; `rienet` re-initialises with RIENet's global regime.
+      Training shared the CPU: the ratios are per run against kiss-icp in the same condition.
     sections:
       - name: robustness
         title: Frame steps and dropped frames
         intro: |
-          Every method at frame steps 1, 2, 4 and 8 and with 30 % of the frames dropped (seed 0), on KITTI 01's first 40
-          frames and on the first 400 scans of the synthetic sensor along the KITTI 08 path. RIENet's weights:
+          Every method at frame steps 1, 2, 4 and 8 and with 30 % of the frames dropped (seed 0), on KITTI 01's first 40 frames
+          and on the first 400 scans of the synthetic sensor along the KITTI 08 path. RIENet's weights:
           `registration/weights/fast_teacher_s16000.pt`, the training run's best.
         commands:
           - >-
@@ -569,39 +560,39 @@ groups:
             - {labels: ["synthetic/08, 400 scans", "drop 30 %", kiss-icp+fpfh], file: synthetic_08/drop30pct/kiss-icp+fpfh/metrics.json, method: kiss-icp+fpfh}
             - {labels: ["synthetic/08, 400 scans", "drop 30 %", rienet], file: synthetic_08/drop30pct/rienet/metrics.json, method: rienet}
         notes: |
-          - kiss-icp alone loses KITTI 01 at every 8th frame (8 m, a 21° turn). Both re-initialisations keep it, from the
-          speed sweep's arcs (docs/decisions.md); at every 2nd and 4th frame they agree within 0.3 %. RIENet's global estimate
-          wins no re-initialisation here (MODEL_CARD), FPFH's 0–1 per run.
+          - kiss-icp alone loses KITTI 01 at every 8th frame (8 m, a 21° turn). Both re-initialisations keep it, from the speed
+          sweep's arcs (docs/decisions.md); at every 2nd and 4th frame they agree within 0.3 %. RIENet's global estimate wins
+          no re-initialisation here (MODEL_CARD), FPFH's 0–1 per run.
           - Along the KITTI 08 path `rienet` has the lowest t_rel at every frame (0.40 %; kiss-icp+fpfh and kiss-icp 0.57 %),
           every 2nd (0.64 %; 1.42 %, 4.96 %), every 4th (1.41 %; 7.52 %, 28.79 %) and with 30 % dropped (1.29 %; 1.36 %, 4.58
           %): the motion bounds, the arcs about a low rate's prediction, the interval-aware prediction and the degeneracy
           check. At every 8th frame `rienet` and `kiss-icp+fpfh` run the same chain (4.35 %, kiss-icp 37.7 %): the arcs, no
           global estimate kept.
-          - Time per re-initialisation, the speed sweep and the hypotheses' ICP included (training shared the 2 cores): on
-          KITTI 01 `rienet` 0.60, 0.65 and 0.93 s and `kiss-icp+fpfh` 3.06, 2.83 and 3.45 s at steps 2, 4 and 8 (5.1×, 4.3×,
-          3.7×), 0.70 s against 2.67 s with 30 % dropped (3.8×). The global registration alone, RIENet from no guess (both
-          scans' input prepared) against FPFH+RANSAC: 0.13–0.21 s against 2.47–2.75 s (13–21×), 0.18 s against 2.49 s
-          with drops. The rest, the same for both, is the hypotheses' ICP and the sweep. On the smaller synthetic scans
-          the global registrations take 0.10–0.16 s and 0.27–0.47 s. At KITTI 01's 10 Hz start neither global registration runs
+          - Time per re-initialisation, the speed sweep and the hypotheses' ICP included (training shared the 2 cores): on KITTI
+          01 `rienet` 0.60, 0.65 and 0.93 s and `kiss-icp+fpfh` 3.06, 2.83 and 3.45 s at steps 2, 4 and 8 (5.1×, 4.3×, 3.7×),
+          0.70 s against 2.67 s with 30 % dropped (3.8×). The global registration alone, RIENet from no guess (both scans'
+          input prepared) against FPFH+RANSAC: 0.13–0.21 s against 2.47–2.75 s (13–21×), 0.18 s against 2.49 s with drops. The
+          rest, the same for both, is the hypotheses' ICP and the sweep. On the smaller synthetic scans the global
+          registrations take 0.10–0.16 s and 0.27–0.47 s. At KITTI 01's 10 Hz start neither global registration runs
           (`reinit.global_fit_m`): 0.20 s and 0.18 s.
-          - At full rate on KITTI 01 every method gives kiss-icp's figures. On the 08 path's first 400 scans `rienet` has
-          0.39× kiss-icp's RPE in rotation, its end error (9.40 m against 9.47 m) and a higher ATE (0.713 m against 0.448 m).
+          - At full rate on KITTI 01 every method gives kiss-icp's figures. On the 08 path's first 400 scans `rienet` has 0.39×
+          kiss-icp's RPE in rotation, its end error (9.40 m against 9.47 m) and a higher ATE (0.713 m against 0.448 m).
           RIENet's estimate on the degenerate scans of its start is neither kept nor an ICP start (docs/decisions.md); kept,
           t_rel was 1.89 %, end error 64.1 m.
 
   - title: Speed
     intro: |
-      The targets are a learned front end within 1.2× kiss-icp's time per frame at full rate, and
-      a fast-preset registration within 60 ms and 1 GB of memory.
+      The targets are a learned front end within 1.2× kiss-icp's time per frame at full rate, and a fast-preset registration
+      within 60 ms and 1 GB of memory.
     sections:
       - name: frontend-speed
         title: The front ends frame by frame
         intro: |
           `tools/bench_speed.py` runs both front ends in one process, each taking every frame in turn with the scans read
-          beforehand, so that load drifts hit both alike. The 78 real KITTI raw scans are a slow urban drive, KITTI 01 a
-          highway at about 1 m per frame. By stage (medians over rounds): prepare is RIENet's input (voxels, sampling, kNN,
-          DGCNN features), rienet the frame-to-frame match and its checks, refine kiss-icp's ICP. "Without re-initialisation"
-          takes the start's one-off re-initialisation out.
+          beforehand, so that load drifts hit both alike. The 78 real KITTI raw scans are a slow urban drive, KITTI 01 a highway
+          at about 1 m per frame. By stage (medians over rounds): prepare is RIENet's input (voxels, sampling, kNN, DGCNN
+          features), rienet the frame-to-frame match and its checks, refine kiss-icp's ICP. "Without re-initialisation" takes
+          the start's one-off re-initialisation out.
         configs:
           - {name: triggers.yaml, text: "odometry: {rienet_schedule: triggers}"}
         commands:
@@ -625,20 +616,20 @@ groups:
             - {labels: ["KITTI 01 highway, 40 frames", every_frame], file: kitti01_every_frame.json}
             - {labels: ["", triggers], file: kitti01_triggers.json}
         notes: |
-          No other job on the CPU. `triggers` is within 1.2× on KITTI 01 (1.18×) and misses it on the city scans (1.24×):
-          there kiss-icp takes 24 ms a frame and `triggers` adds about 5.5 ms: the ICP-only frames' fit covariance (1.9
-          ms, docs/decisions.md), the degeneracy check's normals and information (in refine), keyframes, the graph and
-          bookkeeping. Both build a KD-tree per scan and query it single-threaded: OpenMP queries of a few hundred points
-          cost more than they save, the more so with the other core busy. `every_frame` takes 2.42× and 1.45×. At both
-          10 Hz starts ICP from zero motion fits within 0.5 m, so RIENet's global pass does not run (`reinit.global_fit_m`).
+          No other job on the CPU. `triggers` is within 1.2× on KITTI 01 (1.18×) and misses it on the city scans (1.24×): there
+          kiss-icp takes 24 ms a frame and `triggers` adds about 5.5 ms: the ICP-only frames' fit covariance (1.9 ms,
+          docs/decisions.md), the degeneracy check's normals and information (in refine), keyframes, the graph and bookkeeping.
+          Both build a KD-tree per scan and query it single-threaded: OpenMP queries of a few hundred points cost more than they
+          save, the more so with the other core busy. `every_frame` takes 2.42× and 1.45×. At both 10 Hz starts ICP from zero
+          motion fits within 0.5 m, so RIENet's global pass does not run (`reinit.global_fit_m`).
 
       - name: registration-speed
         title: Registration
         intro: |
           `register()` on KITTI 01 pairs with the fast preset: 2048 points, the target's features cached, median timings;
-          random-init weights, since the speed does not depend on the weight values. Each run also times kiss-icp's
-          registration of the same pairs. Quiet CPU. In odometry every scan is prepared once (it is the next frame's target),
-          so the per-frame network cost is the "source already prepared" column.
+          random-init weights, since the speed does not depend on the weight values. Each run also times kiss-icp's registration
+          of the same pairs. Quiet CPU. In odometry every scan is prepared once (it is the next frame's target), so the
+          per-frame network cost is the "source already prepared" column.
         commands:
           - python tools/bench_registration.py --speed --preset fast --json {out}/run1.json
           - python tools/bench_registration.py --speed --preset fast --json {out}/run2.json
@@ -662,8 +653,8 @@ groups:
       - name: rerun-logging
         title: rerun logging
         intro: |
-          `odom.rerun_viz.benchmark_logging`: the rerun visualizer (mode save) on 300 synthetic frames, a 120k-point scan,
-          1024 inliers and a 300k-point map every 5th frame; logging calls only.
+          `odom.rerun_viz.benchmark_logging`: the rerun visualizer (mode save) on 300 synthetic frames, a 120k-point scan, 1024
+          inliers and a 300k-point map every 5th frame; logging calls only.
         commands:
           - argv: >-
               python -c "import dataclasses, json; from odom.rerun_viz import benchmark_logging;
@@ -681,8 +672,8 @@ groups:
 
   - title: Ablations
     intro: |
-      Options that are in the code, measured against the default with the option's config and
-      nothing else changed. Each table gives the commands of both sides.
+      Options that are in the code, measured against the default with the option's config and nothing else changed. Each
+      table gives the commands of both sides.
     sections:
       - name: ablation-seed-gate
         title: ICP seeds only beyond kiss-icp's correspondence window
@@ -732,17 +723,17 @@ groups:
         notes: |
           t_rel falls on five of the nine sequences, rises on three and is unchanged on the town. On KITTI 01 every seed gives
           RPE 0.04778° / 3.834 cm against kiss-icp's 0.04773° / 3.821 cm, which the default matches exactly (above).
-          synthetic/08's ATE doubles with the same 27 closures while its per-frame figures and t_rel stay: which of two
-          chains, each an independent draw of the same ICP noise, the closures correct best is not a property of the gate.
+          synthetic/08's ATE doubles with the same 27 closures while its per-frame figures and t_rel stay: which of two chains,
+          each an independent draw of the same ICP noise, the closures correct best is not a property of the gate.
 
       - name: ablation-consistency-check
         title: Loop closures checked against each other
         intro: |
-          `mapping.loop_closure.consistency_check` composes each verified closure with the closures of the same revisit
-          already in the graph (both ends within 40 frames) around their cycle, through the odometry between their ends. The
-          discrepancy must stay within 0.15 m and 0.3° plus one standard deviation of that odometry, from the odometry
-          factors' covariances. Of closures that disagree the largest agreeing set stays in the graph. synthetic/08, whose two
-          wrong closures (revisits in the opposite direction) pass every registration gate:
+          `mapping.loop_closure.consistency_check` composes each verified closure with the closures of the same revisit already
+          in the graph (both ends within 40 frames) around their cycle, through the odometry between their ends. The discrepancy
+          must stay within 0.15 m and 0.3° plus one standard deviation of that odometry, from the odometry factors' covariances.
+          Of closures that disagree the largest agreeing set stays in the graph. synthetic/08, whose two wrong closures
+          (revisits in the opposite direction) pass every registration gate:
         configs:
           - {name: no_check.yaml, text: "mapping: {loop_closure: {consistency_check: false}}"}
         commands:
@@ -769,12 +760,10 @@ groups:
       - name: ablation-startup
         title: Odometry covariances while a start settles
         intro: |
-          A start at speed has a zero-motion first prediction, so its first frames' odometry is off
-          by far more than its registration covariance says. Until ICP's correction to the
-          prediction has been at most 0.1 m on 5 frames in a row (`odometry.startup`), each
-          odometry factor's covariance is raised by that correction squared on every axis. Loop
-          closure off; the figures are from `odometry_factors.csv` (6 is the calibrated
-          Mahalanobis²).
+          A start at speed has a zero-motion first prediction, so its first frames' odometry is off by far more than its
+          registration covariance says. Until ICP's correction to the prediction has been at most 0.1 m on 5 frames in a row
+          (`odometry.startup`), each odometry factor's covariance is raised by that correction squared on every axis. Loop
+          closure off; the figures are from `odometry_factors.csv` (6 is the calibrated Mahalanobis²).
         configs:
           - {name: startup_off.yaml, text: "odometry: {startup: {enabled: false}}"}
         commands:
@@ -796,19 +785,18 @@ groups:
           | synthetic/08 | 1-31 | 74.2 (392) → 2.4 (17) | 0.199 | 0.140 → 0.268 | 0.699 | 1.181 → 1.465 | 3.03 (50-399) |
           | KITTI 01 | 1-14 | 25.0 (150) → 0.39 (0.9) | – | – | – | – | 7.15 (15-39) |
         notes: |
-          With the term the start-up factors are as calibrated as the later ones, or more
-          conservative; over all 39 KITTI 01 factors the mean Mahalanobis² falls from 13.6 to 4.73.
-          Without loop closures the poses are the same either way. With them, the raised
-          covariances keep the consistency check from taking right closures whose old end lies in
-          the first frames for inconsistent ones: synthetic/06 keeps its closure 0 → 832.
+          With the term the start-up factors are as calibrated as the later ones, or more conservative; over all 39 KITTI 01
+          factors the mean Mahalanobis² falls from 13.6 to 4.73. Without loop closures the poses are the same either way. With
+          them, the raised covariances keep the consistency check from taking right closures whose old end lies in the first
+          frames for inconsistent ones: synthetic/06 keeps its closure 0 → 832.
 
       - name: ablation-motion-prior
         title: A smooth-motion prior in the pose graph (opt-in)
         intro: |
           `mapping.pose_graph.motion_prior` adds a factor on every four consecutive poses (the change of acceleration, sigmas
-          from the KITTI ground-truth paths) to the final batch optimisation, and gives the odometry factors a running
-          geometric average of the registration covariances. It halves the per-frame translation error but raises the KITTI
-          drift on the long synthetic paths, so it is off by default.
+          from the KITTI ground-truth paths) to the final batch optimisation, and gives the odometry factors a running geometric
+          average of the registration covariances. It halves the per-frame translation error but raises the KITTI drift on the
+          long synthetic paths, so it is off by default.
         configs:
           - {name: prior.yaml, text: "mapping: {pose_graph: {motion_prior: {enabled: true}}}"}
           - {name: prior16.yaml, text: "{data: {synthetic: {beams: 16, azimuth_steps: 1000}}, mapping: {pose_graph: {motion_prior: {enabled: true}}}}"}
@@ -880,6 +868,6 @@ groups:
             - {labels: ["`GOMP_SPINCOUNT=10000`"], file: spin10000.json}
             - {labels: ["`OMP_NUM_THREADS=1`"], file: threads1.json}
         notes: |
-          Half the points saves ~10 ms of the ~34 ms above kiss-icp (2.08×); no keyframe matches, 0.1. `ACTIVE` slows both
-          front ends (torch's spinning threads take ICP's cores); threads that sleep at once make ICP faster and the network
-          slower. No thread setting beats the default.
+          Half the points saves ~10 ms of the ~34 ms above kiss-icp (2.08×); no keyframe matches, 0.1. `ACTIVE` slows both front
+          ends (torch's spinning threads take ICP's cores); threads that sleep at once make ICP faster and the network slower.
+          No thread setting beats the default.
