@@ -20,12 +20,11 @@ title: Measured results
 intro: |
   Every figure was measured in this repository on a shared 2-core CPU without a GPU, by the commands above its table;
   each section writes its outputs to `results/bench/SECTION/`. Where other jobs shared the CPU the section says so:
-  absolute times are then pessimistic, and only ratios timed in one process count.
-
-  `tools/results_page.py` writes this page from `docs/results_spec.yaml`, which declares each section's commands and how
-  its table is made from the files they write. `make bench` runs every command (hours on this CPU) and rewrites the
-  page; `--run SECTION` runs one section, `--list` prints the commands and `--render-only` rebuilds the page from the
-  stored outputs. A static table's command prints its figures instead of writing a file, so the spec keeps them.
+  absolute times are then pessimistic, and only ratios timed in one process count. `tools/results_page.py` writes this
+  page from `docs/results_spec.yaml`, which declares each section's commands and how its table is made from the files
+  they write. `make bench` runs every command (hours on this CPU) and rewrites the page; `--run SECTION` runs one
+  section, `--list` prints the commands and `--render-only` rebuilds the page from the stored outputs. A static table's
+  command prints its figures instead of writing a file, so the spec keeps them.
 
 groups:
   - title: RIENet training (the pack recipe)
@@ -275,12 +274,19 @@ groups:
         title: Synthetic sensor along the KITTI paths
         intro: |
           Eight KITTI ground-truth paths (`../shared/data/kitti-gt-poses/NN.txt`), held out but for the degeneracy check's
-          thresholds (set on 08's start); only 08's `rienet` row has that check and the bounded re-initialisation.
+          thresholds (set on 08's start); only 08's `rienet` row has that check and the bounded re-initialisation. The `rienet,
+          triggers` rows are the code as it is with `rienet_schedule: triggers`.
+        configs:
+          - {name: triggers.yaml, text: "odometry: {rienet_schedule: triggers}"}
         commands:
           - >-
             python tools/bench_odometry.py synthetic/00 synthetic/02 synthetic/05 synthetic/06
             synthetic/07 synthetic/08 synthetic/09 synthetic/10
             --path-from ../shared/data/kitti-gt-poses --methods kiss-icp,rienet --output {out}
+          - >-
+            python tools/bench_odometry.py synthetic/00 synthetic/02 synthetic/05 synthetic/06
+            synthetic/07 synthetic/08 synthetic/09 synthetic/10
+            --path-from ../shared/data/kitti-gt-poses --methods rienet --config {out}/triggers.yaml --output {out}/triggers
         table:
           source: odometry
           labels: [path, method]
@@ -295,20 +301,28 @@ groups:
           rows:
             - {labels: ["00: 4541 frames, 3.72 km", kiss-icp], file: odometry.json, sequence: synthetic/00, method: kiss-icp}
             - {labels: ["", rienet], file: odometry.json, sequence: synthetic/00, method: rienet}
+            - {labels: ["", "rienet, triggers"], file: triggers/odometry.json, sequence: synthetic/00, method: rienet}
             - {labels: ["02: 4661 frames, 5.1 km", kiss-icp], file: odometry.json, sequence: synthetic/02, method: kiss-icp}
             - {labels: ["", rienet], file: odometry.json, sequence: synthetic/02, method: rienet}
+            - {labels: ["", "rienet, triggers"], file: triggers/odometry.json, sequence: synthetic/02, method: rienet}
             - {labels: ["05: 2761 frames, 2.21 km, a 7 s stop", kiss-icp], file: odometry.json, sequence: synthetic/05, method: kiss-icp}
             - {labels: ["", rienet], file: odometry.json, sequence: synthetic/05, method: rienet}
+            - {labels: ["", "rienet, triggers"], file: triggers/odometry.json, sequence: synthetic/05, method: rienet}
             - {labels: ["06: 1101 frames, 1.23 km", kiss-icp], file: odometry.json, sequence: synthetic/06, method: kiss-icp}
             - {labels: ["", rienet], file: odometry.json, sequence: synthetic/06, method: rienet}
+            - {labels: ["", "rienet, triggers"], file: triggers/odometry.json, sequence: synthetic/06, method: rienet}
             - {labels: ["07: 1101 frames, 0.69 km, a 5 s stop", kiss-icp], file: odometry.json, sequence: synthetic/07, method: kiss-icp}
             - {labels: ["", rienet], file: odometry.json, sequence: synthetic/07, method: rienet}
+            - {labels: ["", "rienet, triggers"], file: triggers/odometry.json, sequence: synthetic/07, method: rienet}
             - {labels: ["08: 4071 frames, 3.22 km", kiss-icp], file: odometry.json, sequence: synthetic/08, method: kiss-icp}
             - {labels: ["", rienet], file: odometry.json, sequence: synthetic/08, method: rienet}
+            - {labels: ["", "rienet, triggers"], file: triggers/odometry.json, sequence: synthetic/08, method: rienet}
             - {labels: ["09: 1591 frames, 1.71 km", kiss-icp], file: odometry.json, sequence: synthetic/09, method: kiss-icp}
             - {labels: ["", rienet], file: odometry.json, sequence: synthetic/09, method: rienet}
+            - {labels: ["", "rienet, triggers"], file: triggers/odometry.json, sequence: synthetic/09, method: rienet}
             - {labels: ["10: 1201 frames, 0.92 km", kiss-icp], file: odometry.json, sequence: synthetic/10, method: kiss-icp}
             - {labels: ["", rienet], file: odometry.json, sequence: synthetic/10, method: rienet}
+            - {labels: ["", "rienet, triggers"], file: triggers/odometry.json, sequence: synthetic/10, method: rienet}
         notes: |
           - Where the path revisits itself (00, 05, 06, 07, 08) `rienet`'s ATE is below kiss-icp's. On 09 and 10 (no revisits)
           it is kiss-icp's chain with the few ICP starts that RIENet moves beyond kiss-icp's correspondence window; each
@@ -321,6 +335,9 @@ groups:
           - On synthetic/02 `rienet` is behind kiss-icp, per frame not significantly (paired +0.00016 ± 0.00019°, +0.00003 ±
           0.00011 m); its 8 right closures come too late (frames 4595–4623). Both lose ~3° at frames 921 and 949 (scans of
           18.7k and 13.1k points), most of both ATEs.
+          - `triggers` against `rienet` (whose rows but 08's differ in more than the schedule): t_rel within 2 % on 07, 09 and
+          10, lower on 00 (−6 %) and 02 (−31 %: 30 closures, ATE 2.92 m), higher on 05 (+18 %), 06 (+23 %) and 08 (+17 %).
+          Against kiss-icp: the lower ATE on every path, the higher t_rel on 05 (+3 %) and 06 (+10 %).
 
       - name: town
         title: The synthetic town (1 km with a revisit)
@@ -654,7 +671,7 @@ groups:
         title: rerun logging
         intro: |
           `odom.rerun_viz.benchmark_logging`: the rerun visualizer (mode save) on 300 synthetic frames, a 120k-point scan, 1024
-          inliers and a 300k-point map every 5th frame; logging calls only.
+          inliers and a 300k-point map every 5th frame; logging calls only: under 10 % of any frame slower than ~24 ms.
         commands:
           - argv: >-
               python -c "import dataclasses, json; from odom.rerun_viz import benchmark_logging;
@@ -667,8 +684,6 @@ groups:
             - {header: ms per frame, cell: "{ms_per_frame:.1f}–{ms_per_frame_incl_close:.1f}"}
           rows:
             - {labels: ["300"], file: logging.json}
-        notes: |
-          That is under 10 % of any frame slower than ~24 ms.
 
   - title: Ablations
     intro: |
