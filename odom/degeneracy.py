@@ -46,6 +46,13 @@ class ScanConstraint:
         return start @ gtsam.Pose3.Expmap(kept).matrix()
 
 
+def point_tree(points: np.ndarray) -> cKDTree:
+    """A KD-tree over points (n, 3) for the front end's per-frame queries of a few hundred points:
+    cKDTree, queried single-threaded (workers=1). pykdtree's OpenMP queries of so few points cost
+    more than they save, the more so with the other core busy."""
+    return cKDTree(np.ascontiguousarray(points, dtype=np.float64), leafsize=32, balanced_tree=False, compact_nodes=False)
+
+
 def scan_constraint(points: np.ndarray, lever_m: float = 10.0, sample: int = 256, k: int = 10) -> ScanConstraint:
     """The constraint of a scan's points (N, 3), sensor frame: planarity-scaled normals (as
     registration.covariance.estimate_normals scales them) from the k nearest neighbours of an even
@@ -55,10 +62,7 @@ def scan_constraint(points: np.ndarray, lever_m: float = 10.0, sample: int = 256
     if n <= k:
         return ScanConstraint(np.zeros(6), np.eye(6), lever_m, np.zeros((0, 3)), np.zeros((0, 3)))
     at = np.linspace(0, n - 1, min(sample, n)).astype(np.int64)  # (s,) an even subsample
-    # single-threaded (cKDTree's workers=1): pykdtree's OpenMP query of these few points took 4.4 ms
-    # a frame in the front end with the other core busy, against 1.6 ms here (odom.fit_covariance)
-    tree = cKDTree(points, leafsize=32, balanced_tree=False, compact_nodes=False)
-    _, knn = tree.query(points[at], k=k + 1)  # (s, k + 1), the point itself among them
+    _, knn = point_tree(points).query(points[at], k=k + 1)  # (s, k + 1), the point itself among them
     hood = points[knn]  # (s, k + 1, 3)
     hood = hood - hood.mean(axis=1, keepdims=True)
     vals, normal = smallest_eigenpairs(hood.transpose(0, 2, 1) @ hood)  # (s, 3) ascending, (s, 3)

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from odom.degeneracy import ScanConstraint
+from odom.degeneracy import ScanConstraint, point_tree
 from registration.covariance import registration_covariance
 
 SAMPLE_INFORMATION = 1.7  # RIENet-input sample points per constraint sample point, by information
@@ -55,10 +55,6 @@ class ScanFitCovariance:
         return registration_covariance(rel, p[close], onto_plane, weights, self.sigma_floor, normals[close])
 
     def _tree_of(self, points: np.ndarray) -> cKDTree:
-        # single-threaded: pykdtree's OpenMP query of a 256-point sample cost more than it saved, the
-        # more so with the other core busy (the front end's frame took 1.32x kiss-icp's time, 1.20x so)
         if points is not self._target:
-            self._target = points
-            self._tree = cKDTree(np.ascontiguousarray(points, dtype=np.float64), leafsize=32,
-                                 balanced_tree=False, compact_nodes=False)
+            self._target, self._tree = points, point_tree(points)
         return self._tree
