@@ -11,7 +11,7 @@
 #| odometry:
 #|   interval_aware_prediction: false  # kiss-icp's per-scan motion model across dropped frames
 #|   guided_candidates: null           # dense matching over all 2048 target points
-#|   rienet_schedule: triggers         # RIENet only on re-initialisations and keyframes
+#|   rienet_schedule: every_frame      # RIENet on every frame, not only on re-initialisations and keyframes
 #|   refine: false                     # no kiss-icp refinement (what --method rienet-only sets)
 #|   kiss_icp:
 #|     deskew: false                   # no deskewing of scans with per-point times

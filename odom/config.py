@@ -196,9 +196,15 @@ class OdometryConfig(StrictModel):
     startup: StartupConfig = Field(default_factory=StartupConfig)
     reinit: ReinitConfig = Field(default_factory=ReinitConfig)
     degeneracy: DegeneracyConfig = Field(default_factory=DegeneracyConfig)
-    # Where RIENet's frame-to-frame estimate runs: every frame, or only on re-initialisations
-    # (the ICP from the prediction stands elsewhere) and keyframes.
-    rienet_schedule: Literal["every_frame", "triggers"] = "every_frame"
+    # Where RIENet's frame-to-frame estimate runs: only on re-initialisations (the ICP from the
+    # prediction stands elsewhere) and keyframes, or on every frame (docs/decisions.md).
+    rienet_schedule: Literal["every_frame", "triggers"] = "triggers"
+
+    @property
+    def rienet_every_frame(self) -> bool:
+        """Whether RIENet runs on every frame: its schedule says so, or nothing refines its estimate
+        (rienet-only, --no-refine), where it is the odometry."""
+        return self.rienet_schedule == "every_frame" or not self.refine
 
 
 class PipelineConfig(StrictModel):

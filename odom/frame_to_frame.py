@@ -50,7 +50,7 @@ class FrameToFrame:
         self.fallback = odo.fallback
         self.refine = odo.refine
         self.candidates = odo.guided_candidates
-        self.every_frame = odo.rienet_schedule == "every_frame"
+        self.every_frame = odo.rienet_every_frame
         self.registrar = registrar
         self.kiss = kiss
         self.check = EstimateCheck(self.fallback, registrar)

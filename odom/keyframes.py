@@ -48,7 +48,7 @@ class Keyframes:
         self.config = config.odometry.keyframes
         self.candidates = config.odometry.guided_candidates
         # rienet_schedule triggers: a frame matches its keyframe only when it becomes the next one
-        self.every_frame = config.odometry.rienet_schedule == "every_frame"
+        self.every_frame = config.odometry.rienet_every_frame
         self.registrar = registrar
         self.kiss = kiss
         self.backend = backend

@@ -79,7 +79,7 @@ class LearnedFrontend:
         # On the every-frame schedule each scan is prepared with its target features at once; on the
         # triggers schedule only where RIENet runs (odom.scan_input), and frames where ICP suffices
         # take their fit covariance from kiss-icp's points instead (odom.fit_covariance).
-        self._every_frame = odo.rienet_schedule == "every_frame"
+        self._every_frame = odo.rienet_every_frame
         reg = config.registration
         self._scan_fit = ScanFitCovariance(round(SAMPLE_INFORMATION * reg.num_points), reg.sigma_floor)
 

@@ -97,6 +97,7 @@ def test_interleaved_speed_rounds_and_ratio(kitti_root: Path) -> None:
     kiss = load_config(None)
     kiss.odometry.method = "kiss-icp"
     learned = load_config(None)
+    learned.odometry.rienet_schedule = "every_frame"  # every stage runs on every frame
     done = []
     result = interleaved_speed(frames, kiss, learned, rounds=2, progress=lambda d, t: done.append((d, t)))
     assert done == [(1, 6), (2, 6), (3, 6), (4, 6), (5, 6), (6, 6)]

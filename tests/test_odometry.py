@@ -73,20 +73,21 @@ def test_every_method_writes_its_outputs(kitti_runs: dict[str, Path]) -> None:
         m = metrics(out)
         assert sum(m["fallback_reasons"].values()) == m["fallbacks"], method
     assert metrics(kitti_runs["kiss-icp"])["fallbacks"] == 0  # its only fallback is an unusable scan
-    # On this smooth highway almost every fallback is the prediction fitting the previous scan as
-    # well as RIENet's estimate, not a failed check (measured: 31 of 32, and one ICP moved the estimate).
+    # The default schedule (triggers) runs RIENet frame to frame only on re-initialisations: here the
+    # start alone, where ICP from zero motion fits. ICP from the prediction stands on every other frame,
+    # none beyond the motion model's bounds, so there is no fallback of any kind (the
+    # every-frame tests below check the fallbacks of RIENet's own estimate).
     ours = metrics(kitti_runs["rienet"])
-    reasons = ours["fallback_reasons"]
-    assert reasons["no_better_fit"] >= 28 and ours["fallbacks"] - reasons["no_better_fit"] <= 3
-    assert reasons["bad_scan"] == reasons["icp_rejected"] == 0
+    assert ours["fallbacks"] == 0 and set(ours["fallback_reasons"].values()) == {0}
+    assert ours["reinitialisations"]["start"] == 1 and ours["reinitialisations"]["global_runs"] == 0
+    assert sum(ours["reinitialisations"][k] for k in ("low_rate", "gap", "icp_health")) == 0
     assert metrics(kitti_runs["rienet-only"])["icp_beyond_motion_model"] is None
     # ICP's corrections to the prediction stay below 0.1 m from frame 9 on (measured: 0.144 m at
     # frame 8, then 0.051-0.072 m), so the start settles after 14 frames; kiss-icp keeps no factors.
     assert metrics(kitti_runs["rienet"])["startup_frames"] == 14
     assert metrics(kitti_runs["kiss-icp"])["startup_frames"] is None
-    # Every odometry factor against the ground truth. Measured: mean Mahalanobis^2 4.69 (6 when
-    # calibrated; 13.6 without the start-up term), NEES 0.25 (rotation) and 0.20 (translation),
-    # 0.083 over the 14 start-up factors.
+    # Every odometry factor against the ground truth. Measured: mean Mahalanobis^2 4.08 (6 when
+    # calibrated), NEES 0.48 (rotation) and 0.21 (translation), 0.087 over the 14 start-up factors.
     rows = (kitti_runs["rienet"] / "odometry_factors.csv").read_text().splitlines()[1:]
     assert [int(r.split(",")[0]) for r in rows] == list(range(1, 40))
     assert sum(int(r.split(",")[3]) for r in rows) == 14
@@ -150,7 +151,8 @@ def test_rienet_only_tracks_kitti01_with_guided_matching(kitti_runs: dict[str, P
 def _odometry_only_frontend(kitti_root: Path, refine: bool = True, interval_aware: bool = True, startup: bool = True,
                             **fallback):
     """(learned front end without keyframes, loop closure or motion prior, so that its graph is the
-    odometry chain; KITTI 01) with `fallback` config overrides."""
+    odometry chain; KITTI 01) with `fallback` config overrides, on the every-frame schedule: RIENet's
+    frame-to-frame estimate and its checks run on each frame."""
     from odom.config import load_config
     from odom.datasets import get_sequence
     from odom.learned import LearnedFrontend
@@ -159,6 +161,7 @@ def _odometry_only_frontend(kitti_root: Path, refine: bool = True, interval_awar
     cfg.odometry.refine = refine
     cfg.odometry.interval_aware_prediction = interval_aware
     cfg.odometry.startup.enabled = startup
+    cfg.odometry.rienet_schedule = "every_frame"
     for key, value in fallback.items():
         setattr(cfg.odometry.fallback, key, value)
     cfg.odometry.keyframes.enabled = False
@@ -459,7 +462,10 @@ def test_stage_times_add_up_to_the_frame_time(kitti_runs: dict[str, Path]) -> No
     stages = m["stage_ms"]
     assert set(stages) == {"prepare_ms", "rienet_ms", "refine_ms", "covariance_ms", "keyframe_ms",
                            "loop_closure_ms", "graph_ms", "reinit_ms", "other_ms"}
-    assert stages["rienet_ms"] > 0 and stages["refine_ms"] > 0 and stages["prepare_ms"] > 0
+    # the triggers schedule: no frame-to-frame RIENet (the 10 Hz start's ICP fits, so no global pass
+    # either), RIENet's input prepared only for the keyframes' matches
+    assert stages["rienet_ms"] == 0.0 and stages["reinit_ms"] > 0
+    assert stages["refine_ms"] > 0 and stages["prepare_ms"] > 0 and stages["keyframe_ms"] > 0
     assert metrics(kitti_runs["rienet-only"])["stage_ms"]["refine_ms"] == 0.0  # no ICP refinement
     total = sum(stages.values())
     # the front end's own time, a little under the loop's (scan reading, pose writing)
@@ -480,6 +486,7 @@ def _keyframe_factor_count(kitti_root: Path, frames: int, weights: str = "defaul
     # None: no fit check against the odometry guess (which ICP already fitted)
     cfg.odometry.fallback.better_fit_ratio = fit_ratio
     cfg.mapping.loop_closure.enabled = False
+    cfg.odometry.rienet_schedule = "every_frame"  # frame-to-keyframe matches at keyframes.match_every
     for key, value in keyframes.items():
         setattr(cfg.odometry.keyframes, key, value)
     seq = get_sequence("kitti/01", kitti_root)
@@ -864,15 +871,19 @@ def test_rienet_keeps_the_kitti08_path_at_every_fourth_scan_through_its_turns(ki
 
 
 @pytest.mark.slow
-def test_rienet_neither_stands_nor_seeds_icp_on_a_degenerate_scan(kitti_gt_poses_dir: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize("schedule", ["every_frame", "triggers"])
+def test_rienet_neither_stands_nor_seeds_icp_on_a_degenerate_scan(kitti_gt_poses_dir: Path, tmp_path: Path,
+                                                                   schedule: str) -> None:
     # The KITTI 08 path's first 40 scans (the 400-scan world): scans 16-24 keep 29-196 registration
-    # points. RIENet's estimate passes its checks on 3 of them, where the fit check means little.
-    # Measured: kept there (as the degenerate scan's held ICP start), RPE 0.380 deg per motion;
-    # rejected, 0.217 deg.
+    # points. On every frame RIENet's estimate passes its checks on 3 of them, where the fit check
+    # means little. Measured: kept there (as the degenerate scan's held ICP start), RPE 0.380 deg per
+    # motion; rejected, 0.217 deg. On the triggers schedule RIENet does not run there at all: the
+    # 9 scans keep ICP's start, the same 0.217 deg.
     config = tmp_path / "cut.yaml"
-    config.write_text("data:\n  synthetic:\n    max_frames: 400\n")
+    config.write_text(f"data:\n  synthetic:\n    max_frames: 400\nodometry:\n  rienet_schedule: {schedule}\n")
     run_tool("synthetic/08", "--path-from", str(kitti_gt_poses_dir), "--config", str(config), "--frames", "0:40",
              "--output", str(tmp_path / "out"))
     m = metrics(tmp_path / "out")
-    assert m["fallback_reasons"]["degenerate_scan"] == 3 and m["icp_seeded_by_rienet"] == 0
+    assert m["fallback_reasons"]["degenerate_scan"] == (3 if schedule == "every_frame" else 0)
+    assert m["icp_seeded_by_rienet"] == 0 and m["icp_degenerate"] == 9
     assert m["rpe_rot_deg"] < 0.3

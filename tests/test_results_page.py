@@ -128,10 +128,11 @@ def test_frontend_speed_rows_give_the_rounds_spans_the_stage_split_and_the_ratio
                                                "rounds": [{"baseline_ms": 85.5, "candidate_ms": 124.5},
                                                           {"baseline_ms": 89.5, "candidate_ms": 132.3}]})
     rows = render_table(section, tmp_path).splitlines()
-    assert rows[2] == ("| KITTI raw city, 78 frames | every_frame | 22.2–23.2 | 55.6–58.0 | 2.506 (2.500–2.505) | 2.400 | "
+    assert rows[2] == ("| KITTI raw city, 78 frames | triggers (default) | 22.2–23.2 | 55.6–58.0 | 2.506 (2.500–2.505) | 2.400 | "
                        "12.2 / 14.1 / 18.5 / 1.6 / 2.8 / 3.1 / 7.3 |")
-    assert rows[3].startswith("|  | triggers | 22.2–23.2 |")
-    assert rows[4] == "| KITTI 01 highway, 40 frames | every_frame | 85.5–89.5 | 124.5–132.3 | 1.465 (1.456–1.478) | 1.400 | – |"
+    assert rows[3].startswith("|  | every_frame | 22.2–23.2 |")
+    assert rows[4] == ("| KITTI 01 highway, 40 frames | triggers (default) | 85.5–89.5 | 124.5–132.3 | 1.465 (1.456–1.478) | "
+                       "1.400 | – |")
 
 
 def test_list_names_every_section_with_its_commands() -> None:
