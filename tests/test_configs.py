@@ -72,3 +72,15 @@ def test_the_option_count() -> None:
 @pytest.mark.parametrize("key", ["icp_fallback", "refine_method"])
 def test_options_that_added_nothing_are_gone(key: str) -> None:
     assert key not in PipelineConfig().odometry.keyframes.model_dump()
+
+
+def test_rienet_runs_on_every_frame_only_where_its_schedule_or_its_role_says() -> None:
+    from odom.config import apply_run_options, load_config
+
+    default = load_config(None)
+    assert default.odometry.rienet_schedule == "triggers" and default.odometry.rienet_every_frame is False
+    assert apply_run_options(load_config(None), "rienet-only").odometry.rienet_every_frame is True  # its odometry
+    assert apply_run_options(load_config(None), "rienet", refine=False).odometry.rienet_every_frame is True
+    every = load_config(None)
+    every.odometry.rienet_schedule = "every_frame"
+    assert every.odometry.rienet_every_frame is True

@@ -466,7 +466,8 @@ def test_stage_times_add_up_to_the_frame_time(kitti_runs: dict[str, Path]) -> No
     # either), RIENet's input prepared only for the keyframes' matches
     assert stages["rienet_ms"] == 0.0 and stages["reinit_ms"] > 0
     assert stages["refine_ms"] > 0 and stages["prepare_ms"] > 0 and stages["keyframe_ms"] > 0
-    assert metrics(kitti_runs["rienet-only"])["stage_ms"]["refine_ms"] == 0.0  # no ICP refinement
+    only = metrics(kitti_runs["rienet-only"])["stage_ms"]
+    assert only["refine_ms"] == 0.0 and only["rienet_ms"] > 0  # no ICP refinement: RIENet on every frame
     total = sum(stages.values())
     # the front end's own time, a little under the loop's (scan reading, pose writing)
     assert 0.6 * m["seconds_per_frame"] * 1e3 < total <= 1.01 * m["seconds_per_frame"] * 1e3
