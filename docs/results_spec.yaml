@@ -231,13 +231,14 @@ groups:
 
   - title: Odometry
     intro: |
-      `rienet` is the default pipeline: RIENet frame to frame (guided matching and its checks), kiss-icp's refinement on its
-      local map, keyframes, loop closure and the GTSAM pose graph; `kiss-icp` is kiss-icp alone. RPE is per frame; t_rel [%]
-      and r_rel [deg/100 m] are the KITTI devkit's drift over segments of 100–800 m (KITTI 01's 39 m sample has none); ATE
-      is after SE(3) alignment; the end error is the last frame's position error with the first poses made to coincide, the
-      drift a loop closure removes and ATE's alignment spreads out. `synthetic/NN` is a simulated 64-beam sensor driven
-      through a procedural town along the ground-truth path of KITTI sequence NN: the same path and devkit metric as the
-      real sequence, not comparable with published figures on its real scans.
+      `rienet` is the default pipeline (kiss-icp from the prediction, re-initialised by RIENet where the prediction cannot
+      be trusted, RIENet on each keyframe as it begins, loop closure, the GTSAM pose graph); `rienet, every_frame` adds
+      RIENet's guided match on every frame; `kiss-icp` is kiss-icp alone. RPE is per frame; t_rel [%] and r_rel [deg/100 m]
+      are the KITTI devkit's drift over segments of 100–800 m (KITTI 01's 39 m sample has none); ATE is after SE(3)
+      alignment; the end error is the last frame's position error with the first poses made to coincide, the drift a loop
+      closure removes and ATE's alignment spreads out. `synthetic/NN` is a simulated 64-beam sensor driven through a
+      procedural town along the ground-truth path of KITTI sequence NN: the same path and devkit metric as the real
+      sequence, not comparable with published figures on its real scans.
     sections:
       - name: kitti01
         title: KITTI 01 (40 frames, ~39 m of highway)
@@ -263,30 +264,29 @@ groups:
             - {labels: [kiss-icp], file: odometry.json, method: kiss-icp}
             - {labels: [rienet], file: odometry.json, method: rienet}
         notes: |
-          No accepted RIENet estimate departs from the constant-velocity prediction by 3 kiss-icp thresholds here
-          (`fallback.seed_icp_beyond_thresholds`), so ICP always starts from the prediction and the chain is kiss-icp's: the RPE
-          agrees to 13 significant digits. RIENet still sets the odometry factors' covariances where its estimate passes the
-          checks. Every round is below 1.5× kiss-icp's time; `--frames 20:40` gives kiss-icp's figures too. At `0:40:2`,
-          `0:40:3`, `0:40:4` the start comes from the speed sweep (docs/decisions.md): `rienet` 0.0612° / 3.31 cm, 0.0625° /
-          3.80 cm, 0.0764° / 4.67 cm; kiss-icp 0.0634° / 3.24, 0.0705° / 4.22, 0.0804° / 4.52 cm.
+          RIENet does not run frame to frame here: at the 10 Hz start ICP from zero motion fits within 0.5 m
+          (`reinit.global_fit_m`), and every other frame takes kiss-icp from the prediction, so the chain is kiss-icp's (the RPE
+          agrees to 12 significant digits). RIENet runs on each keyframe as it begins, for their factors (none fits clearly
+          better than the odometry here) and the live inlier map.
 
       - name: synthetic-kitti-paths
         title: Synthetic sensor along the KITTI paths
         intro: |
           Eight KITTI ground-truth paths (`../shared/data/kitti-gt-poses/NN.txt`), held out but for the degeneracy check's
-          thresholds (set on 08's start); only 08's `rienet` row has that check and the bounded re-initialisation. The `rienet,
-          triggers` rows are the code as it is with `rienet_schedule: triggers`.
+          thresholds (set on 08's start). `rienet` is the default (RIENet on re-initialisations and keyframes); `rienet,
+          every_frame` runs RIENet on every frame, and its rows but 08's ran without the degeneracy check and the bounded
+          re-initialisation.
         configs:
-          - {name: triggers.yaml, text: "odometry: {rienet_schedule: triggers}"}
+          - {name: every_frame.yaml, text: "odometry: {rienet_schedule: every_frame}"}
         commands:
           - >-
             python tools/bench_odometry.py synthetic/00 synthetic/02 synthetic/05 synthetic/06
             synthetic/07 synthetic/08 synthetic/09 synthetic/10
-            --path-from ../shared/data/kitti-gt-poses --methods kiss-icp,rienet --output {out}
+            --path-from ../shared/data/kitti-gt-poses --methods kiss-icp,rienet --config {out}/every_frame.yaml --output {out}
           - >-
             python tools/bench_odometry.py synthetic/00 synthetic/02 synthetic/05 synthetic/06
             synthetic/07 synthetic/08 synthetic/09 synthetic/10
-            --path-from ../shared/data/kitti-gt-poses --methods rienet --config {out}/triggers.yaml --output {out}/triggers
+            --path-from ../shared/data/kitti-gt-poses --methods rienet --output {out}/triggers
         table:
           source: odometry
           labels: [path, method]
@@ -300,44 +300,42 @@ groups:
             - {header: loop closures, cell: "{loop_closures}"}
           rows:
             - {labels: ["00: 4541 frames, 3.72 km", kiss-icp], file: odometry.json, sequence: synthetic/00, method: kiss-icp}
-            - {labels: ["", rienet], file: odometry.json, sequence: synthetic/00, method: rienet}
-            - {labels: ["", "rienet, triggers"], file: triggers/odometry.json, sequence: synthetic/00, method: rienet}
+            - {labels: ["", rienet], file: triggers/odometry.json, sequence: synthetic/00, method: rienet}
+            - {labels: ["", "rienet, every_frame"], file: odometry.json, sequence: synthetic/00, method: rienet}
             - {labels: ["02: 4661 frames, 5.1 km", kiss-icp], file: odometry.json, sequence: synthetic/02, method: kiss-icp}
-            - {labels: ["", rienet], file: odometry.json, sequence: synthetic/02, method: rienet}
-            - {labels: ["", "rienet, triggers"], file: triggers/odometry.json, sequence: synthetic/02, method: rienet}
+            - {labels: ["", rienet], file: triggers/odometry.json, sequence: synthetic/02, method: rienet}
+            - {labels: ["", "rienet, every_frame"], file: odometry.json, sequence: synthetic/02, method: rienet}
             - {labels: ["05: 2761 frames, 2.21 km, a 7 s stop", kiss-icp], file: odometry.json, sequence: synthetic/05, method: kiss-icp}
-            - {labels: ["", rienet], file: odometry.json, sequence: synthetic/05, method: rienet}
-            - {labels: ["", "rienet, triggers"], file: triggers/odometry.json, sequence: synthetic/05, method: rienet}
+            - {labels: ["", rienet], file: triggers/odometry.json, sequence: synthetic/05, method: rienet}
+            - {labels: ["", "rienet, every_frame"], file: odometry.json, sequence: synthetic/05, method: rienet}
             - {labels: ["06: 1101 frames, 1.23 km", kiss-icp], file: odometry.json, sequence: synthetic/06, method: kiss-icp}
-            - {labels: ["", rienet], file: odometry.json, sequence: synthetic/06, method: rienet}
-            - {labels: ["", "rienet, triggers"], file: triggers/odometry.json, sequence: synthetic/06, method: rienet}
+            - {labels: ["", rienet], file: triggers/odometry.json, sequence: synthetic/06, method: rienet}
+            - {labels: ["", "rienet, every_frame"], file: odometry.json, sequence: synthetic/06, method: rienet}
             - {labels: ["07: 1101 frames, 0.69 km, a 5 s stop", kiss-icp], file: odometry.json, sequence: synthetic/07, method: kiss-icp}
-            - {labels: ["", rienet], file: odometry.json, sequence: synthetic/07, method: rienet}
-            - {labels: ["", "rienet, triggers"], file: triggers/odometry.json, sequence: synthetic/07, method: rienet}
+            - {labels: ["", rienet], file: triggers/odometry.json, sequence: synthetic/07, method: rienet}
+            - {labels: ["", "rienet, every_frame"], file: odometry.json, sequence: synthetic/07, method: rienet}
             - {labels: ["08: 4071 frames, 3.22 km", kiss-icp], file: odometry.json, sequence: synthetic/08, method: kiss-icp}
-            - {labels: ["", rienet], file: odometry.json, sequence: synthetic/08, method: rienet}
-            - {labels: ["", "rienet, triggers"], file: triggers/odometry.json, sequence: synthetic/08, method: rienet}
+            - {labels: ["", rienet], file: triggers/odometry.json, sequence: synthetic/08, method: rienet}
+            - {labels: ["", "rienet, every_frame"], file: odometry.json, sequence: synthetic/08, method: rienet}
             - {labels: ["09: 1591 frames, 1.71 km", kiss-icp], file: odometry.json, sequence: synthetic/09, method: kiss-icp}
-            - {labels: ["", rienet], file: odometry.json, sequence: synthetic/09, method: rienet}
-            - {labels: ["", "rienet, triggers"], file: triggers/odometry.json, sequence: synthetic/09, method: rienet}
+            - {labels: ["", rienet], file: triggers/odometry.json, sequence: synthetic/09, method: rienet}
+            - {labels: ["", "rienet, every_frame"], file: odometry.json, sequence: synthetic/09, method: rienet}
             - {labels: ["10: 1201 frames, 0.92 km", kiss-icp], file: odometry.json, sequence: synthetic/10, method: kiss-icp}
-            - {labels: ["", rienet], file: odometry.json, sequence: synthetic/10, method: rienet}
-            - {labels: ["", "rienet, triggers"], file: triggers/odometry.json, sequence: synthetic/10, method: rienet}
+            - {labels: ["", rienet], file: triggers/odometry.json, sequence: synthetic/10, method: rienet}
+            - {labels: ["", "rienet, every_frame"], file: odometry.json, sequence: synthetic/10, method: rienet}
         notes: |
-          - Where the path revisits itself (00, 05, 06, 07, 08) `rienet`'s ATE is below kiss-icp's. On 09 and 10 (no revisits)
-          it is kiss-icp's chain with the few ICP starts that RIENet moves beyond kiss-icp's correspondence window; each
-          changes the map that later frames register against, so the two chains are independent draws of the same ICP noise.
+          - `rienet` has the lower ATE than kiss-icp on all eight paths and the lower t_rel on six (00 −23 %, 02 −29 %, 07 −11
+          %, 08 −70 %, 09 and 10 −1 %; 05 +3 %, 06 +10 %); its end error is higher on 06 (0.45 m against 0.36 m) and 08.
           - synthetic/08 starts degenerate (scans 16–24 keep 29–196 registration points, 0.2–0.4 m per frame): kiss-icp's ICP
           diverges there and keeps its results, while the learned front end keeps ICP's start on those 9 scans
           (`odometry.degeneracy`). kiss-icp from frame 30 (`--method kiss-icp --frames 30:4071`) reaches t_rel 0.189 % and ATE
-          1.125 m. `rienet`'s end error (9.13 m against kiss-icp's 6.60 m) is a heading offset from that start, which ATE and
+          1.125 m. `rienet`'s end error (9.22 m against kiss-icp's 6.60 m) is a heading offset from that start, which ATE and
           t_rel do not see.
-          - On synthetic/02 `rienet` is behind kiss-icp, per frame not significantly (paired +0.00016 ± 0.00019°, +0.00003 ±
-          0.00011 m); its 8 right closures come too late (frames 4595–4623). Both lose ~3° at frames 921 and 949 (scans of
-          18.7k and 13.1k points), most of both ATEs.
-          - `triggers` against `rienet` (whose rows but 08's differ in more than the schedule): t_rel within 2 % on 07, 09 and
-          10, lower on 00 (−6 %) and 02 (−31 %: 30 closures, ATE 2.92 m), higher on 05 (+18 %), 06 (+23 %) and 08 (+17 %).
-          Against kiss-icp: the lower ATE on every path, the higher t_rel on 05 (+3 %) and 06 (+10 %).
+          - On synthetic/02 `rienet, every_frame`'s 8 right closures come too late (frames 4595–4623); `rienet` closes 30 loops.
+          All lose ~3° at frames 921 and 949 (scans of 18.7k and 13.1k points).
+          - `rienet` against `rienet, every_frame`: t_rel within 2 % on 07, 09 and 10, lower on 00 (−6 %) and 02 (−31 %), higher
+          on 05 (+18 %), 06 (+23 %) and 08 (+17 %), where RIENet's sampling seed moves it as much ("RIENet only where it can
+          change the outcome").
 
       - name: town
         title: The synthetic town (1 km with a revisit)
@@ -364,47 +362,43 @@ groups:
       - name: schedule-accuracy
         title: RIENet only where it can change the outcome (`rienet_schedule`)
         intro: |
-          `every_frame` (the default) runs RIENet on every frame; `triggers` only on re-initialisations and keyframes
+          `triggers` (the default) runs RIENet only on re-initialisations and keyframes, `every_frame` on every frame
           (docs/decisions.md). Other jobs shared the CPU. `registration.seed` draws RIENet's 2048 points from each scan's
           voxels: the seed-1 runs repeat the 08 path with other draws, everything else the same.
         configs:
-          - {name: triggers.yaml, text: "odometry: {rienet_schedule: triggers}"}
-          - {name: sparse16_triggers.yaml, text: "{data: {synthetic: {beams: 16, azimuth_steps: 1000}}, odometry: {rienet_schedule: triggers}}"}
-          - {name: sweep_triggers.yaml, text: "{data: {synthetic: {seed: 1290192804, sweep_distortion: true}}, odometry: {rienet_schedule: triggers}}"}
-          - name: skewed_triggers.yaml
-            text: "{data: {synthetic: {seed: 1290192804, sweep_distortion: true}}, odometry: {rienet_schedule: triggers, kiss_icp: {deskew: false}}}"
+          - {name: every_frame.yaml, text: "odometry: {rienet_schedule: every_frame}"}
+          - {name: every_frame_seed1.yaml, text: "{odometry: {rienet_schedule: every_frame}, registration: {seed: 1}}"}
           - {name: seed1.yaml, text: "registration: {seed: 1}"}
-          - {name: triggers_seed1.yaml, text: "{odometry: {rienet_schedule: triggers}, registration: {seed: 1}}"}
         commands:
           - python tools/run_sequence.py synthetic/town --method kiss-icp --no-progress --output {out}/town_kiss-icp
-          - python tools/run_sequence.py synthetic/town --no-progress --output {out}/town_every_frame
-          - python tools/run_sequence.py synthetic/town --config {out}/triggers.yaml --no-progress --output {out}/town_triggers
+          - python tools/run_sequence.py synthetic/town --config {out}/every_frame.yaml --no-progress --output {out}/town_every_frame
+          - python tools/run_sequence.py synthetic/town --no-progress --output {out}/town_triggers
           - >-
-            python tools/run_sequence.py synthetic/08 --path-from ../shared/data/kitti-gt-poses
+            python tools/run_sequence.py synthetic/08 --path-from ../shared/data/kitti-gt-poses --config {out}/every_frame.yaml
             --no-progress --output {out}/syn08_every_frame
           - >-
-            python tools/run_sequence.py synthetic/08 --path-from ../shared/data/kitti-gt-poses --config {out}/triggers.yaml
+            python tools/run_sequence.py synthetic/08 --path-from ../shared/data/kitti-gt-poses
             --no-progress --output {out}/syn08_triggers
           - >-
-            python tools/run_sequence.py synthetic/08 --path-from ../shared/data/kitti-gt-poses --config {out}/seed1.yaml
+            python tools/run_sequence.py synthetic/08 --path-from ../shared/data/kitti-gt-poses --config {out}/every_frame_seed1.yaml
             --no-progress --output {out}/syn08_every_frame_seed1
           - >-
-            python tools/run_sequence.py synthetic/08 --path-from ../shared/data/kitti-gt-poses --config {out}/triggers_seed1.yaml
+            python tools/run_sequence.py synthetic/08 --path-from ../shared/data/kitti-gt-poses --config {out}/seed1.yaml
             --no-progress --output {out}/syn08_triggers_seed1
-          - python tools/bench_odometry.py kitti/01 --data-root ../shared/data/kitti --drop-frames 0.3 --drop-seed 1 --methods rienet --output {out}/ef_drop_kitti01
-          - python tools/bench_odometry.py kitti/01 --data-root ../shared/data/kitti --drop-frames 0.3 --drop-seed 1 --methods rienet --config {out}/triggers.yaml --output {out}/drop_kitti01
-          - python tools/bench_odometry.py synthetic/town --drop-frames 0.3 --drop-seed 1 --methods rienet,rienet-no-loop-closure --output {out}/ef_drop_town
+          - python tools/bench_odometry.py kitti/01 --data-root ../shared/data/kitti --drop-frames 0.3 --drop-seed 1 --methods rienet --config {out}/every_frame.yaml --output {out}/ef_drop_kitti01
+          - python tools/bench_odometry.py kitti/01 --data-root ../shared/data/kitti --drop-frames 0.3 --drop-seed 1 --methods rienet --output {out}/drop_kitti01
           - >-
-            python tools/bench_odometry.py synthetic/town --drop-frames 0.3 --drop-seed 1 --methods rienet,rienet-no-loop-closure --config {out}/triggers.yaml
+            python tools/bench_odometry.py synthetic/town --drop-frames 0.3 --drop-seed 1 --methods rienet,rienet-no-loop-closure
+            --config {out}/every_frame.yaml --output {out}/ef_drop_town
+          - >-
+            python tools/bench_odometry.py synthetic/town --drop-frames 0.3 --drop-seed 1 --methods rienet,rienet-no-loop-closure
             --output {out}/drop_town
-          - python tools/bench_odometry.py synthetic/08 --path-from ../shared/data/kitti-gt-poses/08.txt --drop-frames 0.3 --drop-seed 1 --methods rienet --output {out}/ef_drop_syn08
           - >-
             python tools/bench_odometry.py synthetic/08 --path-from ../shared/data/kitti-gt-poses/08.txt --drop-frames 0.3 --drop-seed 1 --methods rienet
-            --config {out}/triggers.yaml --output {out}/drop_syn08
-          - python tools/bench_odometry.py synthetic/town16 --config {out}/sparse16_triggers.yaml --methods rienet --output {out}/town16
-          - python tools/bench_odometry.py synthetic/town16 --config {out}/sparse16_triggers.yaml --drop-frames 0.3 --drop-seed 1 --methods rienet --output {out}/drop_town16
-          - python tools/bench_odometry.py synthetic/town-sweep --config {out}/sweep_triggers.yaml --methods rienet,rienet-no-loop-closure --output {out}/deskewed
-          - python tools/bench_odometry.py synthetic/town-sweep --config {out}/skewed_triggers.yaml --methods rienet --output {out}/skewed
+            --config {out}/every_frame.yaml --output {out}/ef_drop_syn08
+          - >-
+            python tools/bench_odometry.py synthetic/08 --path-from ../shared/data/kitti-gt-poses/08.txt --drop-frames 0.3 --drop-seed 1 --methods rienet
+            --output {out}/drop_syn08
         table:
           source: odometry
           labels: [sequence, method]
@@ -431,22 +425,16 @@ groups:
             - {labels: ["", "rienet, triggers"], file: drop_town/odometry.json, method: rienet}
             - {labels: ["synthetic/08, 30 % dropped (2834 of 4071)", "rienet, every_frame"], file: ef_drop_syn08/odometry.json, method: rienet}
             - {labels: ["", "rienet, triggers"], file: drop_syn08/odometry.json, method: rienet}
-            - {labels: ["synthetic/town16, 16 beams, 1046 frames", "rienet, triggers"], file: town16/odometry.json, method: rienet}
-            - {labels: ["synthetic/town16, 30 % dropped (734 of 1046)", "rienet, triggers"], file: drop_town16/odometry.json, method: rienet}
-            - {labels: ["synthetic/town-sweep, deskewed", "rienet, triggers"], file: deskewed/odometry.json, method: rienet}
-            - {labels: ["synthetic/town-sweep, left skewed", "rienet, triggers"], file: skewed/odometry.json, method: rienet}
         notes: |
-          - On KITTI 01 both give kiss-icp's trajectory, also with 30 % dropped. On the town `triggers` is slightly better in
-          t_rel, ATE and end error and within 0.2 % in RPE; with 30 % dropped it is better in t_rel and ATE (0.142 % against
-          0.143 %, 0.207 m against 0.209 m). The rows' times come from runs under different loads: the speed of the two
-          schedules is measured in "The front ends frame by frame".
-          - The 16-beam and deskewing rows compare with their sections' tables: within ±2 % or better in t_rel and ATE (16 beams
-          0.440 % against 0.442 %, with drops 0.500 % against 0.506 %, deskewed 0.130 % against 0.140 %).
+          - On KITTI 01 both give kiss-icp's trajectory, also with 30 % dropped; in every condition of "Frame steps and dropped
+          frames" both give the same figures to every digit. On the town `triggers` is slightly better in t_rel, ATE and end
+          error and within 0.2 % in RPE, also with 30 % dropped. The times are from runs under different loads (speed: "The
+          front ends frame by frame").
           - Along the KITTI 08 path the sampling seed moves t_rel as much as the schedule does: `every_frame` 0.121 % and 0.140
-          % (seeds 0 and 1), `triggers` 0.141 % and 0.132 %. Over the two seeds `triggers` has a 5 % higher t_rel (0.137 %
-          against 0.130 %) and a 6 % lower ATE (0.592 m against 0.631 m); RPE is within 0.5 % in every run. The loop closures
-          differ run to run (28–30), and with them the segment errors t_rel sees. With 30 % dropped (seed 0) `triggers` has a
-          2 % higher t_rel (0.140 % against 0.137 %), the same ATE (0.415 m) and end error (10.2 m).
+          % (seeds 0 and 1), `triggers` 0.141 % and 0.132 %; over both seeds `triggers` has a 5 % higher t_rel (0.137 % against
+          0.130 %) and a 6 % lower ATE (0.592 m against 0.631 m), RPE within 0.5 % in every run. The loop closures (28–30)
+          differ run to run, and with them the segments t_rel sees. With 30 % dropped `triggers` has a 2 % higher t_rel (0.140 %
+          against 0.137 %), the same ATE (0.415 m) and end error (10.2 m).
 
       - name: dropped-frames
         title: A lossy sensor link (30 % of the frames dropped)
@@ -483,7 +471,7 @@ groups:
             - {labels: [synthetic/08 (2834 of 4071), kiss-icp], file: syn08/odometry.json, method: kiss-icp}
             - {labels: [synthetic/08 (2834 of 4071), rienet], file: syn08/odometry.json, method: rienet}
         notes: |
-          With every frame kiss-icp's t_rel is 0.469 % on synthetic/08 and 0.1438 % on the town. On KITTI 01 (about 1 m per
+          With every frame kiss-icp's t_rel is 0.469 % on synthetic/08 and 0.1427 % on the town. On KITTI 01 (about 1 m per
           frame, inside kiss-icp's threshold) the gaps cost it little.
 
       - name: deskewing
@@ -510,8 +498,9 @@ groups:
             - {labels: [left skewed, kiss-icp], file: skewed/odometry.json, method: kiss-icp}
             - {labels: [left skewed, rienet], file: skewed/odometry.json, method: rienet}
         notes: |
-          Deskewed, `rienet`'s per-frame RPE equals kiss-icp's (paired −0.00008 ± 0.00019°, −0.004 ± 0.24 mm); it deskews once,
-          by the previous frame's motion, as kiss-icp does.
+          Deskewed, `rienet`'s per-frame RPE is within two standard errors of kiss-icp's (paired +0.00011 ± 0.00010°, +0.20 ±
+          0.12 mm); it deskews once, by the previous frame's motion, as kiss-icp does. Left skewed, the closures keep its end
+          error at 0.85 m where kiss-icp's reaches 9.0 m.
 
   - title: Where the motion model breaks
     intro: |
@@ -578,24 +567,21 @@ groups:
             - {labels: ["synthetic/08, 400 scans", "drop 30 %", rienet], file: synthetic_08/drop30pct/rienet/metrics.json, method: rienet}
         notes: |
           - kiss-icp alone loses KITTI 01 at every 8th frame (8 m, a 21° turn). Both re-initialisations keep it, from the speed
-          sweep's arcs (docs/decisions.md); at every 2nd and 4th frame they agree within 0.3 %. RIENet's global estimate wins
-          no re-initialisation here (MODEL_CARD), FPFH's 0–1 per run.
+          sweep's arcs (docs/decisions.md); at every 2nd and 4th frame they agree within 0.3 %. RIENet's global estimate wins no
+          re-initialisation here (MODEL_CARD), FPFH's 0–1 per run.
           - Along the KITTI 08 path `rienet` has the lowest t_rel at every frame (0.40 %; kiss-icp+fpfh and kiss-icp 0.57 %),
           every 2nd (0.64 %; 1.42 %, 4.96 %), every 4th (1.41 %; 7.52 %, 28.79 %) and with 30 % dropped (1.29 %; 1.36 %, 4.58
-          %): the motion bounds, the arcs about a low rate's prediction, the interval-aware prediction and the degeneracy
-          check. At every 8th frame `rienet` and `kiss-icp+fpfh` run the same chain (4.35 %, kiss-icp 37.7 %): the arcs, no
-          global estimate kept.
+          %): the motion bounds, the arcs about a low rate's prediction, the interval-aware prediction and the degeneracy check.
+          At every 8th frame `rienet` and `kiss-icp+fpfh` run the same chain (4.35 %, kiss-icp 37.7 %): the arcs, no global
+          estimate kept.
           - Time per re-initialisation, the speed sweep and the hypotheses' ICP included (training shared the 2 cores): on KITTI
-          01 `rienet` 0.60, 0.65 and 0.93 s and `kiss-icp+fpfh` 3.06, 2.83 and 3.45 s at steps 2, 4 and 8 (5.1×, 4.3×, 3.7×),
-          0.70 s against 2.67 s with 30 % dropped (3.8×). The global registration alone, RIENet from no guess (both scans'
-          input prepared) against FPFH+RANSAC: 0.13–0.21 s against 2.47–2.75 s (13–21×), 0.18 s against 2.49 s with drops. The
-          rest, the same for both, is the hypotheses' ICP and the sweep. On the smaller synthetic scans the global
-          registrations take 0.10–0.16 s and 0.27–0.47 s. At KITTI 01's 10 Hz start neither global registration runs
-          (`reinit.global_fit_m`): 0.20 s and 0.18 s.
+          01 `rienet` 0.60, 0.56 and 0.77 s and `kiss-icp+fpfh` 2.55, 2.51 and 3.10 s at steps 2, 4 and 8 (4.3×, 4.5×, 4.0×),
+          0.63 s against 2.72 s with 30 % dropped (4.3×). The global registration alone, RIENet from no guess (both scans' input
+          prepared) against FPFH+RANSAC: 0.13–0.17 s against 2.17–2.51 s (13–17×). The rest, the same for both, is the
+          hypotheses' ICP and the sweep. On the smaller synthetic scans the global registrations take 0.13–0.22 s and 0.20–0.67
+          s. At KITTI 01's 10 Hz start neither global registration runs (`reinit.global_fit_m`): 0.18 s and 0.17 s.
           - At full rate on KITTI 01 every method gives kiss-icp's figures. On the 08 path's first 400 scans `rienet` has 0.39×
           kiss-icp's RPE in rotation, its end error (9.40 m against 9.47 m) and a higher ATE (0.713 m against 0.448 m).
-          RIENet's estimate on the degenerate scans of its start is neither kept nor an ICP start (docs/decisions.md); kept,
-          t_rel was 1.89 %, end error 64.1 m.
 
   - title: Speed
     intro: |
@@ -611,12 +597,12 @@ groups:
           features), rienet the frame-to-frame match and its checks, refine kiss-icp's ICP. "Without re-initialisation" takes
           the start's one-off re-initialisation out.
         configs:
-          - {name: triggers.yaml, text: "odometry: {rienet_schedule: triggers}"}
+          - {name: every_frame.yaml, text: "odometry: {rienet_schedule: every_frame}"}
         commands:
-          - python tools/bench_speed.py ../shared/data/kitti-raw-2011_09_26/velodyne --rounds 2 --json {out}/city_every_frame.json
-          - python tools/bench_speed.py ../shared/data/kitti-raw-2011_09_26/velodyne --rounds 2 --config {out}/triggers.yaml --json {out}/city_triggers.json
-          - python tools/bench_speed.py kitti/01 --data-root ../shared/data/kitti --rounds 3 --json {out}/kitti01_every_frame.json
-          - python tools/bench_speed.py kitti/01 --data-root ../shared/data/kitti --rounds 3 --config {out}/triggers.yaml --json {out}/kitti01_triggers.json
+          - python tools/bench_speed.py ../shared/data/kitti-raw-2011_09_26/velodyne --rounds 2 --json {out}/city_triggers.json
+          - python tools/bench_speed.py ../shared/data/kitti-raw-2011_09_26/velodyne --rounds 2 --config {out}/every_frame.yaml --json {out}/city_every_frame.json
+          - python tools/bench_speed.py kitti/01 --data-root ../shared/data/kitti --rounds 3 --json {out}/kitti01_triggers.json
+          - python tools/bench_speed.py kitti/01 --data-root ../shared/data/kitti --rounds 3 --config {out}/every_frame.yaml --json {out}/kitti01_every_frame.json
         table:
           source: frontend-speed
           labels: [scans, schedule]
@@ -628,17 +614,17 @@ groups:
             - header: "rienet by stage [ms/frame]: prepare / rienet / refine / covariance / keyframe / reinit / other"
               cell: "{prepare_ms:.1f} / {rienet_ms:.1f} / {refine_ms:.1f} / {covariance_ms:.1f} / {keyframe_ms:.1f} / {reinit_ms:.1f} / {other_ms:.1f}"
           rows:
-            - {labels: ["KITTI raw city, 78 frames", every_frame], file: city_every_frame.json}
-            - {labels: ["", triggers], file: city_triggers.json}
-            - {labels: ["KITTI 01 highway, 40 frames", every_frame], file: kitti01_every_frame.json}
-            - {labels: ["", triggers], file: kitti01_triggers.json}
+            - {labels: ["KITTI raw city, 78 frames", "triggers (default)"], file: city_triggers.json}
+            - {labels: ["", every_frame], file: city_every_frame.json}
+            - {labels: ["KITTI 01 highway, 40 frames", "triggers (default)"], file: kitti01_triggers.json}
+            - {labels: ["", every_frame], file: kitti01_every_frame.json}
         notes: |
-          No other job on the CPU. `triggers` is within 1.2× on KITTI 01 (1.18×) and misses it on the city scans (1.24×): there
-          kiss-icp takes 24 ms a frame and `triggers` adds about 5.5 ms: the ICP-only frames' fit covariance (1.9 ms,
+          No other job on the CPU. The default (`triggers`) is within 1.2× on KITTI 01 (1.18×) and misses it on the city scans
+          (1.24×), where it adds a fixed ~11 ms a frame to kiss-icp's 43 ms: the ICP-only frames' fit covariance (3.3 ms,
           docs/decisions.md), the degeneracy check's normals and information (in refine), keyframes, the graph and bookkeeping.
-          Both build a KD-tree per scan and query it single-threaded: OpenMP queries of a few hundred points cost more than they
-          save, the more so with the other core busy. `every_frame` takes 2.42× and 1.45×. At both 10 Hz starts ICP from zero
-          motion fits within 0.5 m, so RIENet's global pass does not run (`reinit.global_fit_m`).
+          Both KD-trees per scan are queried single-threaded: OpenMP queries of a few hundred points cost more than they save,
+          the more so with the other core busy. `every_frame` takes 2.74× and 1.42×. At both 10 Hz starts ICP from zero motion
+          fits within 0.5 m, so RIENet's global pass does not run (`reinit.global_fit_m`).
 
       - name: registration-speed
         title: Registration
@@ -688,7 +674,8 @@ groups:
   - title: Ablations
     intro: |
       Options that are in the code, measured against the default with the option's config and nothing else changed. Each
-      table gives the commands of both sides.
+      table gives the commands of both sides. All ran RIENet on every frame (`rienet_schedule: every_frame`), where its
+      frame-to-frame estimate takes part in each frame.
     sections:
       - name: ablation-seed-gate
         title: ICP seeds only beyond kiss-icp's correspondence window
@@ -698,8 +685,11 @@ groups:
           kiss-icp matches, ICP from the prediction reaches the same correspondences (set from that window, not tuned). `null`
           lets every accepted estimate seed ICP. Each cell is every seed / the default.
         configs:
-          - {name: every_seed.yaml, text: "odometry: {fallback: {seed_icp_beyond_thresholds: null}}"}
-          - {name: every_seed16.yaml, text: "{data: {synthetic: {beams: 16, azimuth_steps: 1000}}, odometry: {fallback: {seed_icp_beyond_thresholds: null}}}"}
+          - {name: every_frame.yaml, text: "odometry: {rienet_schedule: every_frame}"}
+          - {name: every_frame16.yaml, text: "{data: {synthetic: {beams: 16, azimuth_steps: 1000}}, odometry: {rienet_schedule: every_frame}}"}
+          - {name: every_seed.yaml, text: "odometry: {rienet_schedule: every_frame, fallback: {seed_icp_beyond_thresholds: null}}"}
+          - name: every_seed16.yaml
+            text: "{data: {synthetic: {beams: 16, azimuth_steps: 1000}}, odometry: {rienet_schedule: every_frame, fallback: {seed_icp_beyond_thresholds: null}}}"
         commands:
           - >-
             python tools/bench_odometry.py synthetic/00 synthetic/05 synthetic/06 synthetic/07 synthetic/08
@@ -708,11 +698,11 @@ groups:
           - >-
             python tools/bench_odometry.py synthetic/00 synthetic/05 synthetic/06 synthetic/07 synthetic/08
             synthetic/09 synthetic/10 --path-from ../shared/data/kitti-gt-poses --methods rienet
-            --output {out}/default
+            --config {out}/every_frame.yaml --output {out}/default
           - python tools/bench_odometry.py synthetic/town --methods rienet --config {out}/every_seed.yaml --output {out}/every_seed_town
-          - python tools/bench_odometry.py synthetic/town --methods rienet --output {out}/default_town
+          - python tools/bench_odometry.py synthetic/town --methods rienet --config {out}/every_frame.yaml --output {out}/default_town
           - python tools/bench_odometry.py synthetic/town16 --methods rienet --config {out}/every_seed16.yaml --output {out}/every_seed_town16
-          - python tools/bench_odometry.py synthetic/town16 --methods rienet --config configs/sparse16.yaml --output {out}/default_town16
+          - python tools/bench_odometry.py synthetic/town16 --methods rienet --config {out}/every_frame16.yaml --output {out}/default_town16
         table:
           source: odometry
           labels: [sequence]
@@ -750,10 +740,11 @@ groups:
           Of closures that disagree the largest agreeing set stays in the graph. synthetic/08, whose two wrong closures
           (revisits in the opposite direction) pass every registration gate:
         configs:
-          - {name: no_check.yaml, text: "mapping: {loop_closure: {consistency_check: false}}"}
+          - {name: every_frame.yaml, text: "odometry: {rienet_schedule: every_frame}"}
+          - {name: no_check.yaml, text: "{odometry: {rienet_schedule: every_frame}, mapping: {loop_closure: {consistency_check: false}}}"}
         commands:
           - python tools/bench_odometry.py synthetic/08 --path-from ../shared/data/kitti-gt-poses --methods rienet --config {out}/no_check.yaml --output {out}/off
-          - python tools/bench_odometry.py synthetic/08 --path-from ../shared/data/kitti-gt-poses --methods rienet --output {out}/default
+          - python tools/bench_odometry.py synthetic/08 --path-from ../shared/data/kitti-gt-poses --methods rienet --config {out}/every_frame.yaml --output {out}/default
         table:
           source: odometry
           labels: [synthetic/08]
@@ -780,7 +771,8 @@ groups:
           (`odometry.startup`), each odometry factor's covariance is raised by that correction squared on every axis. Loop
           closure off; the figures are from `odometry_factors.csv` (6 is the calibrated Mahalanobis²).
         configs:
-          - {name: startup_off.yaml, text: "odometry: {startup: {enabled: false}}"}
+          - {name: every_frame.yaml, text: "odometry: {rienet_schedule: every_frame}"}
+          - {name: startup_off.yaml, text: "odometry: {rienet_schedule: every_frame, startup: {enabled: false}}"}
         commands:
           - >-
             python tools/bench_odometry.py synthetic/05 synthetic/06 synthetic/08
@@ -789,9 +781,9 @@ groups:
           - >-
             python tools/bench_odometry.py synthetic/05 synthetic/06 synthetic/08
             --path-from ../shared/data/kitti-gt-poses --frames 0:400 --methods rienet-no-loop-closure
-            --output {out}/on
+            --config {out}/every_frame.yaml --output {out}/on
           - python tools/bench_odometry.py kitti/01 --data-root ../shared/data/kitti --methods rienet-no-loop-closure --config {out}/startup_off.yaml --output {out}/off_kitti01
-          - python tools/bench_odometry.py kitti/01 --data-root ../shared/data/kitti --methods rienet-no-loop-closure --output {out}/on_kitti01
+          - python tools/bench_odometry.py kitti/01 --data-root ../shared/data/kitti --methods rienet-no-loop-closure --config {out}/every_frame.yaml --output {out}/on_kitti01
         static: |
           | sequence | start-up frames | their mean Mahalanobis² (max), off → on | translation error RMS [m] | translation sigma RMS off → on [m] | rotation error RMS [deg] | rotation sigma RMS off → on [deg] | frames after, mean Mahalanobis² |
           |---|---|---|---|---|---|---|---|
@@ -813,16 +805,19 @@ groups:
           average of the registration covariances. It halves the per-frame translation error but raises the KITTI drift on the
           long synthetic paths, so it is off by default.
         configs:
-          - {name: prior.yaml, text: "mapping: {pose_graph: {motion_prior: {enabled: true}}}"}
-          - {name: prior16.yaml, text: "{data: {synthetic: {beams: 16, azimuth_steps: 1000}}, mapping: {pose_graph: {motion_prior: {enabled: true}}}}"}
+          - {name: every_frame.yaml, text: "odometry: {rienet_schedule: every_frame}"}
+          - {name: every_frame16.yaml, text: "{data: {synthetic: {beams: 16, azimuth_steps: 1000}}, odometry: {rienet_schedule: every_frame}}"}
+          - {name: prior.yaml, text: "{odometry: {rienet_schedule: every_frame}, mapping: {pose_graph: {motion_prior: {enabled: true}}}}"}
+          - name: prior16.yaml
+            text: "{data: {synthetic: {beams: 16, azimuth_steps: 1000}}, odometry: {rienet_schedule: every_frame}, mapping: {pose_graph: {motion_prior: {enabled: true}}}}"
         commands:
-          - python tools/bench_odometry.py synthetic/00 synthetic/08 --path-from ../shared/data/kitti-gt-poses --methods rienet --output {out}/paths
+          - python tools/bench_odometry.py synthetic/00 synthetic/08 --path-from ../shared/data/kitti-gt-poses --methods rienet --config {out}/every_frame.yaml --output {out}/paths
           - python tools/bench_odometry.py synthetic/00 synthetic/08 --path-from ../shared/data/kitti-gt-poses --methods rienet --config {out}/prior.yaml --output {out}/paths_prior
-          - python tools/bench_odometry.py synthetic/town --methods rienet --output {out}/town
+          - python tools/bench_odometry.py synthetic/town --methods rienet --config {out}/every_frame.yaml --output {out}/town
           - python tools/bench_odometry.py synthetic/town --methods rienet --config {out}/prior.yaml --output {out}/town_prior
-          - python tools/bench_odometry.py synthetic/town16 --config configs/sparse16.yaml --methods rienet --output {out}/town16
+          - python tools/bench_odometry.py synthetic/town16 --config {out}/every_frame16.yaml --methods rienet --output {out}/town16
           - python tools/bench_odometry.py synthetic/town16 --config {out}/prior16.yaml --methods rienet --output {out}/town16_prior
-          - python tools/bench_odometry.py kitti/01 --data-root ../shared/data/kitti --methods rienet --repeat 5 --output {out}/kitti01
+          - python tools/bench_odometry.py kitti/01 --data-root ../shared/data/kitti --methods rienet --repeat 5 --config {out}/every_frame.yaml --output {out}/kitti01
           - python tools/bench_odometry.py kitti/01 --data-root ../shared/data/kitti --methods rienet --repeat 5 --config {out}/prior.yaml --output {out}/kitti01_prior
         table:
           source: odometry
@@ -853,19 +848,20 @@ groups:
       - name: ablation-speed
         title: Speed options on the city scans
         intro: |
-          The city command of "The front ends frame by frame" with one option each: half of RIENet's points (the same weights;
+          The city `every_frame` command of "The front ends frame by frame" with one option each: half of RIENet's points (the same weights;
           accuracy not evaluated), no frame-to-keyframe matches, and OpenMP thread settings. Quiet CPU, one command at a time.
         configs:
-          - {name: points1024.yaml, text: "registration: {num_points: 1024}"}
+          - {name: every_frame.yaml, text: "odometry: {rienet_schedule: every_frame}"}
+          - {name: points1024.yaml, text: "{odometry: {rienet_schedule: every_frame}, registration: {num_points: 1024}}"}
         commands:
-          - python tools/bench_speed.py ../shared/data/kitti-raw-2011_09_26/velodyne --json {out}/default.json
+          - python tools/bench_speed.py ../shared/data/kitti-raw-2011_09_26/velodyne --config {out}/every_frame.yaml --json {out}/default.json
           - python tools/bench_speed.py ../shared/data/kitti-raw-2011_09_26/velodyne --config {out}/points1024.yaml --json {out}/points1024.json
-          - python tools/bench_speed.py ../shared/data/kitti-raw-2011_09_26/velodyne --no-keyframes --json {out}/no_keyframes.json
-          - env OMP_WAIT_POLICY=ACTIVE python tools/bench_speed.py ../shared/data/kitti-raw-2011_09_26/velodyne --json {out}/omp_active.json
-          - env OMP_WAIT_POLICY=PASSIVE python tools/bench_speed.py ../shared/data/kitti-raw-2011_09_26/velodyne --json {out}/omp_passive.json
-          - env GOMP_SPINCOUNT=0 python tools/bench_speed.py ../shared/data/kitti-raw-2011_09_26/velodyne --json {out}/spin0.json
-          - env GOMP_SPINCOUNT=10000 python tools/bench_speed.py ../shared/data/kitti-raw-2011_09_26/velodyne --json {out}/spin10000.json
-          - env OMP_NUM_THREADS=1 python tools/bench_speed.py ../shared/data/kitti-raw-2011_09_26/velodyne --json {out}/threads1.json
+          - python tools/bench_speed.py ../shared/data/kitti-raw-2011_09_26/velodyne --config {out}/every_frame.yaml --no-keyframes --json {out}/no_keyframes.json
+          - env OMP_WAIT_POLICY=ACTIVE python tools/bench_speed.py ../shared/data/kitti-raw-2011_09_26/velodyne --config {out}/every_frame.yaml --json {out}/omp_active.json
+          - env OMP_WAIT_POLICY=PASSIVE python tools/bench_speed.py ../shared/data/kitti-raw-2011_09_26/velodyne --config {out}/every_frame.yaml --json {out}/omp_passive.json
+          - env GOMP_SPINCOUNT=0 python tools/bench_speed.py ../shared/data/kitti-raw-2011_09_26/velodyne --config {out}/every_frame.yaml --json {out}/spin0.json
+          - env GOMP_SPINCOUNT=10000 python tools/bench_speed.py ../shared/data/kitti-raw-2011_09_26/velodyne --config {out}/every_frame.yaml --json {out}/spin10000.json
+          - env OMP_NUM_THREADS=1 python tools/bench_speed.py ../shared/data/kitti-raw-2011_09_26/velodyne --config {out}/every_frame.yaml --json {out}/threads1.json
         table:
           source: frontend-speed
           labels: [option]
