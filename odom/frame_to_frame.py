@@ -68,7 +68,7 @@ class FrameToFrame:
             return self._reinitialise(trigger, prev_pose, predicted_rel, pair)
         if self.refine:  # at a low rate, a turn begun since the last scan (odom.speed_sweep)
             predicted_rel = self.reinitialiser.corrected_prediction(predicted_rel, pair, self.degeneracy.is_degenerate)
-        if not self.every_frame and self.refine:
+        if not self.every_frame:  # the triggers schedule (which implies refining: OdometryConfig.rienet_every_frame)
             return self._icp_only(prev_pose, predicted_rel, pair)
         scan, source, current, previous = pair.points, pair.source, pair.current, pair.previous
         with self.clock.timed("rienet_ms"):
