@@ -146,6 +146,9 @@ class ReinitConfig(StrictModel):
     # convergence: from a wrong start kiss-icp spends its 500 iterations (seconds a scan) in vain.
     # None: every hypothesis to convergence.
     hypothesis_icp_iterations: int | None = Field(30, ge=1)
+    # Where the speed sweep runs (a start or a low rate with scans more than low_rate_period_s apart)
+    # its arcs make up to six hypotheses, most of them wrong: each stops after this many (docs/decisions.md)
+    sweep_hypothesis_icp_iterations: int | None = Field(10, ge=1)
     # Another hypothesis replaces the default one (ICP's own result on an ICP-health trigger, else
     # the prediction) only with a fit below this fraction of the default's: where the scene is
     # degenerate, fits barely differ and the default stands

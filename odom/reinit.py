@@ -168,22 +168,24 @@ class Reinitialiser:
         """The re-initialised pose of the scan after the one at prev_pose; `icp`: the ICP that has
         already run (an ICP-health trigger), kept as the default hypothesis and not run again."""
         fit = ScanFit(scan.previous_points, self.config.fit_max_distance_m)
+        sweeping = trigger in (Trigger.START, Trigger.LOW_RATE) and self.sweep.applies(scan.interval_s)
+        limit = self.config.sweep_hypothesis_icp_iterations if sweeping else self.config.hypothesis_icp_iterations
         hypotheses: list[Hypothesis] = []
         if icp is not None:
             start = relative(prev_pose, icp.start)
             hypotheses.append(Hypothesis("icp", start, icp.pose, fit.error(relative(prev_pose, icp.pose), scan.source)))
-        self._add(hypotheses, [("prediction", predicted_rel), ("zero", np.eye(4))], prev_pose, scan.source, fit)
+        self._add(hypotheses, [("prediction", predicted_rel), ("zero", np.eye(4))], prev_pose, scan.source, fit, limit)
         before_global = len(hypotheses)
         if trigger in (Trigger.START, Trigger.LOW_RATE):  # the speed is unknown: forward moves too
             sweep = [("sweep", T) for T in self.sweep.starts(scan.interval_s, scan.source, fit)]
-            self._add(hypotheses, sweep, prev_pose, scan.source, fit)
+            self._add(hypotheses, sweep, prev_pose, scan.source, fit, limit)
         ran_global, global_ms = self._needs_global(hypotheses, scan), 0.0
         if ran_global:  # among the hypotheses before the arcs, as ties go to the earlier one
             t0 = time.perf_counter()
             T = self.global_registration.estimate(scan)
             global_ms = (time.perf_counter() - t0) * 1e3
             if not _has_run(T, hypotheses[:before_global]):
-                hypotheses.insert(before_global, self._refined("global", T, prev_pose, scan.source, fit))
+                hypotheses.insert(before_global, self._refined("global", T, prev_pose, scan.source, fit, limit))
         default = hypotheses[0]  # ICP's own result, else the prediction's
         if icp is None:  # the prediction's ICP, held to the motion model's bounds
             default = hypotheses[0] = self._bounded(default, prev_pose, scan, fit)
@@ -191,14 +193,14 @@ class Reinitialiser:
         best = min(plausible, key=lambda h: h.fit_m)
         if best.fit_m >= self.config.switch_fit_ratio * default.fit_m:
             best = default
-        return Reinit(trigger, self._converged(best, prev_pose, scan.source, fit), hypotheses, ran_global, global_ms)
+        return Reinit(trigger, self._converged(best, prev_pose, scan.source, fit, limit), hypotheses, ran_global, global_ms)
 
     def _add(self, hypotheses: list[Hypothesis], starts: list[tuple[str, np.ndarray]], prev_pose: np.ndarray,
-             source: np.ndarray, fit: ScanFit) -> None:
+             source: np.ndarray, fit: ScanFit, limit: int | None) -> None:
         """The hypotheses of `starts` (name, T_{j-1, j}) appended, except where ICP from that start has run."""
         for name, T in starts:
             if not _has_run(T, hypotheses):
-                hypotheses.append(self._refined(name, T, prev_pose, source, fit))
+                hypotheses.append(self._refined(name, T, prev_pose, source, fit, limit))
 
     def _needs_global(self, hypotheses: list[Hypothesis], scan: ScanPair) -> bool:
         """Whether the global registration runs: always with scans more than low_rate_period_s apart
@@ -209,9 +211,11 @@ class Reinitialiser:
             return True
         return min(h.fit_m for h in hypotheses) > c.global_fit_m
 
-    def _converged(self, best: Hypothesis, prev_pose: np.ndarray, source: np.ndarray, fit: ScanFit) -> Hypothesis:
-        """The winner with its ICP run on to convergence (an ICP-health trigger's own ICP has)."""
-        if self.config.hypothesis_icp_iterations is None or best.name in ("icp", "motion_model"):
+    def _converged(self, best: Hypothesis, prev_pose: np.ndarray, source: np.ndarray, fit: ScanFit,
+                   limit: int | None) -> Hypothesis:
+        """The winner with its ICP run on to convergence (an ICP-health trigger's own ICP has), where
+        the hypotheses' ICP stopped after `limit` iterations."""
+        if limit is None or best.name in ("icp", "motion_model"):
             return best
         pose = self.kiss.align(source, best.pose)
         return Hypothesis(best.name, best.start, pose, fit.error(relative(prev_pose, pose), source))
@@ -234,8 +238,9 @@ class Reinitialiser:
         """How far the hypothesis's motion turns from the prediction [deg]."""
         return float(rotation_angle_deg(relative(predicted_rel, relative(prev_pose, h.pose))[:3, :3]))
 
-    def _refined(self, name: str, start: np.ndarray, prev_pose: np.ndarray, source: np.ndarray, fit: ScanFit) -> Hypothesis:
-        pose = self.kiss.align(source, prev_pose @ start, self.config.hypothesis_icp_iterations)
+    def _refined(self, name: str, start: np.ndarray, prev_pose: np.ndarray, source: np.ndarray, fit: ScanFit,
+                 limit: int | None) -> Hypothesis:
+        pose = self.kiss.align(source, prev_pose @ start, limit)
         return Hypothesis(name, start, pose, fit.error(relative(prev_pose, pose), source))
 
 

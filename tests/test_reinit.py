@@ -241,6 +241,44 @@ def test_the_global_registration_runs_only_where_no_hypothesis_fits(interval_s, 
     assert out.best.fit_m == pytest.approx(0.0, abs=1e-9) if icp_off_m == 0.0 else out.best.fit_m > 0.5
 
 
+class _RecordingIcp(_ScriptedIcp):
+    """The scripted ICP, recording each call's iteration limit."""
+
+    def __init__(self, lands_at: np.ndarray) -> None:
+        super().__init__(lands_at)
+        self.limits: list[int | None] = []
+
+    def align(self, source: np.ndarray, initial_guess: np.ndarray, max_iterations: int | None = None) -> np.ndarray:
+        self.limits.append(max_iterations)
+        return super().align(source, initial_guess, max_iterations)
+
+
+@pytest.mark.parametrize("trigger, interval_s, sweep, limit", [
+    (Trigger.START, 0.4, True, 10),  # a start at a low rate: the sweep's arcs, every hypothesis at 10
+    (Trigger.LOW_RATE, 0.8, True, 10),
+    (Trigger.START, 0.1, True, 30),  # 10 Hz: no sweep
+    (Trigger.GAP, 0.4, True, 30),  # a gap: no arcs
+    (Trigger.START, 0.4, False, 30),  # the sweep off
+])
+def test_the_sweeps_hypotheses_stop_after_fewer_icp_iterations(trigger, interval_s, sweep: bool, limit: int) -> None:
+    """Where the speed sweep adds its arcs, every hypothesis's ICP stops after
+    reinit.sweep_hypothesis_icp_iterations, elsewhere after hypothesis_icp_iterations; the winner's
+    runs on to convergence (no limit) either way."""
+    from odom.reinit import Reinitialiser, ScanPair
+
+    truth = _translation(4.0, 0.0)
+    current, previous = _street(truth)
+    cfg = load_config(None)
+    cfg.odometry.reinit.sweep.enabled = sweep
+    icp = _RecordingIcp(truth)
+    reinit = Reinitialiser(cfg.odometry.reinit, icp, _FixedGlobal(_translation(0.0, 9.0)))
+    out = reinit.run(trigger, np.eye(4), np.eye(4), ScanPair(current, current, previous, interval_s=interval_s))
+    assert (cfg.odometry.reinit.sweep_hypothesis_icp_iterations, cfg.odometry.reinit.hypothesis_icp_iterations) == (10, 30)
+    assert len(icp.limits) == len(out.hypotheses) + 1 and icp.limits[:-1] == [limit] * len(out.hypotheses)
+    assert icp.limits[-1] is None  # the winner's convergence
+    assert ("sweep" in [h.name for h in out.hypotheses]) is (limit == 10)
+
+
 def test_a_10_hz_start_skips_the_global_pass_and_keeps_the_same_trajectory(tmp_path: Path) -> None:
     """Where ICP from zero motion fits at the start, the global estimate could not have won: the
     trajectory is the one with the global pass, without RIENet running on the start frame."""
