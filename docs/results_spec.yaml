@@ -507,7 +507,6 @@ groups:
       Low frame rates, dropped frames and starts at speed, where kiss-icp's constant-velocity prediction is wrong
       (`odom/reinit.py`; the triggers and the choice of hypothesis: docs/decisions.md). `kiss-icp+fpfh` is kiss-icp
       re-initialised by FPFH+RANSAC (open3d), the classical peer; `rienet` re-initialises with RIENet's global regime.
-      Training shared the CPU: the ratios are per run against kiss-icp in the same condition.
     sections:
       - name: robustness
         title: Frame steps and dropped frames
@@ -570,16 +569,18 @@ groups:
           sweep's arcs (docs/decisions.md); at every 2nd and 4th frame they agree within 0.3 %. RIENet's global estimate wins no
           re-initialisation here (MODEL_CARD), FPFH's 0–1 per run.
           - Along the KITTI 08 path `rienet` has the lowest t_rel at every frame (0.40 %; kiss-icp+fpfh and kiss-icp 0.57 %),
-          every 2nd (0.64 %; 1.42 %, 4.96 %), every 4th (1.41 %; 7.52 %, 28.79 %) and with 30 % dropped (1.29 %; 1.36 %, 4.58
+          every 2nd (0.63 %; 1.42 %, 4.96 %), every 4th (1.41 %; 6.77 %, 28.79 %) and with 30 % dropped (1.34 %; 1.47 %, 4.58
           %): the motion bounds, the arcs about a low rate's prediction, the interval-aware prediction and the degeneracy check.
           At every 8th frame `rienet` and `kiss-icp+fpfh` run the same chain (4.35 %, kiss-icp 37.7 %): the arcs, no global
           estimate kept.
-          - Time per re-initialisation, the speed sweep and the hypotheses' ICP included (training shared the 2 cores): on KITTI
-          01 `rienet` 0.60, 0.56 and 0.77 s and `kiss-icp+fpfh` 2.55, 2.51 and 3.10 s at steps 2, 4 and 8 (4.3×, 4.5×, 4.0×),
-          0.63 s against 2.72 s with 30 % dropped (4.3×). The global registration alone, RIENet from no guess (both scans' input
-          prepared) against FPFH+RANSAC: 0.13–0.17 s against 2.17–2.51 s (13–17×). The rest, the same for both, is the
-          hypotheses' ICP and the sweep. On the smaller synthetic scans the global registrations take 0.13–0.22 s and 0.20–0.67
-          s. At KITTI 01's 10 Hz start neither global registration runs (`reinit.global_fit_m`): 0.18 s and 0.17 s.
+          - Time per re-initialisation, the speed sweep and the hypotheses' ICP included (quiet CPU): on KITTI 01 `rienet` 0.26,
+          0.26 and 0.31 s and `kiss-icp+fpfh` 2.30, 2.15 and 2.12 s at steps 2, 4 and 8 (8.8×, 8.3×, 6.9×), 0.32 s against 1.61
+          s with 30 % dropped (5.1×). The global registration alone, RIENet from no guess (both scans' input prepared) against
+          FPFH+RANSAC: 0.09–0.12 s against 1.60–2.15 s (13–23×). The rest, the same for both, is the hypotheses' ICP (10
+          iterations each where the sweep runs, `reinit.sweep_hypothesis_icp_iterations`) and the sweep. On the smaller
+          synthetic scans FPFH+RANSAC is fast too (0.18–0.41 s against RIENet's 0.11–0.12 s): per re-initialisation 0.15 and
+          0.16 s against 0.31 and 0.26 s at steps 4 and 8 (2.1×, 1.7×), 0.29 s against 0.60 s with 30 % dropped. At KITTI 01's
+          10 Hz start neither global registration runs (`reinit.global_fit_m`): 0.11 s and 0.10 s.
           - At full rate on KITTI 01 every method gives kiss-icp's figures. On the 08 path's first 400 scans `rienet` has 0.39×
           kiss-icp's RPE in rotation, its end error (9.40 m against 9.47 m) and a higher ATE (0.713 m against 0.448 m).
 
