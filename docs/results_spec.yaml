@@ -326,11 +326,12 @@ groups:
         notes: |
           - `rienet` has the lower ATE than kiss-icp on all eight paths and the lower t_rel on six (00 −23 %, 02 −29 %, 07 −11
           %, 08 −70 %, 09 and 10 −1 %; 05 +3 %, 06 +10 %); its end error is higher on 06 (0.45 m against 0.36 m) and 08.
-          - synthetic/08 starts degenerate (scans 16–24 keep 29–196 registration points, 0.2–0.4 m per frame): kiss-icp's ICP
-          diverges there and keeps its results, while the learned front end keeps ICP's start on those 9 scans
-          (`odometry.degeneracy`). kiss-icp from frame 30 (`--method kiss-icp --frames 30:4071`) reaches t_rel 0.189 % and ATE
-          1.125 m. `rienet`'s end error (9.22 m against kiss-icp's 6.60 m) is a heading offset from that start, which ATE and
-          t_rel do not see.
+          - synthetic/08 starts degenerate: the KITTI 08 poses climb 9.3 m in their first 50 frames, 4.8 m of it in frames 24–50
+          while the car moves 1.5 m (the ground truth's altitude drift near a standstill), and the path-following ground climbs
+          with them. Scans 16–24 keep 29–196 registration points (0.2–0.4 m per frame): kiss-icp's ICP diverges there and keeps
+          its results; the learned front end keeps ICP's start (`odometry.degeneracy`). kiss-icp from frame 30 (`--frames
+          30:4071`) reaches t_rel 0.189 % and ATE 1.125 m. `rienet`'s end error (9.22 m against kiss-icp's 6.60 m) is a heading
+          offset from that start (1.5° by frame 10, 2.1° at the end), which ATE and t_rel do not see.
           - On synthetic/02 `rienet, every_frame`'s 8 right closures come too late (frames 4595–4623); `rienet` closes 30 loops.
           All lose ~3° at frames 921 and 949 (scans of 18.7k and 13.1k points).
           - `rienet` against `rienet, every_frame`: t_rel within 2 % on 07, 09 and 10, lower on 00 (−6 %) and 02 (−31 %), higher
@@ -574,13 +575,12 @@ groups:
           At every 8th frame `rienet` and `kiss-icp+fpfh` run the same chain (4.35 %, kiss-icp 37.7 %): the arcs, no global
           estimate kept.
           - Time per re-initialisation, the speed sweep and the hypotheses' ICP included (quiet CPU): on KITTI 01 `rienet` 0.26,
-          0.26 and 0.31 s and `kiss-icp+fpfh` 2.30, 2.15 and 2.12 s at steps 2, 4 and 8 (8.8×, 8.3×, 6.9×), 0.32 s against 1.61
-          s with 30 % dropped (5.1×). The global registration alone, RIENet from no guess (both scans' input prepared) against
-          FPFH+RANSAC: 0.09–0.12 s against 1.60–2.15 s (13–23×). The rest, the same for both, is the hypotheses' ICP (10
-          iterations each where the sweep runs, `reinit.sweep_hypothesis_icp_iterations`) and the sweep. On the smaller
-          synthetic scans FPFH+RANSAC is fast too (0.18–0.41 s against RIENet's 0.11–0.12 s): per re-initialisation 0.15 and
-          0.16 s against 0.31 and 0.26 s at steps 4 and 8 (2.1×, 1.7×), 0.29 s against 0.60 s with 30 % dropped. At KITTI 01's
-          10 Hz start neither global registration runs (`reinit.global_fit_m`): 0.11 s and 0.10 s.
+          0.26 and 0.31 s and `kiss-icp+fpfh` 2.30, 2.15 and 2.12 s at steps 2, 4 and 8 (8.8×, 8.3×, 6.9×), 0.32 s against 1.61 s
+          with 30 % dropped (5.1×). Global registration alone (RIENet's with both inputs prepared): 0.09–0.12 s against
+          FPFH+RANSAC's 1.60–2.15 s (18–20×). The rest, the same for both, is the hypotheses' ICP (10 iterations each where the
+          sweep runs, `reinit.sweep_hypothesis_icp_iterations`) and the sweep. On the smaller synthetic scans FPFH+RANSAC is fast
+          too (0.18–0.41 s against 0.11–0.12 s): per re-initialisation 0.15 and 0.16 s against 0.31 and 0.26 s at steps 4 and 8
+          (2.1×, 1.7×), 0.29 s against 0.60 s with 30 % dropped. At KITTI 01's 10 Hz start neither runs (`reinit.global_fit_m`).
           - At full rate on KITTI 01 every method gives kiss-icp's figures. On the 08 path's first 400 scans `rienet` has 0.39×
           kiss-icp's RPE in rotation, its end error (9.40 m against 9.47 m) and a higher ATE (0.713 m against 0.448 m).
 
