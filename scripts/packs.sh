@@ -5,6 +5,9 @@
 #   data_packs/val_highway.npz a synthetic sensor along the KITTI 01 ground-truth path (240 frames,
 #                             486 m, ~2 m per frame; seed 201), with its ground truth: highway
 #                             displacements, which the slow real drives lack. Not KITTI 01's scans.
+#   data_packs/syn_paths.npz  synthetic sensors along the KITTI 04 (271 frames, ~1.4 m per frame) and
+#                             03 (400 frames) ground-truth paths, seeds 301 and 302, with kiss-icp's
+#                             trajectories as teacher, for training at speed; paths no benchmark drives
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
@@ -22,5 +25,9 @@ fi
 if [ ! -f data_packs/val_highway.npz ]; then
   "$PY" tools/build_train_pack.py data_packs/val_highway.npz hw01=synthetic/01@201 \
     --path-from "$SHARED/kitti-gt-poses" --max-frames 240 --no-progress
+fi
+if [ ! -f data_packs/syn_paths.npz ]; then
+  "$PY" tools/build_train_pack.py data_packs/syn_paths.npz syn04=synthetic/04@301 syn03=synthetic/03@302 \
+    --path-from "$SHARED/kitti-gt-poses" --max-frames 400 --no-progress
 fi
 ls -la data_packs

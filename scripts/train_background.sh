@@ -5,6 +5,9 @@
 # NAME paper: the same recipe with the paper's losses alone (teacher off, identity guesses), its ablation.
 # NAME nocrop: the teacher recipe on all 2048 sampled points (no crop nearest the sensor), from the
 # shipped fast_teacher_s16000.pt weights at lr 3e-4 with no curriculum: does the crop hold the global regime back?
+# NAME paths: the teacher recipe from fast_teacher_s16000.pt at lr 3e-4 with no curriculum, on the real
+# drives and a synthetic sensor along the KITTI 04 path (data_packs/syn_paths.npz: kiss-icp's trajectory
+# as teacher, never its ground truth): do highway displacements in training move the highway validation?
 # NAME wide: the teacher recipe on a fresh, wider fast preset (DGCNN channels 32-32-64-128, a 192-dim
 # embedding; 65k parameters against 18.7k): does the fast preset's capacity hold the global regime back?
 # Resumes from runs/NAME/last.pt, else from the committed state registration/weights/train_state/NAME_last.pt,
@@ -26,9 +29,12 @@ case "$NAME" in
   nocrop) RECIPE=(--set sampler.train_points=null --set lr=0.0003 --set 'lr_milestones=[10000]'
                   --set sampler.curriculum_steps=0)
           INIT=(--init-weights registration/weights/fast_teacher_s16000.pt) ;;
+  paths) RECIPE=(--set 'train_packs=["data_packs/real.npz:raw0926,extra_a","data_packs/syn_paths.npz:syn04"]'
+                 --set lr=0.0003 --set 'lr_milestones=[10000]' --set sampler.curriculum_steps=0)
+         INIT=(--init-weights registration/weights/fast_teacher_s16000.pt) ;;
   wide) RECIPE=()
         INIT=(--model fast --override 'conv_channels=[32,32,64,128]' --override emb_dims=192 --override huber_beta=0.0225) ;;
-  *) echo "error: unknown run name $NAME (teacher, paper, nocrop or wide)" >&2; exit 2 ;;
+  *) echo "error: unknown run name $NAME (teacher, paper, nocrop, paths or wide)" >&2; exit 2 ;;
 esac
 bash scripts/packs.sh >/dev/null
 mkdir -p "$OUT"
