@@ -248,8 +248,10 @@ class ICPMethod:
         return np.asarray(result.transformation, dtype=np.float64).copy()
 
 
-def rienet_from_checkpoint(name: str, path: str | Path, candidates: int | None = None) -> RIENetMethod:
-    """RIENet with the config stored in a checkpoint (ablations, runs not shipped as a preset)."""
+def rienet_from_checkpoint(name: str, path: str | Path, candidates: int | None = None,
+                           estimator: str = "svd") -> RIENetMethod:
+    """RIENet with the config stored in a checkpoint (ablations, runs not shipped as a preset), its
+    no-guess estimate from `estimator` (RIENetConfig.global_estimator)."""
     import torch
 
     path = Path(path)
@@ -258,7 +260,8 @@ def rienet_from_checkpoint(name: str, path: str | Path, candidates: int | None =
     data = torch.load(path, map_location="cpu", weights_only=True)
     if not isinstance(data, dict) or "config" not in data:
         raise ConfigError(f"{path}: not a RIENet checkpoint with a stored config")
-    return RIENetMethod(name, RIENetConfig(**{**data["config"], "device": "cpu"}), weights=path, candidates=candidates)
+    config = RIENetConfig(**{**data["config"], "device": "cpu", "global_estimator": estimator})
+    return RIENetMethod(name, config, weights=path, candidates=candidates)
 
 
 GUIDED_DEFAULT: int = OdometryConfig.model_fields["guided_candidates"].default  # as odometry uses it
@@ -278,18 +281,24 @@ def _guided(base: str) -> tuple[str, int | None]:
 def get_method(spec: str) -> Method:
     """`rienet-PRESET`, `rienet-PRESET+icp`, `[LABEL=]rienet@CHECKPOINT[+icp]`, `fpfh-ransac`, `icp`,
     `init` (the initial guess unchanged). A RIENet base ending in `-guided[K]` matches each point
-    among its K (default 8) nearest target points once the guess is applied (`--init`)."""
+    among its K (default 8) nearest target points once the guess is applied (`--init`); one ending
+    in `-ransac` estimates from no guess by RANSAC over its mutual best matches (`global_estimator`)."""
     label, _, body = spec.rpartition("=") if "=" in spec else ("", "", spec)
     refine = body.endswith("+icp")
-    base, candidates = _guided(body.removesuffix("+icp")) if body.startswith("rienet") else (body.removesuffix("+icp"), None)
+    base = body.removesuffix("+icp")
+    estimator = "ransac" if base.startswith("rienet") and base.endswith("-ransac") else "svd"
+    base = base.removesuffix("-ransac") if estimator == "ransac" else base
+    base, candidates = _guided(base) if base.startswith("rienet") else (base, None)
     if base.startswith("rienet@"):
         path = Path(base.split("@", 1)[1])
         name = label or f"rienet-{path.parent.name if path.stem in ('best', 'last') else path.stem}" + (
-            f"-guided{candidates}" if candidates else "") + ("+icp" if refine else "")
-        coarse: Method = rienet_from_checkpoint(name.removesuffix("+icp"), path, candidates)
+            f"-guided{candidates}" if candidates else "") + ("-ransac" if estimator == "ransac" else "") + (
+            "+icp" if refine else "")
+        coarse: Method = rienet_from_checkpoint(name.removesuffix("+icp"), path, candidates, estimator)
     elif base.startswith("rienet-"):
         name = label or body
-        config = load_rienet_config(base.removeprefix("rienet-")).model_copy(update={"device": "cpu"})
+        config = load_rienet_config(base.removeprefix("rienet-")).model_copy(
+            update={"device": "cpu", "global_estimator": estimator})
         coarse = RIENetMethod(name.removesuffix("+icp"), config, candidates=candidates)
     elif base == "fpfh-ransac" and not refine:
         return FPFHRansacMethod(label or base)

@@ -15,6 +15,17 @@ PRESET_DIR = Path(__file__).resolve().parent / "presets"  # package data: works 
 
 
 
+class GlobalRansacConfig(BaseModel):
+    """RANSAC over the matching maps' mutual best matches, where register() has no guess and
+    `global_estimator: ransac` (registration.ransac)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    inlier_m: float = Field(1.0, gt=0.0)  # a match within this of its target counts for a hypothesis
+    samples: int = Field(50000, ge=1)  # triplets drawn
+    max_hypotheses: int = Field(5000, ge=1)  # of those that keep their lengths, the ones fitted and scored
+
+
 class RIENetConfig(BaseModel):
     """Defaults are the paper's KITTI setting (registration/presets/paper.yaml)."""
 
@@ -60,6 +71,10 @@ class RIENetConfig(BaseModel):
     # Up to this guess rotation the first iteration reuses the source's cached features instead of
     # re-extracting them at the guess (the DGCNN sees only edge vectors; docs/decisions.md).
     feature_reuse_max_deg: float = Field(2.0, ge=0.0)
+    # From no guess: the paper's weighted SVD over the pseudo targets, or a consensus (RANSAC) over
+    # each iteration's mutual best matches, the iteration with the most inliers winning.
+    global_estimator: Literal["svd", "ransac"] = "svd"
+    global_ransac: GlobalRansacConfig = Field(default_factory=GlobalRansacConfig)
     covariance_model: Literal["point_to_plane", "point_to_point"] = "point_to_plane"
     sigma_floor: float = Field(0.01 / 3**0.5, gt=0.0)  # metres; residual std floor of the covariance
     device: Literal["auto", "cpu", "cuda"] = "auto"

@@ -128,6 +128,11 @@ def test_benchmark_pairs_and_methods() -> None:
     assert get_method("rienet-paper-guided16").candidates == 16 and get_method("rienet-fast").candidates is None
     refined = get_method("rienet-fast-guided4+icp")
     assert refined.name == "rienet-fast-guided4+icp" and refined.coarse.candidates == 4
+    assert get_method("rienet-fast").registrar.config.global_estimator == "svd"
+    consensus = get_method("rienet-fast-ransac+icp")
+    assert consensus.name == "rienet-fast-ransac+icp" and consensus.coarse.registrar.config.global_estimator == "ransac"
+    shipped = get_method("rienet@registration/weights/fast.pt-ransac")
+    assert shipped.name == "rienet-fast-ransac" and shipped.registrar.config.global_estimator == "ransac"
     from odom.errors import ConfigError
 
     with pytest.raises(ConfigError):

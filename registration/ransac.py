@@ -1,0 +1,81 @@
+"""Rigid RANSAC over the dense matching map's mutual best matches: registration from no guess.
+
+From no guess the point predictor's pseudo targets q'_i = sum_j M'_ij q_j average the map's
+mass over the whole target, and most of it lies metres from the true match: on the held-out real
+drive at gap 10 about 2 % of them fall within 0.6 m of it, where the map's own argmax is right for
+8 % of the points (MODEL_CARD, "The global regime's matches"). Weighted SVD over the pseudo
+targets inherits their bias; a consensus over the argmax matches does not.
+
+Each hypothesis is the Kabsch fit of three matches whose pairwise lengths agree in both clouds
+(a rigid motion keeps them), scored by how many matches it brings within `inlier_m`. The best one
+is refitted on its inliers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from registration.svd import weighted_procrustes
+
+LENGTH_TOLERANCE_M = 0.6  # a triplet's sides agree within this in both clouds (0.3 m voxels, 2048 samples)
+MIN_SIDE_M = 2.0  # and are at least this long: a thin triangle pins no rotation
+
+
+@dataclass
+class RansacFit:
+    """The consensus motion of a set of matches."""
+
+    transform: np.ndarray  # (4, 4) source -> target
+    inliers: np.ndarray  # (n,) bool: the matches it brings within inlier_m
+    hypotheses: int  # how many triplets passed the length check and were scored
+
+
+def mutual_matches(M: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+    """Of a matching map M (N, Mq), the source points whose argmax target point has them as its
+    own argmax source point: (s,) source and (s,) target indices."""
+    forward = M.argmax(dim=1)  # (N,)
+    backward = M.argmax(dim=0)  # (Mq,)
+    src = torch.arange(M.shape[0], device=M.device)
+    keep = backward[forward] == src
+    return src[keep].cpu().numpy(), forward[keep].cpu().numpy()
+
+
+def rigid_ransac(p: np.ndarray, q: np.ndarray, *, inlier_m: float, samples: int, max_hypotheses: int,
+                 length_tolerance_m: float = LENGTH_TOLERANCE_M, min_side_m: float = MIN_SIDE_M,
+                 seed: int = 0) -> RansacFit | None:
+    """The rigid motion T with T p_i ~ q_i for most matches (p (n, 3), q (n, 3), metres); None with
+    fewer than 3 matches or no triplet that keeps its lengths."""
+    n = len(p)
+    if n < 3:
+        return None
+    rng = np.random.default_rng(seed)
+    tri = rng.integers(0, n, size=(samples, 3))  # (S, 3)
+    P, Q = p[tri], q[tri]  # (S, 3, 3)
+    side_p = np.linalg.norm(P - P[:, [1, 2, 0]], axis=2)  # (S, 3)
+    side_q = np.linalg.norm(Q - Q[:, [1, 2, 0]], axis=2)
+    ok = np.all(np.abs(side_p - side_q) < length_tolerance_m, axis=1) & np.all(side_p > min_side_m, axis=1)
+    P, Q = P[ok][:max_hypotheses], Q[ok][:max_hypotheses]
+    if len(P) == 0:
+        return None
+    Pt, Qt = torch.from_numpy(P), torch.from_numpy(Q)
+    R, t = weighted_procrustes(Pt, Qt, torch.ones(Pt.shape[:2], dtype=Pt.dtype))  # (H, 3, 3), (H, 3)
+    pt, qt = torch.from_numpy(p).float(), torch.from_numpy(q).float()
+    counts = torch.empty(len(P), dtype=torch.int64)
+    for a in range(0, len(P), 256):  # (256, n, 3) at a time
+        moved = torch.einsum("hij,nj->hni", R[a : a + 256].float(), pt) + t[a : a + 256].float().unsqueeze(1)
+        counts[a : a + 256] = ((moved - qt).pow(2).sum(-1) < inlier_m**2).sum(1)
+    best = int(counts.argmax())
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R[best].numpy(), t[best].numpy()
+    for _ in range(2):  # refit on the inliers, then take the inliers of the refit
+        inliers = np.linalg.norm(p @ T[:3, :3].T + T[:3, 3] - q, axis=1) < inlier_m
+        if inliers.sum() < 3:
+            break
+        Ri, ti = weighted_procrustes(torch.from_numpy(p[inliers])[None], torch.from_numpy(q[inliers])[None],
+                                     torch.ones(1, int(inliers.sum()), dtype=torch.float64))
+        T[:3, :3], T[:3, 3] = Ri[0].numpy(), ti[0].numpy()
+    inliers = np.linalg.norm(p @ T[:3, :3].T + T[:3, 3] - q, axis=1) < inlier_m
+    return RansacFit(T, inliers, len(P))
