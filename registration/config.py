@@ -7,6 +7,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from registration import ransac
 from registration.errors import ConfigError
 from registration.yamlio import read_yaml_mapping
 from registration.fields import MODEL_FIELD_DEFAULTS, MODEL_FIELDS  # noqa: F401  (re-exported)
@@ -21,9 +22,9 @@ class GlobalRansacConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    inlier_m: float = Field(1.0, gt=0.0)  # a match within this of its target counts for a hypothesis
-    samples: int = Field(50000, ge=1)  # triplets drawn
-    max_hypotheses: int = Field(5000, ge=1)  # of those that keep their lengths, the ones fitted and scored
+    inlier_m: float = Field(ransac.INLIER_M, gt=0.0)  # a match within this of its target counts for a hypothesis
+    samples: int = Field(ransac.SAMPLES, ge=1)  # triplets drawn
+    max_hypotheses: int = Field(ransac.MAX_HYPOTHESES, ge=1)  # of those that keep their lengths, fitted and scored
 
 
 class RIENetConfig(BaseModel):

@@ -20,6 +20,9 @@ import torch
 
 from registration.svd import weighted_procrustes
 
+INLIER_M = 1.0  # a match within this of its target counts for a hypothesis
+SAMPLES = 50000  # triplets drawn
+MAX_HYPOTHESES = 5000  # of those that keep their lengths, the ones fitted and scored
 LENGTH_TOLERANCE_M = 0.6  # a triplet's sides agree within this in both clouds (0.3 m voxels, 2048 samples)
 MIN_SIDE_M = 2.0  # and are at least this long: a thin triangle pins no rotation
 

@@ -24,6 +24,7 @@ from registration.metrics import correspondence_right, inlier_metrics, pair_rota
 from registration.model import RIENetOutput, get_model, knn_size
 from registration.pack import TrainPack, load_pack
 from registration.pairs import PairSampler, SamplerSettings, TrainBatch, network_motion, validation_batches
+from registration.ransac import INLIER_M, MAX_HYPOTHESES, SAMPLES, mutual_matches, rigid_ransac
 
 
 class ModelSpec:
@@ -63,6 +64,9 @@ class PackTrainSettings:
     val_global_gap: int = 10
     val_guided_gap: int = 1
     val_pairs: int = 8  # per sequence and regime
+    # the no-guess validation pairs' estimate: "svd" (the network's own) or "ransac", the consensus over
+    # its mutual best matches that RIENetConfig.global_estimator selects at inference
+    val_global_estimator: str = "svd"
     val_every: int = 200
     batch_size: int = 2
     lr: float = 1e-3
@@ -85,9 +89,12 @@ class PackTrainSettings:
         teacher = data.get("teacher", {})
         data["teacher"] = None if teacher is None else TeacherWeights(**teacher)
         try:
-            return cls(**data)
+            settings = cls(**data)
         except TypeError as exc:
             raise ConfigError(f"invalid pack training settings: {exc}") from exc
+        if settings.val_global_estimator not in ("svd", "ransac"):
+            raise ConfigError(f"val_global_estimator must be svd or ransac, got {settings.val_global_estimator!r}")
+        return settings
 
 
 def open_packs(specs: list[str]) -> TrainPack:
@@ -145,6 +152,20 @@ def _metric_transforms(out: RIENetOutput, centers: np.ndarray) -> np.ndarray:
     T_n[:, :3, :3] = out.rotation.double().cpu().numpy()
     T_n[:, :3, 3] = out.translation.double().cpu().numpy()
     return network_motion(T_n, -centers)
+
+
+def _consensus_transforms(out: RIENetOutput, src: np.ndarray, tgt: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """(B, 4, 4) metric estimates of the RANSAC over each iteration's mutual best matches with the
+    most inliers (registration.ransac, its defaults); T's where none fits. src (B, N, 3), tgt (B, M, 3) metric."""
+    T = T.copy()
+    for b in range(len(T)):
+        most = 0
+        for it in out.iterations:
+            i, j = mutual_matches(it.matching[b])
+            fit = rigid_ransac(src[b][i], tgt[b][j], inlier_m=INLIER_M, samples=SAMPLES, max_hypotheses=MAX_HYPOTHESES)
+            if fit is not None and int(fit.inliers.sum()) > most:
+                T[b], most = fit.transform, int(fit.inliers.sum())
+    return T
 
 
 class PackTrainer:
@@ -222,7 +243,10 @@ class PackTrainer:
         src = batch.source.double().numpy() + c
         pseudo = last.pseudo_target.double().cpu().numpy() + c
         right = correspondence_right(src, pseudo, batch.reference)
-        return _metric_transforms(out, batch.centers), last.weights.double().cpu().numpy(), right, floats["loss"]
+        T = _metric_transforms(out, batch.centers)
+        if not batch.guided and self.settings.val_global_estimator == "ransac":
+            T = _consensus_transforms(out, src, batch.target.double().numpy() + c, T)
+        return T, last.weights.double().cpu().numpy(), right, floats["loss"]
 
     # -- validation ------------------------------------------------------------------------------
     def val_sets(self) -> list[tuple[str, list[TrainBatch]]]:
@@ -301,8 +325,9 @@ class PackTrainer:
         self._wall0 = float(extra.get("wall_s", 0.0))
         self.history = list(extra.get("history", []))
         saved = extra["settings"]
-        same_validation = all(saved.get(k) == getattr(self.settings, k)
-                              for k in ("val_packs", "val_global_gap", "val_guided_gap", "val_pairs"))
+        keys = ("val_packs", "val_global_gap", "val_guided_gap", "val_pairs", "val_global_estimator")
+        same_validation = all(saved.get(k, PackTrainSettings.__dataclass_fields__[k].default) == getattr(self.settings, k)
+                              for k in keys)
         # a best scored on other validation sets does not compare: the next validation sets it anew
         self.best = extra.get("best") if same_validation else None
 

@@ -16,6 +16,7 @@ from registration.losses import TeacherLoss, _balanced_bce
 from registration.metrics import pair_rotation_deg
 from registration.model import IterationOutput, RIENetOutput
 from registration.pack import PackError, PackSequence, TrainPack, load_pack, save_pack
+from registration.errors import ConfigError
 from registration.knn import knn_indices
 from registration.pairs import PairSampler, SamplerSettings, network_motion, random_motion, validation_batches
 from registration.synthetic import random_transform, structured_cloud
@@ -384,3 +385,28 @@ def test_fit_stops_on_the_stop_file_and_keeps_its_state(tmp_path, pack):
     again = _trainer(tmp_path, pack)
     again.resume(out / "last.pt")
     assert again.step == 2
+
+
+def test_validation_scores_the_consensus_estimate_from_no_guess_only(tmp_path, pack):
+    """val_global_estimator ransac changes the no-guess pairs' estimates and nothing else; a resumed
+    run that validates otherwise forgets its best; an unknown estimator is refused."""
+    from registration.trainer import PackTrainSettings
+
+    trainer = _trainer(tmp_path, pack)
+    svd = {s.name: s for s in trainer.validate().sets}
+    trainer.settings = replace(trainer.settings, val_global_estimator="ransac")
+    ransac = {s.name: s for s in trainer.validate().sets}
+    assert (ransac["a/global10"].mie_r_deg, ransac["a/global10"].mie_t_m) != (svd["a/global10"].mie_r_deg,
+                                                                               svd["a/global10"].mie_t_m)
+    for name in ("a/guided1", "b/guided1"):
+        assert (ransac[name].mie_r_deg, ransac[name].mie_t_m) == (svd[name].mie_r_deg, svd[name].mie_t_m)
+    assert ransac["a/global10"].mean_weight == svd["a/global10"].mean_weight  # the weights stay the network's
+    assert ransac["a/global10"].loss == svd["a/global10"].loss
+    out = tmp_path / "state.pt"
+    trainer.best = {"step": 0, "score": 1.0}
+    trainer.save(out)
+    again = _trainer(tmp_path, pack)  # validates with svd
+    again.resume(out)
+    assert again.best is None
+    with pytest.raises(ConfigError):
+        PackTrainSettings.from_dict({"train_packs": ["x.npz"], "val_global_estimator": "lmeds"})
