@@ -114,11 +114,11 @@ groups:
         title: KITTI 01 registration at gap 10, no guess
         intro: |
           The paper's protocol on KITTI 01 (evaluation data: no weight file was chosen on it): the 30 pairs (i, i + 10) of the
-          40-frame sample, 2048 points, no initial guess. ms/pair with two training runs on the CPU.
+          40-frame sample, 2048 points, no initial guess. Quiet CPU. "ransac" is `registration.global_estimator: ransac`.
         commands:
           - >-
             python tools/bench_registration.py kitti/01 --data-root ../shared/data/kitti --gap 10
-            --methods rienet-fast,rienet-paper,teacher=rienet@registration/weights/fast_teacher.pt,paperloss=rienet@registration/weights/fast_paperloss.pt,fpfh-ransac
+            --methods rienet-fast,rienet-paper,teacher=rienet@registration/weights/fast_teacher.pt,paperloss=rienet@registration/weights/fast_paperloss.pt,teacher-ransac=rienet@registration/weights/fast_teacher.pt-ransac,s16000-ransac=rienet@registration/weights/fast_teacher_s16000.pt-ransac,fpfh-ransac
             --json-dir {out}/gap10
         table:
           source: registration
@@ -136,10 +136,14 @@ groups:
             - {labels: ["`paper.pt`"], file: gap10/rienet-paper.json}
             - {labels: ["`fast_teacher.pt`"], file: gap10/teacher.json}
             - {labels: ["`fast_paperloss.pt`"], file: gap10/paperloss.json}
+            - {labels: ["`fast_teacher.pt`, ransac"], file: gap10/teacher-ransac.json}
+            - {labels: ["`fast_teacher_s16000.pt`, ransac"], file: gap10/s16000-ransac.json}
             - {labels: [FPFH+RANSAC], file: gap10/fpfh-ransac.json}
         notes: |
-          "right" is the share of correspondences whose pseudo target lies within 0.6 m of where the ground truth puts the
-          source point; the inlier AUC is the inlier weights' ROC AUC for right against wrong ones.
+          "right": the share of pseudo targets within 0.6 m of where the ground truth puts the source point; the inlier AUC: the
+          weights' AUC for right against wrong ones. "ransac" takes the same network outputs to a consensus over the maps' mutual
+          best matches (registration/ransac.py) instead of the weighted SVD: `fast_teacher.pt` is then below FPFH+RANSAC's errors
+          in 1/18 of its time; `fast_teacher_s16000.pt`, validation's pick under ransac, misses its rotation by 10 %.
 
       - name: registration-gap1
         title: KITTI 01 registration at gap 1, guided
@@ -427,15 +431,12 @@ groups:
             - {labels: ["synthetic/08, 30 % dropped (2834 of 4071)", "rienet, every_frame"], file: ef_drop_syn08/odometry.json, method: rienet}
             - {labels: ["", "rienet, triggers"], file: drop_syn08/odometry.json, method: rienet}
         notes: |
-          - On KITTI 01 both give kiss-icp's trajectory, also with 30 % dropped; in every condition of "Frame steps and dropped
-          frames" both give the same figures to every digit. On the town `triggers` is slightly better in t_rel, ATE and end
-          error and within 0.2 % in RPE, also with 30 % dropped. The times are from runs under different loads (speed: "The
-          front ends frame by frame").
-          - Along the KITTI 08 path the sampling seed moves t_rel as much as the schedule does: `every_frame` 0.121 % and 0.140
-          % (seeds 0 and 1), `triggers` 0.141 % and 0.132 %; over both seeds `triggers` has a 5 % higher t_rel (0.137 % against
-          0.130 %) and a 6 % lower ATE (0.592 m against 0.631 m), RPE within 0.5 % in every run. The loop closures (28–30)
-          differ run to run, and with them the segments t_rel sees. With 30 % dropped `triggers` has a 2 % higher t_rel (0.140 %
-          against 0.137 %), the same ATE (0.415 m) and end error (10.2 m).
+          - On KITTI 01 both give kiss-icp's trajectory, also with 30 % dropped. On the town `triggers` is slightly better in
+          t_rel, ATE and end error and within 0.2 % in RPE, also with 30 % dropped. The times are from runs under different loads.
+          - Along the KITTI 08 path the sampling seed moves t_rel as much as the schedule does: `every_frame` 0.121 % and 0.140 %
+          (seeds 0 and 1), `triggers` 0.141 % and 0.132 %; over both seeds `triggers` has a 5 % higher t_rel and a 6 % lower ATE
+          (0.592 m against 0.631 m), RPE within 0.5 % in every run. With 30 % dropped `triggers` has a 2 % higher t_rel, the same
+          ATE (0.415 m) and end error (10.2 m).
 
       - name: dropped-frames
         title: A lossy sensor link (30 % of the frames dropped)
@@ -581,8 +582,7 @@ groups:
           sweep runs, `reinit.sweep_hypothesis_icp_iterations`) and the sweep. On the smaller synthetic scans FPFH+RANSAC is fast
           too (0.18–0.41 s against 0.11–0.12 s): per re-initialisation 0.15 and 0.16 s against 0.31 and 0.26 s at steps 4 and 8
           (2.1×, 1.7×), 0.29 s against 0.60 s with 30 % dropped. At KITTI 01's 10 Hz start neither runs (`reinit.global_fit_m`).
-          - At full rate on KITTI 01 every method gives kiss-icp's figures. On the 08 path's first 400 scans `rienet` has 0.39×
-          kiss-icp's RPE in rotation, its end error (9.40 m against 9.47 m) and a higher ATE (0.713 m against 0.448 m).
+          - At full rate KITTI 01 gives kiss-icp's figures; on the 08 path `rienet` has 0.39× kiss-icp's rotation RPE.
 
   - title: Speed
     intro: |
