@@ -262,3 +262,35 @@ def test_bench_scores_rienet_correspondences_on_synthetic_pairs() -> None:
     assert guess.inlier_auc is None and guess.right_fraction is None
     table = markdown_table([r, guess])
     assert f"| {r.inlier_auc:.3f} | {r.right_fraction:.3f} |" in table and "| init |" in table and "| - | - |" in table
+
+
+# The paper's protocol (KITTI 01, the 30 pairs (i, i + 10), no guess) with fast_teacher.pt and
+# `global_estimator: ransac`, the consensus over the matching maps' mutual best matches. Measured:
+#
+#                                   MIE(R) deg   MIE(t) m
+#   fast_teacher.pt, ransac           0.405        0.289
+#   random weights, ransac            23.0         7.24
+#   FPFH+RANSAC (docs/results.md)     0.4455       0.3405
+#
+# The issue's target: at most FPFH+RANSAC's errors on the same pairs (here with a 10 % margin).
+FPFH_GAP10 = (0.4455, 0.3405)
+
+
+def _gap10_consensus(seq, weights) -> PairErrors:
+    import torch
+
+    stored = torch.load(REPO / "registration/weights/fast_teacher.pt", map_location="cpu", weights_only=True)["config"]
+    registrar = Registrar(RIENetConfig(**{**stored, "device": "cpu", "global_estimator": "ransac"}), weights=weights)
+    pairs = benchmark_pairs(len(seq), gap=10)
+    est = [registrar.register(seq[j].points, seq[i].points).transform for i, j in pairs]
+    return pair_errors(np.stack(est), np.stack([np.linalg.inv(seq.gt_poses[i]) @ seq.gt_poses[j] for i, j in pairs]))
+
+
+def test_teacher_weights_with_the_consensus_match_fpfh_ransac_at_gap_10(kitti_root: Path) -> None:
+    seq = get_sequence("kitti/01", kitti_root)
+    err = _gap10_consensus(seq, REPO / "registration/weights/fast_teacher.pt")
+    assert len(err.mie_r_deg) == 30
+    assert err.mie_r_deg.mean() < 1.1 * FPFH_GAP10[0], err.mie_r_deg
+    assert err.mie_t_m.mean() < 1.1 * FPFH_GAP10[1], err.mie_t_m
+    random = _gap10_consensus(seq, None)
+    assert random.mie_r_deg.mean() > 10 * err.mie_r_deg.mean() and random.mie_t_m.mean() > 10 * err.mie_t_m.mean()
