@@ -23,7 +23,7 @@ from registration.config import RIENetConfig
 from registration.covariance import estimate_normals, registration_covariance
 from registration.model import RIENet, get_model, knn_size
 from registration.preprocess import Normalization, clean_points, knn_numpy, sample_indices, voxel_downsample
-from registration.ransac import mutual_matches, rigid_ransac
+from registration.ransac import best_consensus
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
@@ -199,10 +199,14 @@ class Registrar:
         T0 = self._initial_guess(init)
         n_iters = self.config.n_iters if init is None else self.config.n_iters_with_init
         norm = Normalization(tgt.centroid, self.config.coord_scale)
-        T_n, pseudo, w, maps = self._iterate(src, tgt, phi_q, T0, norm, n_iters, candidates)
+        consensus = init is None and self.config.global_estimator == "ransac"
+        T_n, pseudo, w, maps = self._iterate(src, tgt, phi_q, T0, norm, n_iters, candidates, keep_maps=consensus)
         transform = norm.to_metric(orthonormalize(T_n)) @ T0  # both factors on SO(3)
-        if init is None and self.config.global_estimator == "ransac":
-            transform = self._consensus(maps, src, tgt, transform)
+        if consensus:
+            cfg = self.config.global_ransac
+            fit = best_consensus(maps, src.points, tgt.points, inlier_m=cfg.inlier_m, samples=cfg.samples,
+                                 max_hypotheses=cfg.max_hypotheses, seed=self.config.seed)
+            transform = transform if fit is None else fit.transform
         t3 = time.perf_counter()
 
         fitness = Fitness(float(w.mean()), float((w > self.config.inlier_threshold).mean()))
@@ -234,10 +238,11 @@ class Registrar:
         norm: Normalization,
         n_iters: int,
         candidates: int | None,
+        keep_maps: bool = False,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[torch.Tensor]]:
         """The network on the source moved by T0, both in the target's normalisation: the (4, 4)
-        normalised transform, the (n, 3) metric pseudo targets, the (n,) inlier weights and each
-        iteration's (n, m) matching map (dense matching only)."""
+        normalised transform, the (n, 3) metric pseudo targets, the (n,) inlier weights and, with
+        keep_maps (dense matching), each iteration's (n, m) matching map."""
         phi_p = None  # (1, n, d): the source's cached features, when the guess barely rotates it
         if self._has_features(src) and rotation_angle_deg(T0[:3, :3]) <= self.config.feature_reuse_max_deg:
             phi_p = src.features
@@ -259,22 +264,8 @@ class Registrar:
             T_n[:3, 3] = out.translation[0].double().cpu().numpy()
             pseudo = norm.points_to_metric(last.pseudo_target[0].cpu().numpy())
             w = last.weights[0].double().cpu().numpy()
-            maps = [] if candidates is not None else [it.matching[0] for it in out.iterations]
+            maps = [it.matching[0] for it in out.iterations] if keep_maps and candidates is None else []
         return T_n, pseudo, w, maps
-
-    def _consensus(self, maps: list[torch.Tensor], src: PreparedCloud, tgt: PreparedCloud,
-                   fallback: np.ndarray) -> np.ndarray:
-        """The source -> target motion (4, 4) of the RANSAC over each matching map's mutual best
-        matches with the most inliers (registration.ransac); `fallback` where none fits."""
-        cfg = self.config.global_ransac
-        best, best_count = fallback, 0
-        for M in maps:  # (n, m) each: the indices pair src.points with tgt.points
-            i, j = mutual_matches(M)
-            fit = rigid_ransac(src.points[i], tgt.points[j], inlier_m=cfg.inlier_m, samples=cfg.samples,
-                               max_hypotheses=cfg.max_hypotheses, seed=self.config.seed)
-            if fit is not None and int(fit.inliers.sum()) > best_count:
-                best, best_count = fit.transform, int(fit.inliers.sum())
-        return best
 
     def _normals(self, cloud: PreparedCloud) -> np.ndarray | None:
         if self.config.covariance_model != "point_to_plane":

@@ -82,3 +82,16 @@ def rigid_ransac(p: np.ndarray, q: np.ndarray, *, inlier_m: float, samples: int,
         T[:3, :3], T[:3, 3] = Ri[0].numpy(), ti[0].numpy()
     inliers = np.linalg.norm(p @ T[:3, :3].T + T[:3, 3] - q, axis=1) < inlier_m
     return RansacFit(T, inliers, len(P))
+
+
+def best_consensus(maps: list[torch.Tensor], p: np.ndarray, q: np.ndarray, *, inlier_m: float = INLIER_M,
+                   samples: int = SAMPLES, max_hypotheses: int = MAX_HYPOTHESES, seed: int = 0) -> RansacFit | None:
+    """Of the RANSACs over each matching map's (N, Mq) mutual best matches, pairing p (N, 3) with
+    q (Mq, 3), the fit with the most inliers; None where none fits."""
+    best: RansacFit | None = None
+    for M in maps:
+        i, j = mutual_matches(M)
+        fit = rigid_ransac(p[i], q[j], inlier_m=inlier_m, samples=samples, max_hypotheses=max_hypotheses, seed=seed)
+        if fit is not None and fit.inliers.sum() > (0 if best is None else best.inliers.sum()):
+            best = fit
+    return best

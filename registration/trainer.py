@@ -24,7 +24,7 @@ from registration.metrics import correspondence_right, inlier_metrics, pair_rota
 from registration.model import RIENetOutput, get_model, knn_size
 from registration.pack import TrainPack, load_pack
 from registration.pairs import PairSampler, SamplerSettings, TrainBatch, network_motion, validation_batches
-from registration.ransac import INLIER_M, MAX_HYPOTHESES, SAMPLES, mutual_matches, rigid_ransac
+from registration.ransac import best_consensus
 
 
 class ModelSpec:
@@ -155,16 +155,13 @@ def _metric_transforms(out: RIENetOutput, centers: np.ndarray) -> np.ndarray:
 
 
 def _consensus_transforms(out: RIENetOutput, src: np.ndarray, tgt: np.ndarray, T: np.ndarray) -> np.ndarray:
-    """(B, 4, 4) metric estimates of the RANSAC over each iteration's mutual best matches with the
-    most inliers (registration.ransac, its defaults); T's where none fits. src (B, N, 3), tgt (B, M, 3) metric."""
+    """(B, 4, 4) metric estimates of registration.ransac.best_consensus (its defaults) over each
+    iteration's map; T's where none fits. src (B, N, 3), tgt (B, M, 3) metric."""
     T = T.copy()
     for b in range(len(T)):
-        most = 0
-        for it in out.iterations:
-            i, j = mutual_matches(it.matching[b])
-            fit = rigid_ransac(src[b][i], tgt[b][j], inlier_m=INLIER_M, samples=SAMPLES, max_hypotheses=MAX_HYPOTHESES)
-            if fit is not None and int(fit.inliers.sum()) > most:
-                T[b], most = fit.transform, int(fit.inliers.sum())
+        fit = best_consensus([it.matching[b] for it in out.iterations], src[b], tgt[b])
+        if fit is not None:
+            T[b] = fit.transform
     return T
 
 
