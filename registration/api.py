@@ -205,7 +205,8 @@ class Registrar:
         if consensus:
             cfg = self.config.global_ransac
             fit = best_consensus(maps, src.points, tgt.points, inlier_m=cfg.inlier_m, samples=cfg.samples,
-                                 max_hypotheses=cfg.max_hypotheses, seed=self.config.seed)
+                                 max_hypotheses=cfg.max_hypotheses, min_inliers=cfg.min_inliers,
+                                 seed=self.config.seed)
             transform = transform if fit is None else fit.transform
         t3 = time.perf_counter()
 

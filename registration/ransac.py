@@ -25,6 +25,10 @@ SAMPLES = 50000  # triplets drawn
 MAX_HYPOTHESES = 5000  # of those that keep their lengths, the ones fitted and scored
 LENGTH_TOLERANCE_M = 0.6  # a triplet's sides agree within this in both clouds (0.3 m voxels, 2048 samples)
 MIN_SIDE_M = 2.0  # and are at least this long: a thin triangle pins no rotation
+# Fewer inliers than this and a consensus is refused. At 2048 sampled points the validation packs'
+# right consensuses from no guess had 29-268 (the highway's the fewest), the wrong ones that a
+# climbing synthetic start produced 4 and 18; matches with shuffled targets reach at most 5.
+MIN_INLIERS = 25
 
 
 @dataclass
@@ -39,11 +43,15 @@ class RansacFit:
 def mutual_matches(M: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
     """Of a matching map M (N, Mq), the source points whose argmax target point has them as its
     own argmax source point: (s,) source and (s,) target indices."""
-    forward = M.argmax(dim=1)  # (N,)
-    backward = M.argmax(dim=0)  # (Mq,)
-    src = torch.arange(M.shape[0], device=M.device)
-    keep = backward[forward] == src
-    return src[keep].cpu().numpy(), forward[keep].cpu().numpy()
+    # A column-wise argmax of a (2048, 2048) map costs 8x its column-wise max here: a row's best
+    # entry that is its column's maximum is mutual, and where a column's maximum repeats (sampled
+    # points repeat) the first source point keeps it, as argmax's first index would.
+    best, forward = M.max(dim=1)  # (N,), (N,)
+    keep = torch.nonzero(best == M.amax(dim=0)[forward]).squeeze(1).cpu().numpy()  # ascending
+    target = forward.cpu().numpy()[keep]
+    _, first = np.unique(target, return_index=True)
+    first.sort()
+    return keep[first], target[first]
 
 
 def rigid_ransac(p: np.ndarray, q: np.ndarray, *, inlier_m: float, samples: int, max_hypotheses: int,
@@ -56,13 +64,15 @@ def rigid_ransac(p: np.ndarray, q: np.ndarray, *, inlier_m: float, samples: int,
         return None
     rng = np.random.default_rng(seed)
     tri = rng.integers(0, n, size=(samples, 3))  # (S, 3)
-    P, Q = p[tri], q[tri]  # (S, 3, 3)
-    side_p = np.linalg.norm(P - P[:, [1, 2, 0]], axis=2)  # (S, 3)
-    side_q = np.linalg.norm(Q - Q[:, [1, 2, 0]], axis=2)
-    ok = np.all(np.abs(side_p - side_q) < length_tolerance_m, axis=1) & np.all(side_p > min_side_m, axis=1)
-    P, Q = P[ok][:max_hypotheses], Q[ok][:max_hypotheses]
-    if len(P) == 0:
+    kept = np.arange(samples)  # the triplets whose sides so far keep their lengths: a side at a
+    for u, v in ((0, 1), (1, 2), (2, 0)):  # time, as about 1 in 10 passes each
+        a, b = tri[kept, u], tri[kept, v]
+        side_p = np.linalg.norm(p[a] - p[b], axis=1)  # (k,)
+        side_q = np.linalg.norm(q[a] - q[b], axis=1)
+        kept = kept[(np.abs(side_p - side_q) < length_tolerance_m) & (side_p > min_side_m)]
+    if len(kept) == 0:
         return None
+    P, Q = p[tri[kept[:max_hypotheses]]], q[tri[kept[:max_hypotheses]]]  # (H, 3, 3)
     Pt, Qt = torch.from_numpy(P), torch.from_numpy(Q)
     R, t = weighted_procrustes(Pt, Qt, torch.ones(Pt.shape[:2], dtype=Pt.dtype))  # (H, 3, 3), (H, 3)
     pt, qt = torch.from_numpy(p).float(), torch.from_numpy(q).float()
@@ -85,13 +95,14 @@ def rigid_ransac(p: np.ndarray, q: np.ndarray, *, inlier_m: float, samples: int,
 
 
 def best_consensus(maps: list[torch.Tensor], p: np.ndarray, q: np.ndarray, *, inlier_m: float = INLIER_M,
-                   samples: int = SAMPLES, max_hypotheses: int = MAX_HYPOTHESES, seed: int = 0) -> RansacFit | None:
+                   samples: int = SAMPLES, max_hypotheses: int = MAX_HYPOTHESES, min_inliers: int = MIN_INLIERS,
+                   seed: int = 0) -> RansacFit | None:
     """Of the RANSACs over each matching map's (N, Mq) mutual best matches, pairing p (N, 3) with
-    q (Mq, 3), the fit with the most inliers; None where none fits."""
+    q (Mq, 3), the fit with the most inliers; None where none fits with at least min_inliers."""
     best: RansacFit | None = None
     for M in maps:
         i, j = mutual_matches(M)
         fit = rigid_ransac(p[i], q[j], inlier_m=inlier_m, samples=samples, max_hypotheses=max_hypotheses, seed=seed)
         if fit is not None and fit.inliers.sum() > (0 if best is None else best.inliers.sum()):
             best = fit
-    return best
+    return best if best is not None and best.inliers.sum() >= min_inliers else None

@@ -66,7 +66,7 @@ def test_the_option_count() -> None:
         return sum(count(v) if isinstance(v, BaseModel) else 1
                    for v in (getattr(model, f) for f in type(model).model_fields))
 
-    assert count(PipelineConfig()) == 204
+    assert count(PipelineConfig()) == 205
 
 
 @pytest.mark.parametrize("key", ["icp_fallback", "refine_method"])

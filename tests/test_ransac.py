@@ -8,7 +8,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from registration import RIENetConfig, Registrar
-from registration.ransac import mutual_matches, rigid_ransac
+from registration.ransac import best_consensus, mutual_matches, rigid_ransac
 from registration.synthetic import synthetic_pair
 
 SETTINGS = dict(inlier_m=1.0, samples=50000, max_hypotheses=5000)
@@ -29,6 +29,40 @@ def test_mutual_matches_keep_only_the_pairs_that_choose_each_other() -> None:
     src, tgt = mutual_matches(M)
     assert src.tolist() == [0, 2, 3]
     assert tgt.tolist() == [0, 2, 1]
+
+
+def test_mutual_matches_are_argmax_pairs_where_sampled_points_repeat() -> None:
+    """Repeated rows and columns (a sampled point drawn twice) tie: each target keeps the first
+    source point that reaches its column's maximum, as argmax over both axes would."""
+    rng = np.random.default_rng(5)
+    M = torch.rand(60, 50, generator=torch.Generator().manual_seed(5))
+    M[rng.integers(0, 60, 20)] = M[rng.integers(0, 60, 20)]  # repeated source points
+    M[:, rng.integers(0, 50, 15)] = M[:, rng.integers(0, 50, 15)]  # repeated target points
+    M[:, 7] = M[:, 3]
+    M[11] = M[2]
+    forward, backward = M.argmax(dim=1), M.argmax(dim=0)
+    src = torch.arange(60)
+    keep = backward[forward] == src
+    expected_src, expected_tgt = src[keep].numpy(), forward[keep].numpy()
+    got_src, got_tgt = mutual_matches(M)
+    assert len(expected_src) >= 5
+    np.testing.assert_array_equal(got_src, expected_src)
+    np.testing.assert_array_equal(got_tgt, expected_tgt)
+
+
+def test_a_consensus_below_min_inliers_is_refused() -> None:
+    rng = np.random.default_rng(8)
+    T = _motion(20.0, (3.0, 1.0, 0.0))
+    p = rng.uniform([-30, -30, -2], [30, 30, 4], size=(200, 3))
+    q = p @ T[:3, :3].T + T[:3, 3]
+    q[40:] = rng.uniform([-30, -30, -2], [30, 30, 4], size=(160, 3))  # 40 right matches
+    M = torch.eye(200)  # each point's mutual best match is its own index
+    fit = best_consensus([M], p, q, **SETTINGS, min_inliers=0)
+    assert fit is not None
+    n = int(fit.inliers.sum())
+    assert 40 <= n <= 43  # the 40 right ones, and a wrong one or so within 1 m by chance
+    assert best_consensus([M], p, q, **SETTINGS, min_inliers=n) is not None
+    assert best_consensus([M], p, q, **SETTINGS, min_inliers=n + 1) is None
 
 
 def test_rigid_ransac_finds_the_motion_among_85_percent_wrong_matches() -> None:
@@ -64,7 +98,8 @@ def test_global_estimator_ransac_runs_only_without_a_guess() -> None:
                  voxel_size=0.2, n_iters=2, n_iters_with_init=1, device="cpu")
     src, tgt, _ = synthetic_pair(3000, np.random.default_rng(0))
     svd = Registrar(RIENetConfig(**small), weights=None)
-    ransac = Registrar(RIENetConfig(**small, global_estimator="ransac"), weights=None)
+    # random weights: no inlier count to speak of, so the gate is off here
+    ransac = Registrar(RIENetConfig(**small, global_estimator="ransac", global_ransac={"min_inliers": 0}), weights=None)
     a, b = svd.register(src, tgt), ransac.register(src, tgt)
     assert not np.allclose(a.transform, b.transform)
     np.testing.assert_array_equal(a.inlier_weights, b.inlier_weights)  # the network's outputs stay
