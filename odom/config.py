@@ -164,6 +164,11 @@ class ReinitConfig(StrictModel):
     # or from zero motion already fits, it could not win. Right fits are 0.26-0.45 m at 10 Hz on the
     # town, the city scans and KITTI 01, wrong ones 0.88-1.35 m (docs/decisions.md). None: always.
     global_fit_m: float | None = Field(0.5, gt=0.0)
+    # RIENet's global estimate from a consensus over its matches (registration.global_estimator:
+    # ransac) becomes a hypothesis only with at least this many inliers: on the validation packs at
+    # 2048 points the right ones had 29-268 (the highway the fewest); wrong ones in a climbing
+    # synthetic start, where no fit tells the hypotheses apart, 4 and 18 (docs/decisions.md)
+    min_consensus_inliers: int = Field(25, ge=0)
 
 
 class DegeneracyConfig(StrictModel):

@@ -57,7 +57,7 @@ class FrameToFrame:
         self.degeneracy = DegeneracyCheck(odo.degeneracy)
         self.clock = clock
         self.triggers = Triggers(odo.reinit)
-        self.global_rienet = RienetGlobal(registrar)
+        self.global_rienet = RienetGlobal(registrar, odo.reinit.min_consensus_inliers)
         self.reinitialiser = Reinitialiser(odo.reinit, kiss, self.global_rienet, odo.fallback)
 
     def estimate(self, prev_pose: np.ndarray, predicted_rel: np.ndarray, pair: ScanPair,

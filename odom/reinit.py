@@ -79,8 +79,8 @@ class Triggers:
 
 
 class GlobalRegistration(Protocol):
-    def estimate(self, scan: ScanPair) -> np.ndarray:
-        """(4, 4) T_{j-1, j} from no guess."""
+    def estimate(self, scan: ScanPair) -> np.ndarray | None:
+        """(4, 4) T_{j-1, j} from no guess; None where the registration itself refuses it."""
         ...
 
 
@@ -184,7 +184,7 @@ class Reinitialiser:
             t0 = time.perf_counter()
             T = self.global_registration.estimate(scan)
             global_ms = (time.perf_counter() - t0) * 1e3
-            if not _has_run(T, hypotheses[:before_global]):
+            if T is not None and not _has_run(T, hypotheses[:before_global]):
                 hypotheses.insert(before_global, self._refined("global", T, prev_pose, scan.source, fit, limit))
         default = hypotheses[0]  # ICP's own result, else the prediction's
         if icp is None:  # the prediction's ICP, held to the motion model's bounds
@@ -250,14 +250,19 @@ def _has_run(start: np.ndarray, hypotheses: list[Hypothesis]) -> bool:
 
 
 class RienetGlobal:
-    """RIENet from no guess (its paper regime) on the two scans' prepared clouds."""
+    """RIENet from no guess (its paper regime) on the two scans' prepared clouds; a consensus over
+    its matches (registration.global_estimator: ransac) counts only with min_consensus_inliers."""
 
-    def __init__(self, registrar: Registrar) -> None:
+    def __init__(self, registrar: Registrar, min_consensus_inliers: int = 0) -> None:
         self.registrar = registrar
+        self.min_consensus_inliers = min_consensus_inliers
         self.last: RegistrationResult | None = None  # the last estimate's result, for the inlier maps and the covariance
 
-    def estimate(self, scan: ScanPair) -> np.ndarray:
+    def estimate(self, scan: ScanPair) -> np.ndarray | None:
         self.last = self.registrar.register(scan.current, scan.previous)
+        inliers = self.last.consensus_inliers
+        if inliers is not None and inliers < self.min_consensus_inliers:
+            return None
         return self.last.transform
 
 

@@ -56,6 +56,9 @@ class RegistrationResult:
     timing: Timing
     source_normals: np.ndarray | None = field(default=None, repr=False)  # (n, 3) for the point-to-plane model
     sigma_floor: float = 0.0
+    # global_estimator ransac, from no guess: the consensus's inliers (0: none fitted, the SVD's
+    # motion stands); None where no consensus ran
+    consensus_inliers: int | None = None
 
     @cached_property
     def covariance(self) -> np.ndarray:
@@ -200,14 +203,15 @@ class Registrar:
         n_iters = self.config.n_iters if init is None else self.config.n_iters_with_init
         norm = Normalization(tgt.centroid, self.config.coord_scale)
         consensus = init is None and self.config.global_estimator == "ransac"
+        consensus_inliers = None
         T_n, pseudo, w, maps = self._iterate(src, tgt, phi_q, T0, norm, n_iters, candidates, keep_maps=consensus)
         transform = norm.to_metric(orthonormalize(T_n)) @ T0  # both factors on SO(3)
         if consensus:
             cfg = self.config.global_ransac
             fit = best_consensus(maps, src.points, tgt.points, inlier_m=cfg.inlier_m, samples=cfg.samples,
-                                 max_hypotheses=cfg.max_hypotheses, min_inliers=cfg.min_inliers,
-                                 seed=self.config.seed)
+                                 max_hypotheses=cfg.max_hypotheses, seed=self.config.seed)
             transform = transform if fit is None else fit.transform
+            consensus_inliers = 0 if fit is None else int(fit.inliers.sum())
         t3 = time.perf_counter()
 
         fitness = Fitness(float(w.mean()), float((w > self.config.inlier_threshold).mean()))
@@ -220,7 +224,7 @@ class Registrar:
             total_ms=(t4 - t0) * 1e3,
         )
         return RegistrationResult(transform, src.points.copy(), pseudo, w, fitness, timing, self._normals(src),
-                                  self.config.sigma_floor)
+                                  self.config.sigma_floor, consensus_inliers)
 
     @staticmethod
     def _initial_guess(init: np.ndarray | None) -> np.ndarray:

@@ -25,8 +25,6 @@ class GlobalRansacConfig(BaseModel):
     inlier_m: float = Field(ransac.INLIER_M, gt=0.0)  # a match within this of its target counts for a hypothesis
     samples: int = Field(ransac.SAMPLES, ge=1)  # triplets drawn
     max_hypotheses: int = Field(ransac.MAX_HYPOTHESES, ge=1)  # of those that keep their lengths, fitted and scored
-    # a consensus of fewer inliers is refused and the SVD's motion stands (2048 sampled points)
-    min_inliers: int = Field(ransac.MIN_INLIERS, ge=0)
 
 
 class RIENetConfig(BaseModel):

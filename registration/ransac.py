@@ -25,10 +25,6 @@ SAMPLES = 50000  # triplets drawn
 MAX_HYPOTHESES = 5000  # of those that keep their lengths, the ones fitted and scored
 LENGTH_TOLERANCE_M = 0.6  # a triplet's sides agree within this in both clouds (0.3 m voxels, 2048 samples)
 MIN_SIDE_M = 2.0  # and are at least this long: a thin triangle pins no rotation
-# Fewer inliers than this and a consensus is refused. At 2048 sampled points the validation packs'
-# right consensuses from no guess had 29-268 (the highway's the fewest), the wrong ones that a
-# climbing synthetic start produced 4 and 18; matches with shuffled targets reach at most 5.
-MIN_INLIERS = 25
 
 
 @dataclass
@@ -95,14 +91,13 @@ def rigid_ransac(p: np.ndarray, q: np.ndarray, *, inlier_m: float, samples: int,
 
 
 def best_consensus(maps: list[torch.Tensor], p: np.ndarray, q: np.ndarray, *, inlier_m: float = INLIER_M,
-                   samples: int = SAMPLES, max_hypotheses: int = MAX_HYPOTHESES, min_inliers: int = MIN_INLIERS,
-                   seed: int = 0) -> RansacFit | None:
+                   samples: int = SAMPLES, max_hypotheses: int = MAX_HYPOTHESES, seed: int = 0) -> RansacFit | None:
     """Of the RANSACs over each matching map's (N, Mq) mutual best matches, pairing p (N, 3) with
-    q (Mq, 3), the fit with the most inliers; None where none fits with at least min_inliers."""
+    q (Mq, 3), the fit with the most inliers; None where none fits."""
     best: RansacFit | None = None
     for M in maps:
         i, j = mutual_matches(M)
         fit = rigid_ransac(p[i], q[j], inlier_m=inlier_m, samples=samples, max_hypotheses=max_hypotheses, seed=seed)
         if fit is not None and fit.inliers.sum() > (0 if best is None else best.inliers.sum()):
             best = fit
-    return best if best is not None and best.inliers.sum() >= min_inliers else None
+    return best

@@ -8,7 +8,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from registration import RIENetConfig, Registrar
-from registration.ransac import best_consensus, mutual_matches, rigid_ransac
+from registration.ransac import mutual_matches, rigid_ransac
 from registration.synthetic import synthetic_pair
 
 SETTINGS = dict(inlier_m=1.0, samples=50000, max_hypotheses=5000)
@@ -50,21 +50,6 @@ def test_mutual_matches_are_argmax_pairs_where_sampled_points_repeat() -> None:
     np.testing.assert_array_equal(got_tgt, expected_tgt)
 
 
-def test_a_consensus_below_min_inliers_is_refused() -> None:
-    rng = np.random.default_rng(8)
-    T = _motion(20.0, (3.0, 1.0, 0.0))
-    p = rng.uniform([-30, -30, -2], [30, 30, 4], size=(200, 3))
-    q = p @ T[:3, :3].T + T[:3, 3]
-    q[40:] = rng.uniform([-30, -30, -2], [30, 30, 4], size=(160, 3))  # 40 right matches
-    M = torch.eye(200)  # each point's mutual best match is its own index
-    fit = best_consensus([M], p, q, **SETTINGS, min_inliers=0)
-    assert fit is not None
-    n = int(fit.inliers.sum())
-    assert 40 <= n <= 43  # the 40 right ones, and a wrong one or so within 1 m by chance
-    assert best_consensus([M], p, q, **SETTINGS, min_inliers=n) is not None
-    assert best_consensus([M], p, q, **SETTINGS, min_inliers=n + 1) is None
-
-
 def test_rigid_ransac_finds_the_motion_among_85_percent_wrong_matches() -> None:
     rng = np.random.default_rng(3)
     T = _motion(35.0, (6.0, -2.0, 0.3))
@@ -98,14 +83,15 @@ def test_global_estimator_ransac_runs_only_without_a_guess() -> None:
                  voxel_size=0.2, n_iters=2, n_iters_with_init=1, device="cpu")
     src, tgt, _ = synthetic_pair(3000, np.random.default_rng(0))
     svd = Registrar(RIENetConfig(**small), weights=None)
-    # random weights: no inlier count to speak of, so the gate is off here
-    ransac = Registrar(RIENetConfig(**small, global_estimator="ransac", global_ransac={"min_inliers": 0}), weights=None)
+    ransac = Registrar(RIENetConfig(**small, global_estimator="ransac"), weights=None)
     a, b = svd.register(src, tgt), ransac.register(src, tgt)
     assert not np.allclose(a.transform, b.transform)
+    assert a.consensus_inliers is None and b.consensus_inliers >= 3
     np.testing.assert_array_equal(a.inlier_weights, b.inlier_weights)  # the network's outputs stay
     guess = _motion(2.0, (0.5, 0.0, 0.0))
-    np.testing.assert_allclose(svd.register(src, tgt, init=guess).transform,
-                               ransac.register(src, tgt, init=guess).transform, atol=1e-12)
+    guided = ransac.register(src, tgt, init=guess)
+    np.testing.assert_allclose(svd.register(src, tgt, init=guess).transform, guided.transform, atol=1e-12)
+    assert guided.consensus_inliers is None
 
 
 def test_global_ransac_settings_are_checked() -> None:

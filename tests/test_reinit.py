@@ -241,6 +241,43 @@ def test_the_global_registration_runs_only_where_no_hypothesis_fits(interval_s, 
     assert out.best.fit_m == pytest.approx(0.0, abs=1e-9) if icp_off_m == 0.0 else out.best.fit_m > 0.5
 
 
+class _StubRegistrar:
+    """Registrar.register's stand-in: a fixed transform with the given consensus inlier count."""
+
+    def __init__(self, inliers: int | None) -> None:
+        from types import SimpleNamespace
+
+        self.result = SimpleNamespace(transform=_translation(4.0, 0.0), consensus_inliers=inliers)
+
+    def register(self, source, target):
+        return self.result
+
+
+@pytest.mark.parametrize("inliers, kept", [(24, False), (25, True), (260, True), (0, False), (None, True)])
+def test_a_weak_consensus_is_no_global_hypothesis(inliers: int | None, kept: bool) -> None:
+    """RIENet's global estimate from a consensus of fewer than min_consensus_inliers inliers (0: none
+    fitted) is refused; the SVD's (None: no consensus ran) always stands as a hypothesis."""
+    from types import SimpleNamespace
+
+    from odom.reinit import Reinitialiser, RienetGlobal, ScanPair
+
+    cfg = load_config(None)
+    assert cfg.odometry.reinit.min_consensus_inliers == 25
+    global_ = RienetGlobal(_StubRegistrar(inliers), cfg.odometry.reinit.min_consensus_inliers)
+    scan = SimpleNamespace(current=None, previous=None)
+    assert (global_.estimate(scan) is not None) is kept
+    truth = _translation(1.0, 0.0)
+    current, previous = _street(truth)
+    cfg.odometry.reinit.sweep.enabled = False
+    cfg.odometry.reinit.global_fit_m = None  # the global registration on every re-initialisation
+    reinit = Reinitialiser(cfg.odometry.reinit, _ScriptedIcp(_translation(1.0, 1.5)), global_)
+    prepared = SimpleNamespace(get=lambda: None)  # the stub registrar reads no RIENet input
+    pair = ScanPair(current, current, previous, prepared, prepared, interval_s=0.1)
+    out = reinit.run(Trigger.START, np.eye(4), np.eye(4), pair)
+    assert out.ran_global
+    assert ("global" in [h.name for h in out.hypotheses]) is kept
+
+
 class _RecordingIcp(_ScriptedIcp):
     """The scripted ICP, recording each call's iteration limit."""
 
