@@ -114,7 +114,7 @@ groups:
         title: KITTI 01 registration at gap 10, no guess
         intro: |
           The paper's protocol on KITTI 01 (evaluation data: no weight file was chosen on it): the 30 pairs (i, i + 10) of the
-          40-frame sample, 2048 points, no initial guess. Quiet CPU. "ransac" is `registration.global_estimator: ransac`.
+          40-frame sample, 2048 points, no guess. No other job on the CPU. "ransac": `registration.global_estimator: ransac`.
         commands:
           - >-
             python tools/bench_registration.py kitti/01 --data-root ../shared/data/kitti --gap 10
@@ -142,8 +142,9 @@ groups:
         notes: |
           "right": the share of pseudo targets within 0.6 m of where the ground truth puts the source point; the inlier AUC: the
           weights' AUC for right against wrong ones. "ransac" takes the same network outputs to a consensus over the maps' mutual
-          best matches (registration/ransac.py) instead of the weighted SVD: `fast_teacher.pt` is then below FPFH+RANSAC's errors
-          in 1/18 of its time; `fast_teacher_s16000.pt`, validation's pick under ransac, misses its rotation by 10 %.
+          best matches (registration/ransac.py) instead of the weighted SVD, for ~40 ms a pair more: `fast_teacher.pt` is then
+          below FPFH+RANSAC's errors in 1/22 of its time; `fast_teacher_s16000.pt`, validation's pick under ransac, misses its
+          rotation by 10 %.
 
       - name: registration-gap1
         title: KITTI 01 registration at gap 1, guided
@@ -230,8 +231,7 @@ groups:
           | `fast_teacher.pt` | 28.98° / 21.84 m | 0.846 | 0.65° / 0.29 m | 0.832 |
           | `fast_paperloss.pt` | 29.85° / 17.85 m | 0.635 | 0.69° / 0.33 m | 0.778 |
         notes: |
-          It agrees with KITTI 01: at highway displacements no weight file registers from no guess, and the pack-trained ones
-          lose rotation accuracy there, while guided `fast_teacher.pt` is the best of the three.
+          As on KITTI 01: from no guess with the SVD no weight file registers highway pairs; guided, `fast_teacher.pt` is best.
 
   - title: Odometry
     intro: |
@@ -268,10 +268,9 @@ groups:
             - {labels: [kiss-icp], file: odometry.json, method: kiss-icp}
             - {labels: [rienet], file: odometry.json, method: rienet}
         notes: |
-          RIENet does not run frame to frame here: at the 10 Hz start ICP from zero motion fits within 0.5 m
-          (`reinit.global_fit_m`), and every other frame takes kiss-icp from the prediction, so the chain is kiss-icp's (the RPE
-          agrees to 12 significant digits). RIENet runs on each keyframe as it begins, for their factors (none fits clearly
-          better than the odometry here) and the live inlier map.
+          RIENet does not run frame to frame here: at the 10 Hz start ICP from zero motion fits within 0.5 m (`reinit.global_fit_m`)
+          and every other frame takes kiss-icp from the prediction: the chain is kiss-icp's (RPE equal to 12 digits). RIENet runs
+          on each keyframe as it begins, for their factors (none fits clearly better here) and the live inlier map.
 
       - name: synthetic-kitti-paths
         title: Synthetic sensor along the KITTI paths
@@ -514,13 +513,15 @@ groups:
         title: Frame steps and dropped frames
         intro: |
           Every method at frame steps 1, 2, 4 and 8 and with 30 % of the frames dropped (seed 0), on KITTI 01's first 40 frames
-          and on the first 400 scans of the synthetic sensor along the KITTI 08 path. RIENet's weights:
-          `registration/weights/fast_teacher_s16000.pt`, the training run's best.
+          and on the first 400 scans of the synthetic sensor along the KITTI 08 path. RIENet: `fast_teacher_s16000.pt`, the
+          training run's best, from no guess with the consensus over its matches (`registration.global_estimator: ransac`).
+        configs:
+          - {name: consensus.yaml, text: "registration: {global_estimator: ransac}"}
         commands:
           - >-
             python tools/bench_robustness.py kitti/01 synthetic/08 --data-root ../shared/data/kitti
             --path-from ../shared/data/kitti-gt-poses --frames 0:40 --max-frames 400
-            --weights registration/weights/fast_teacher_s16000.pt --output {out}
+            --weights registration/weights/fast_teacher_s16000.pt --config {out}/consensus.yaml --output {out}
         table:
           source: odometry
           labels: [sequence, condition, method]
@@ -567,22 +568,21 @@ groups:
             - {labels: ["synthetic/08, 400 scans", "drop 30 %", kiss-icp+fpfh], file: synthetic_08/drop30pct/kiss-icp+fpfh/metrics.json, method: kiss-icp+fpfh}
             - {labels: ["synthetic/08, 400 scans", "drop 30 %", rienet], file: synthetic_08/drop30pct/rienet/metrics.json, method: rienet}
         notes: |
-          - kiss-icp alone loses KITTI 01 at every 8th frame (8 m, a 21° turn). Both re-initialisations keep it, from the speed
-          sweep's arcs (docs/decisions.md); at every 2nd and 4th frame they agree within 0.3 %. RIENet's global estimate wins no
-          re-initialisation here (MODEL_CARD), FPFH's 0–1 per run.
+          - kiss-icp alone loses KITTI 01 at every 8th frame (8 m, a 21° turn); both re-initialisations keep it (the sweep's
+          arcs, docs/decisions.md). RIENet's consensus wins one re-initialisation at every 2nd and 8th frame, as FPFH's does, for
+          a lower RPE than FPFH's at both (0.0608° / 3.29 cm, 0.0840° / 6.49 cm against 0.0609° / 3.30, 0.0844° / 6.52) and the
+          same elsewhere (at full rate kiss-icp's chain). With the SVD no RIENet estimate is kept (every 8th: 0.0876° / 6.44 cm).
           - Along the KITTI 08 path `rienet` has the lowest t_rel at every frame (0.40 %; kiss-icp+fpfh and kiss-icp 0.57 %),
           every 2nd (0.63 %; 1.42 %, 4.96 %), every 4th (1.41 %; 6.77 %, 28.79 %) and with 30 % dropped (1.34 %; 1.47 %, 4.58
-          %): the motion bounds, the arcs about a low rate's prediction, the interval-aware prediction and the degeneracy check.
-          At every 8th frame `rienet` and `kiss-icp+fpfh` run the same chain (4.35 %, kiss-icp 37.7 %): the arcs, no global
-          estimate kept.
-          - Time per re-initialisation, the speed sweep and the hypotheses' ICP included (quiet CPU): on KITTI 01 `rienet` 0.26,
-          0.26 and 0.31 s and `kiss-icp+fpfh` 2.30, 2.15 and 2.12 s at steps 2, 4 and 8 (8.8×, 8.3×, 6.9×), 0.32 s against 1.61 s
-          with 30 % dropped (5.1×). Global registration alone (RIENet's with both inputs prepared): 0.09–0.12 s against
-          FPFH+RANSAC's 1.60–2.15 s (18–20×). The rest, the same for both, is the hypotheses' ICP (10 iterations each where the
-          sweep runs, `reinit.sweep_hypothesis_icp_iterations`) and the sweep. On the smaller synthetic scans FPFH+RANSAC is fast
-          too (0.18–0.41 s against 0.11–0.12 s): per re-initialisation 0.15 and 0.16 s against 0.31 and 0.26 s at steps 4 and 8
-          (2.1×, 1.7×), 0.29 s against 0.60 s with 30 % dropped. At KITTI 01's 10 Hz start neither runs (`reinit.global_fit_m`).
-          - At full rate KITTI 01 gives kiss-icp's figures; on the 08 path `rienet` has 0.39× kiss-icp's rotation RPE.
+          %): the motion bounds, the arcs, the interval-aware prediction and the degeneracy check. At every 8th frame both
+          re-initialisations run the arcs' chain (4.35 %; kiss-icp 37.7 %); the climbing start's weak consensuses (4 and 18
+          inliers, 44° and 34° off) are refused (`reinit.min_consensus_inliers`): admitted, one won and t_rel was 21.4 %.
+          - Time per re-initialisation, sweep and hypotheses' ICP included (no other job on the CPU; the shared host's speed
+          drifts, so compare within this table): KITTI 01 `rienet` 0.49, 0.48, 0.64 s, `kiss-icp+fpfh` 5.09,
+          4.09, 4.20 s at steps 2, 4, 8 (10.3×, 8.6×, 6.6×), 0.62 s against 3.35 s with 30 % dropped (5.4×); the global
+          registration alone 0.22–0.26 s (the consensus included) against 3.34–4.78 s (15–18×). On the smaller synthetic scans
+          FPFH is fast too (0.23–0.66 s against 0.23–0.29 s): 0.34 and 0.30 s against 0.28 and 0.39 s at steps 4 and 8 (0.8×,
+          1.3×), 0.48 s against 0.91 s with 30 % dropped. At KITTI 01's 10 Hz start neither runs (`reinit.global_fit_m`).
 
   - title: Speed
     intro: |
