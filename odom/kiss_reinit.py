@@ -73,7 +73,7 @@ class KissIcpReinitFrontend(KissIcpFrontend):
         ran = None if icp is None else IcpRun(prediction, icp)
         reinit = self.reinitialiser.run(trigger, prev_pose, relative(prev_pose, prediction), scan, ran)
         self.kiss.commit(pre.map_points, reinit.best.pose, reference=prev_pose @ reinit.best.start)
-        self._reinits.add(trigger, reinit.kept_global, reinit.ran_global, reinit.global_ms)
+        self._reinits.add(trigger, reinit.kept_global, reinit.ran_global, reinit.global_ms, reinit.refused_global)
         self._reinit_s += time.perf_counter() - t0
         log.info("frame %d: re-initialised (%s), %s hypothesis kept, fit %.3f m", j, trigger.value,
                  reinit.best.name, reinit.best.fit_m)

@@ -50,7 +50,8 @@ class StepCounts:
         self.beyond += step.beyond
         self.degenerate += step.degenerate
         if step.reinit is not None:
-            self.reinits.add(step.reinit.trigger, step.reinit.kept_global, step.reinit.ran_global, step.reinit.global_ms)
+            self.reinits.add(step.reinit.trigger, step.reinit.kept_global, step.reinit.ran_global, step.reinit.global_ms,
+                             step.reinit.refused_global)
         if step.result is not None:
             self.weights.append(step.result.fitness.mean_weight)
         if step.fallback:

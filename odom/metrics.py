@@ -493,7 +493,9 @@ class Trigger(StrEnum):
 class ReinitCounts:
     """Re-initialised frames by trigger (Trigger's values); `kept_global`: those whose pose came
     from the global estimate's hypothesis; `global_runs`: those where the global registration ran
-    (odom.config.ReinitConfig.global_fit_m); `global_ms`: the wall time of those runs, summed."""
+    (odom.config.ReinitConfig.global_fit_m); `global_refused`: runs whose estimate the registration
+    itself refused (a consensus below reinit.min_consensus_inliers); `global_ms`: the wall time of
+    the runs, summed."""
 
     start: int = 0
     low_rate: int = 0
@@ -502,12 +504,15 @@ class ReinitCounts:
     kept_global: int = 0
     global_runs: int = 0
     global_ms: float = 0.0
+    global_refused: int = 0
 
-    def add(self, trigger: Trigger, kept_global: bool, ran_global: bool, global_ms: float) -> None:
+    def add(self, trigger: Trigger, kept_global: bool, ran_global: bool, global_ms: float,
+            refused_global: bool = False) -> None:
         setattr(self, trigger.value, getattr(self, trigger.value) + 1)
         self.kept_global += kept_global
         self.global_runs += ran_global
         self.global_ms += global_ms
+        self.global_refused += refused_global
 
     @property
     def ms_per_global_run(self) -> float | None:
@@ -520,9 +525,11 @@ class ReinitCounts:
         return self.start + self.low_rate + self.gap + self.icp_health
 
     def summary(self) -> str:
-        """'start 1, gap 2 (global kept 3)'; 'none' without re-initialisations."""
+        """'start 1, gap 2 (global kept 3)', with ', refused N' where the registration refused
+        some; 'none' without re-initialisations."""
         parts = [f"{t.value} {getattr(self, t.value)}" for t in Trigger if getattr(self, t.value)]
-        return f"{', '.join(parts)} (global kept {self.kept_global})" if parts else "none"
+        refused = f", refused {self.global_refused}" if self.global_refused else ""
+        return f"{', '.join(parts)} (global kept {self.kept_global}{refused})" if parts else "none"
 
 
 # The front end's counts that metrics.json carries, each under its FrontendSummary field's name.

@@ -132,6 +132,7 @@ class Reinit:
     hypotheses: list[Hypothesis]
     ran_global: bool = True  # the global registration ran (odom.config.ReinitConfig.global_fit_m)
     global_ms: float = 0.0  # the global registration's wall time [ms], 0 where it did not run
+    refused_global: bool = False  # it ran and refused its own estimate (RienetGlobal's consensus gate)
 
     @property
     def kept_global(self) -> bool:
@@ -179,11 +180,12 @@ class Reinitialiser:
         if trigger in (Trigger.START, Trigger.LOW_RATE):  # the speed is unknown: forward moves too
             sweep = [("sweep", T) for T in self.sweep.starts(scan.interval_s, scan.source, fit)]
             self._add(hypotheses, sweep, prev_pose, scan.source, fit, limit)
-        ran_global, global_ms = self._needs_global(hypotheses, scan), 0.0
+        ran_global, global_ms, refused = self._needs_global(hypotheses, scan), 0.0, False
         if ran_global:  # among the hypotheses before the arcs, as ties go to the earlier one
             t0 = time.perf_counter()
             T = self.global_registration.estimate(scan)
             global_ms = (time.perf_counter() - t0) * 1e3
+            refused = T is None
             if T is not None and not _has_run(T, hypotheses[:before_global]):
                 hypotheses.insert(before_global, self._refined("global", T, prev_pose, scan.source, fit, limit))
         default = hypotheses[0]  # ICP's own result, else the prediction's
@@ -193,7 +195,8 @@ class Reinitialiser:
         best = min(plausible, key=lambda h: h.fit_m)
         if best.fit_m >= self.config.switch_fit_ratio * default.fit_m:
             best = default
-        return Reinit(trigger, self._converged(best, prev_pose, scan.source, fit, limit), hypotheses, ran_global, global_ms)
+        return Reinit(trigger, self._converged(best, prev_pose, scan.source, fit, limit), hypotheses, ran_global, global_ms,
+                      refused)
 
     def _add(self, hypotheses: list[Hypothesis], starts: list[tuple[str, np.ndarray]], prev_pose: np.ndarray,
              source: np.ndarray, fit: ScanFit, limit: int | None) -> None:

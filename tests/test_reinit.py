@@ -274,8 +274,20 @@ def test_a_weak_consensus_is_no_global_hypothesis(inliers: int | None, kept: boo
     prepared = SimpleNamespace(get=lambda: None)  # the stub registrar reads no RIENet input
     pair = ScanPair(current, current, previous, prepared, prepared, interval_s=0.1)
     out = reinit.run(Trigger.START, np.eye(4), np.eye(4), pair)
-    assert out.ran_global
+    assert out.ran_global and out.refused_global is not kept
     assert ("global" in [h.name for h in out.hypotheses]) is kept
+
+
+def test_refused_global_estimates_are_counted() -> None:
+    from odom.metrics import ReinitCounts
+
+    counts = ReinitCounts()
+    counts.add(Trigger.START, kept_global=False, ran_global=True, global_ms=10.0, refused_global=True)
+    counts.add(Trigger.LOW_RATE, kept_global=True, ran_global=True, global_ms=30.0)
+    assert (counts.global_runs, counts.global_refused, counts.kept_global, counts.ms_per_global_run) == (2, 1, 1, 20.0)
+    assert counts.summary() == "start 1, low_rate 1 (global kept 1, refused 1)"
+    counts.global_refused = 0
+    assert counts.summary() == "start 1, low_rate 1 (global kept 1)"  # as without the gate
 
 
 class _RecordingIcp(_ScriptedIcp):
