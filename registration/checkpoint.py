@@ -32,13 +32,8 @@ def save_checkpoint(path: str | Path, model: nn.Module, config: "RIENetConfig", 
     )
 
 
-def load_checkpoint(path: str | Path, config: "RIENetConfig", ignore: tuple[str, ...] = ()) -> dict[str, Any]:
-    """Read and check a checkpoint; returns its dict (state_dict, model_config, config, extra).
-
-    Raises CheckpointError naming the file when it is missing, not a checkpoint, or was saved
-    with model fields that differ from `config` (other than those in `ignore`).
-    """
-    path = Path(path)
+def _read(path: Path) -> dict[str, Any]:
+    """The torch dict at path; CheckpointError naming the file where it is missing or no dict."""
     if not path.is_file():
         raise CheckpointError(f"{path}: checkpoint not found")
     try:
@@ -47,6 +42,27 @@ def load_checkpoint(path: str | Path, config: "RIENetConfig", ignore: tuple[str,
         raise CheckpointError(f"{path}: not a readable torch checkpoint ({type(exc).__name__}: {exc})") from exc
     if not isinstance(data, dict):
         raise CheckpointError(f"{path}: not a RIENet checkpoint (got {type(data).__name__})")
+    return data
+
+
+def stored_config(path: str | Path) -> dict[str, Any]:
+    """The RIENet config fields a weight file or a pack-training state was saved with, to build
+    its model from; CheckpointError naming the file where it holds none."""
+    path = Path(path)
+    data = _read(path)
+    if "config" not in data:
+        raise CheckpointError(f"{path}: no stored RIENet config in this checkpoint")
+    return dict(data["config"])
+
+
+def load_checkpoint(path: str | Path, config: "RIENetConfig", ignore: tuple[str, ...] = ()) -> dict[str, Any]:
+    """Read and check a checkpoint; returns its dict (state_dict, model_config, config, extra).
+
+    Raises CheckpointError naming the file when it is missing, not a checkpoint, or was saved
+    with model fields that differ from `config` (other than those in `ignore`).
+    """
+    path = Path(path)
+    data = _read(path)
     missing = [key for key in ("format", "state_dict", "model_config") if key not in data]
     if missing:
         raise CheckpointError(f"{path}: not a RIENet checkpoint (missing keys: {', '.join(missing)})")

@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 from registration.errors import CheckpointError, ConfigError, RegistrationError
 from registration import RIENetConfig, Registrar, get_registrar, load_rienet_config
 from registration.api import PreparedCloud
-from registration.checkpoint import load_checkpoint, save_checkpoint
+from registration.checkpoint import load_checkpoint, save_checkpoint, stored_config
 from registration.covariance import estimate_normals, point_jacobians, registration_covariance, smallest_eigenpairs
 from registration.preprocess import clean_points, knn_numpy
 from registration.model import get_model
@@ -176,6 +176,21 @@ def test_checkpoint_roundtrip_and_errors(tmp_path, pair) -> None:
         Registrar(other, weights=path)
     with pytest.raises(CheckpointError, match="test.pt"):  # no shipped weights for this preset
         get_registrar(cfg)
+
+
+def test_stored_config_builds_the_saved_model(tmp_path) -> None:
+    cfg = RIENetConfig(**SMALL)
+    path = tmp_path / "w.pt"
+    save_checkpoint(path, get_model(cfg), cfg)
+    fields = stored_config(path)
+    assert (fields["emb_dims"], fields["conv_channels"], fields["num_points"]) == (32, [8, 8, 16, 16], 256)
+    assert RIENetConfig(**fields).model_fields_dict() == cfg.model_fields_dict()
+    bare = tmp_path / "bare.pt"
+    torch.save({"state_dict": {}}, bare)
+    with pytest.raises(CheckpointError, match="bare.pt: no stored RIENet config"):
+        stored_config(bare)
+    with pytest.raises(CheckpointError, match="missing.pt: checkpoint not found"):
+        stored_config(tmp_path / "missing.pt")
 
 
 def test_config_presets_and_errors(tmp_path) -> None:

@@ -48,13 +48,12 @@ def pair_shares(source: np.ndarray, target: np.ndarray, T: np.ndarray, M: np.nda
 
 
 def main() -> int:
-    import tools.train_pack as train_pack
+    from registration.checkpoint import stored_config
     from registration.trainer import ModelSpec, PackTrainer, PackTrainSettings
 
     args = parse_args()
     settings = PackTrainSettings.from_dict(json.loads(args.settings.read_text()))
-    fields = train_pack.model_fields(argparse.Namespace(resume=None, init_weights=args.weights, model=None, override=[]))
-    trainer = PackTrainer(settings, ModelSpec(fields))
+    trainer = PackTrainer(settings, ModelSpec(stored_config(args.weights)))
     trainer.init_weights(args.weights)
     trainer.model.eval()
     for name, batches in trainer.val_sets():

@@ -59,16 +59,12 @@ def _apply(data: dict, items: list[str]) -> None:
 
 
 def model_fields(args) -> dict:
-    import torch
-
+    from registration.checkpoint import stored_config
     from registration.errors import ConfigError
 
     source = args.resume or args.init_weights
     if source:
-        data = torch.load(source, map_location="cpu", weights_only=True)
-        if not isinstance(data, dict) or "config" not in data:
-            raise ConfigError(f"{source}: no stored RIENet config in this checkpoint")
-        fields = dict(data["config"])
+        fields = stored_config(source)
     elif args.model:
         from registration.config import load_rienet_config
 
