@@ -13,7 +13,9 @@
 # Resumes from runs/NAME/last.pt, else from the committed state registration/weights/train_state/NAME_last.pt,
 # else starts from the shipped fast weights. Log: runs/NAME/train.log. scripts/save_train_state.sh NAME
 # copies the state for committing. NICE=19 runs it at the lowest priority. `touch runs/NAME/STOP` ends it
-# cleanly at the next step (its state saved), as does Ctrl-C in the foreground.
+# cleanly at the next step (its state saved), as does Ctrl-C in the foreground. Every run validates its
+# no-guess pairs with the consensus over the matches (val_global_estimator: ransac, as the front end
+# registers from no guess with registration.global_estimator: ransac), so its best.pt is the best there.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 MINUTES=${1:?usage: scripts/train_background.sh MINUTES [THREADS] [NAME]}
@@ -42,6 +44,7 @@ if [ -f "$OUT/last.pt" ]; then START=(--resume "$OUT/last.pt")
 elif [ -f "$COMMITTED" ]; then START=(--resume "$COMMITTED")
 else START=("${INIT[@]}")
 fi
-nohup nice -n "${NICE:-0}" "$PY" tools/train_pack.py --settings configs/train_teacher.json "${RECIPE[@]}" "${START[@]}" \
+nohup nice -n "${NICE:-0}" "$PY" tools/train_pack.py --settings configs/train_teacher.json "${RECIPE[@]}" \
+  --set val_global_estimator=ransac "${START[@]}" \
   --out-dir "$OUT" --max-minutes "$MINUTES" --threads "$THREADS" --no-progress --log-every 100 >> "$OUT/train.log" 2>&1 &
 echo "training $NAME in the background (pid $!), log $OUT/train.log, ${MINUTES} min"
