@@ -79,8 +79,7 @@ groups:
           | 400 | 49.09 | 0.734 / 0.776 | 54.55 | 0.678 / 0.733 |
           | 600 | 51.36 | 0.728 / 0.805 | 56.14 | 0.691 / 0.748 |
         notes: |
-          On the KITTI 01 highway the pack-trained weights lose accuracy from no guess (below), and the crop is one of the two
-          suspected causes.
+          On the KITTI 01 highway the pack-trained weights lose accuracy from no guess (below); the crop is a suspected cause.
 
       - name: train-teacher
         title: The teacher against the paper's losses alone
@@ -106,9 +105,8 @@ groups:
           | paper's losses only | 2480 | 2.30° / 6.55 m | 0.723 | 0.23° / 0.10 m | 0.711 | 6.02° / 7.84 m | 0.773 |
           | + teacher | 2448 | 3.04° / 6.10 m | 0.853 | 0.25° / 0.10 m | 0.802 | 6.19° / 8.36 m | 0.833 |
         notes: |
-          Within 25 minutes of training the teacher moves the inlier AUC on the held-out real pairs from 0.59 to 0.85 (no guess)
-          and from 0.69 to 0.80 (guided), where the paper's losses alone reach 0.72 and 0.71. Both lower MIE(t) at gap 10 by
-          about 2 m.
+          Within 25 minutes the teacher moves the held-out inlier AUC from 0.59 to 0.85 (no guess) and 0.69 to 0.80 (guided),
+          the paper's losses alone to 0.72 and 0.71; both lower MIE(t) at gap 10 by about 2 m.
 
       - name: registration-gap10
         title: KITTI 01 registration at gap 10, no guess
@@ -118,7 +116,7 @@ groups:
         commands:
           - >-
             python tools/bench_registration.py kitti/01 --data-root ../shared/data/kitti --gap 10
-            --methods rienet-fast,rienet-paper,teacher=rienet@registration/weights/fast_teacher.pt,paperloss=rienet@registration/weights/fast_paperloss.pt,teacher-ransac=rienet@registration/weights/fast_teacher.pt-ransac,s16000-ransac=rienet@registration/weights/fast_teacher_s16000.pt-ransac,fpfh-ransac
+            --methods rienet-fast,rienet-paper,teacher=rienet@registration/weights/fast_teacher.pt,paperloss=rienet@registration/weights/fast_paperloss.pt,teacher-ransac=rienet@registration/weights/fast_teacher.pt-ransac,s16000-ransac=rienet@registration/weights/fast_teacher_s16000.pt-ransac,wide-ransac=rienet-wide-ransac,fpfh-ransac
             --json-dir {out}/gap10
         table:
           source: registration
@@ -138,13 +136,14 @@ groups:
             - {labels: ["`fast_paperloss.pt`"], file: gap10/paperloss.json}
             - {labels: ["`fast_teacher.pt`, ransac"], file: gap10/teacher-ransac.json}
             - {labels: ["`fast_teacher_s16000.pt`, ransac"], file: gap10/s16000-ransac.json}
+            - {labels: ["`wide.pt`, ransac"], file: gap10/wide-ransac.json}
             - {labels: [FPFH+RANSAC], file: gap10/fpfh-ransac.json}
         notes: |
           "right": the share of pseudo targets within 0.6 m of where the ground truth puts the source point; the inlier AUC: the
           weights' AUC for right against wrong ones. "ransac" takes the same network outputs to a consensus over the maps' mutual
-          best matches (registration/ransac.py) instead of the weighted SVD, for ~40 ms a pair more: `fast_teacher.pt` is then
-          below FPFH+RANSAC's errors in 1/22 of its time; `fast_teacher_s16000.pt`, validation's pick under ransac, misses its
-          rotation by 10 %.
+          best matches (registration/ransac.py) instead of the weighted SVD, for ~20 ms a pair: `fast_teacher.pt` is then below
+          FPFH+RANSAC's errors in 1/20 of its time, `wide.pt` (the `wide` preset, validation's pick under ransac) 19 % and 37 %
+          below them in 1/18.
 
       - name: registration-gap1
         title: KITTI 01 registration at gap 1, guided
@@ -155,7 +154,7 @@ groups:
           - >-
             python tools/bench_registration.py kitti/01 --data-root ../shared/data/kitti --gap 1
             --init constant-velocity
-            --methods init,rienet-fast-guided,teacher-guided=rienet@registration/weights/fast_teacher.pt-guided,paperloss-guided=rienet@registration/weights/fast_paperloss.pt-guided,icp
+            --methods init,rienet-fast-guided,teacher-guided=rienet@registration/weights/fast_teacher.pt-guided,paperloss-guided=rienet@registration/weights/fast_paperloss.pt-guided,wide-guided=rienet-wide-guided,icp
             --json-dir {out}/gap1
         table:
           source: registration
@@ -171,10 +170,11 @@ groups:
             - {labels: ["`fast.pt` guided"], file: gap1/rienet-fast-guided.json}
             - {labels: ["`fast_teacher.pt` guided"], file: gap1/teacher-guided.json}
             - {labels: ["`fast_paperloss.pt` guided"], file: gap1/paperloss-guided.json}
+            - {labels: ["`wide.pt` guided"], file: gap1/wide-guided.json}
             - {labels: [ICP], file: gap1/icp.json}
         notes: |
-          Guided, `fast_teacher.pt` has the lowest rotation error and the highest inlier AUC of the three weight files; none of
-          them is closer to the truth than the guess in translation.
+          Guided, `wide.pt` has the lowest errors and `fast_teacher.pt` the highest inlier AUC; none is closer to the truth than
+          the guess in translation.
 
       - name: rienet-only-weights
         title: "`rienet-only` odometry by weight file"

@@ -269,6 +269,7 @@ def test_bench_scores_rienet_correspondences_on_synthetic_pairs() -> None:
 #
 #                                   MIE(R) deg   MIE(t) m
 #   fast_teacher.pt, ransac           0.405        0.289
+#   the wide preset (wide.pt)         0.359        0.2125
 #   random weights, ransac            23.0         7.24
 #   FPFH+RANSAC (docs/results.md)     0.4455       0.3405
 #
@@ -294,3 +295,18 @@ def test_teacher_weights_with_the_consensus_match_fpfh_ransac_at_gap_10(kitti_ro
     assert err.mie_t_m.mean() < 1.1 * FPFH_GAP10[1], err.mie_t_m
     random = _gap10_consensus(seq, None)
     assert random.mie_r_deg.mean() > 10 * err.mie_r_deg.mean() and random.mie_t_m.mean() > 10 * err.mie_t_m.mean()
+
+
+def test_the_wide_preset_registers_below_fpfh_ransacs_errors_at_gap_10(kitti_root: Path) -> None:
+    """The wide preset's shipped weights with its consensus, from no guess: below FPFH+RANSAC in both."""
+    from registration import get_registrar, load_rienet_config
+
+    config = load_rienet_config("wide").model_copy(update={"device": "cpu"})
+    assert config.global_estimator == "ransac"
+    registrar = get_registrar(config)
+    seq = get_sequence("kitti/01", kitti_root)
+    pairs = benchmark_pairs(len(seq), gap=10)
+    est = [registrar.register(seq[j].points, seq[i].points).transform for i, j in pairs]
+    err = pair_errors(np.stack(est), np.stack([np.linalg.inv(seq.gt_poses[i]) @ seq.gt_poses[j] for i, j in pairs]))
+    assert len(err.mie_r_deg) == 30
+    assert err.mie_r_deg.mean() < FPFH_GAP10[0] and err.mie_t_m.mean() < FPFH_GAP10[1], (err.mie_r_deg.mean(), err.mie_t_m.mean())

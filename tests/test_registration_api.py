@@ -197,6 +197,9 @@ def test_config_presets_and_errors(tmp_path) -> None:
     assert load_rienet_config("paper") == RIENetConfig()
     fast = load_rienet_config("fast")
     assert fast.preset == "fast" and fast.emb_dims < 512 and fast.n_iters_with_init <= 2
+    wide = load_rienet_config("wide")  # the fast method on a wider net, its consensus from no guess
+    assert (wide.conv_channels, wide.emb_dims, wide.global_estimator) == ([32, 32, 64, 128], 192, "ransac")
+    assert sum(p.numel() for p in get_registrar(wide).model.parameters()) == 64049  # its shipped weights load
     with pytest.raises(ConfigError, match="unknown RIENet preset"):
         load_rienet_config("nonexistent")
     bad = tmp_path / "bad.yaml"

@@ -104,12 +104,14 @@ def test_the_spec_renders_the_pages_train_step_and_registration_tables(tmp_path:
     base = {"mae_r_deg": 0.05, "mae_t_m": 0.03, "ms_per_pair": 101.4, "pairs": 38, "gap": 1}
     for name, mie_r, mie_t, auc, right in [("init", 0.1726, 0.0079, None, None), ("rienet-fast-guided", 0.1139, 0.0739, 0.713, 0.25),
                                            ("teacher-guided", 0.1013, 0.0771, 0.7911, 0.2521),
-                                           ("paperloss-guided", 0.1122, 0.0757, 0.693, 0.214), ("icp", 0.0503, 0.0248, None, None)]:
+                                           ("paperloss-guided", 0.1122, 0.0757, 0.693, 0.214),
+                                           ("wide-guided", 0.0986, 0.0720, 0.789, 0.255), ("icp", 0.0503, 0.0248, None, None)]:
         write_json(folder / "gap1" / f"{name}.json", dict(base, method=name, mie_r_deg=mie_r, mie_t_m=mie_t,
                                                           inlier_auc=auc, right_fraction=right))
     rows = render_table(sections["registration-gap1"], folder).splitlines()
     assert rows[2] == "| the guess | 0.173 | 0.008 | – | – | 101 |"
     assert rows[4] == "| `fast_teacher.pt` guided | 0.101 | 0.077 | 0.791 | 0.252 | 101 |"
+    assert rows[6] == "| `wide.pt` guided | 0.099 | 0.072 | 0.789 | 0.255 | 101 |"
 
 
 def test_frontend_speed_rows_give_the_rounds_spans_the_stage_split_and_the_ratio_without_reinit(tmp_path: Path) -> None:
