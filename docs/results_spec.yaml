@@ -514,7 +514,7 @@ groups:
         intro: |
           Every method at frame steps 1, 2, 4 and 8 and with 30 % of the frames dropped (seed 0), on KITTI 01's first 40 frames
           and on the first 400 scans of the synthetic sensor along the KITTI 08 path. RIENet: `fast_teacher_s16000.pt`, the
-          training run's best, from no guess with the consensus over its matches (`registration.global_estimator: ransac`).
+          teacher run's best, from no guess with the consensus over its matches (`registration.global_estimator: ransac`).
         configs:
           - {name: consensus.yaml, text: "registration: {global_estimator: ransac}"}
         commands:

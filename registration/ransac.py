@@ -68,7 +68,8 @@ def rigid_ransac(p: np.ndarray, q: np.ndarray, *, inlier_m: float, samples: int,
         kept = kept[(np.abs(side_p - side_q) < length_tolerance_m) & (side_p > min_side_m)]
     if len(kept) == 0:
         return None
-    P, Q = p[tri[kept[:max_hypotheses]]], q[tri[kept[:max_hypotheses]]]  # (H, 3, 3)
+    chosen = tri[kept[:max_hypotheses]]  # (H, 3)
+    P, Q = p[chosen], q[chosen]  # (H, 3, 3)
     Pt, Qt = torch.from_numpy(P), torch.from_numpy(Q)
     R, t = weighted_procrustes(Pt, Qt, torch.ones(Pt.shape[:2], dtype=Pt.dtype))  # (H, 3, 3), (H, 3)
     pt, qt = torch.from_numpy(p).float(), torch.from_numpy(q).float()

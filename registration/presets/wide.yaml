@@ -1,5 +1,5 @@
 # The fast preset's method on a wider network: DGCNN channels 32-32-64-128 and a 192-dim embedding
-# (65k parameters against 18.7k), trained by the pack recipe (registration/weights/MODEL_CARD.md,
+# (64,049 parameters against 18,241), trained by the pack recipe (registration/weights/MODEL_CARD.md,
 # "A wider net"). Its weights were chosen for the consensus over the matches from no guess, which
 # this preset sets; with a guess (guided odometry) the weighted SVD runs as in every preset.
 preset: wide
